@@ -1,0 +1,41 @@
+# Two commands do everything on a fresh machine:
+#   make demo   -> set up .venv, then run the embedded default (name server + five sensor nodes + client)
+#   make test   -> set up .venv, then run the test suite
+PYTHON ?= python3
+VENV   ?= .venv
+PY     := $(VENV)/bin/python
+# A CPU build of torch: the default pin is the CPU wheel this workplace keeps on disk. A GPU user
+# installs a CUDA build into .venv first (see README) or sets TORCH_SPEC, e.g. TORCH_SPEC=torch.
+TORCH_SPEC ?= torch==2.13.0
+DEMO_ARGS ?= --duration 20
+
+.PHONY: setup demo test test-slow bench lint clean
+
+$(VENV)/.installed: pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	@if $(PY) -c "import torch" 2>/dev/null; then echo "torch already in $(VENV): keeping it"; \
+	 else $(PY) -m pip install --quiet "$(TORCH_SPEC)"; fi
+	$(PY) -m pip install --quiet -e ".[test]"
+	touch $@
+
+setup: $(VENV)/.installed
+
+demo: setup
+	$(VENV)/bin/farm demo $(DEMO_ARGS)
+
+test: setup
+	$(PY) -m pytest -q
+
+test-slow: setup
+	$(PY) -m pytest -q -m slow
+
+bench: setup
+	$(PY) benchmarks/bench_pipeline.py
+	$(PY) benchmarks/bench_serializers.py
+
+lint: setup
+	$(VENV)/bin/ruff check .
+
+clean:
+	rm -rf $(VENV) build *.egg-info

@@ -1,0 +1,156 @@
+"""The ``farm`` command.
+
+Examples::
+
+    farm ns --host 127.0.0.1 --port 9090                       # a name server
+    farm sensor --config configs/sensors/index.yaml            # one sensor node
+    farm sensor --config configs/sensors/index.yaml --set source.rate_hz=30
+    farm status --ns 127.0.0.1:9090                            # what a running farm is doing
+    farm demo --duration 20                                    # the embedded default, all local
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from typing import Optional
+
+import yaml
+
+from microtac_farm.errors import FarmError
+
+LOG_FORMAT = "%(asctime)s %(levelname)-7s %(name)s: %(message)s"
+
+
+def _host_port(text: str) -> tuple[str, int]:
+    host, _, port = text.rpartition(":")
+    if not host or not port.isdigit():
+        raise argparse.ArgumentTypeError(f"{text!r} is not HOST:PORT")
+    return host, int(port)
+
+
+def _set_pair(text: str) -> tuple[str, object]:
+    key, sep, value = text.partition("=")
+    if not sep or not key:
+        raise argparse.ArgumentTypeError(f"{text!r} is not KEY=VALUE (e.g. source.rate_hz=30)")
+    try:
+        return key, yaml.safe_load(value)
+    except yaml.YAMLError as exc:
+        raise argparse.ArgumentTypeError(f"value of {key}: {exc}") from exc
+
+
+def _nested(pairs: list[tuple[str, object]]) -> dict:
+    out: dict = {}
+    for key, value in pairs:
+        holder = out
+        parts = key.split(".")
+        for part in parts[:-1]:
+            holder = holder.setdefault(part, {})
+        holder[parts[-1]] = value
+    return out
+
+
+def cmd_ns(args) -> int:
+    import Pyro5.nameserver
+
+    logging.getLogger(__name__).info("name server on %s:%d", args.host, args.port)
+    Pyro5.nameserver.start_ns_loop(host=args.host, port=args.port, enableBroadcast=args.broadcast)
+    return 0
+
+
+def cmd_sensor(args) -> int:
+    import Pyro5
+
+    from microtac_farm.config import load_sensor_config
+    from microtac_farm.node.daemon import run_node
+
+    overrides = _nested(args.set or [])
+    node = overrides.setdefault("node", {})
+    if args.host:
+        node["host"] = args.host
+    if args.port:
+        node["port"] = args.port
+    if args.ns_host or args.ns_port:
+        ns = node.setdefault("name_server", {})
+        if args.ns_host:
+            ns["host"] = args.ns_host
+        if args.ns_port:
+            ns["port"] = args.ns_port
+    config = load_sensor_config(args.config, overrides)
+    Pyro5.config.POLLTIMEOUT = 0.2  # the request loop notices a stop request within 0.2 s
+    log = logging.getLogger("farm.sensor")
+    if config.description:
+        log.info("sensor '%s': %s", config.finger, config.description)
+    if config.model is None:
+        log.info("sensor '%s' runs no model: its readings carry SSIM only, no forces", config.finger)
+    return run_node(config)
+
+
+def cmd_status(args) -> int:
+    from control_pc.status import print_status
+
+    return print_status(args.ns[0], args.ns[1], watch=args.watch, wait_s=args.wait,
+                        serializer=args.serializer)
+
+
+def cmd_demo(args) -> int:
+    from control_pc.embedded import run_demo
+
+    return run_demo(duration_s=args.duration, configs_dir=args.configs, ns_port=args.ns_port,
+                    base_port=args.base_port, out_root=args.out, live=not args.quiet)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="farm", description="microTac sensor farm and control PC")
+    p.add_argument("--log-level", default="INFO", help="DEBUG, INFO, WARNING (default INFO)")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    ns = sub.add_parser("ns", help="run a Pyro5 name server")
+    ns.add_argument("--host", default="127.0.0.1", help="address to listen on (never 0.0.0.0)")
+    ns.add_argument("--port", type=int, default=9090)
+    ns.add_argument("--broadcast", action="store_true", help="also answer broadcast lookups")
+    ns.set_defaults(func=cmd_ns)
+
+    s = sub.add_parser("sensor", help="run one sensor node (a Pyro5 daemon)")
+    s.add_argument("--config", required=True, help="configs/sensors/<finger>.yaml")
+    s.add_argument("--host", help="override node.host")
+    s.add_argument("--port", type=int, help="override node.port")
+    s.add_argument("--ns-host", help="override node.name_server.host")
+    s.add_argument("--ns-port", type=int, help="override node.name_server.port")
+    s.add_argument("--set", action="append", type=_set_pair, metavar="KEY=VALUE",
+                   help="override any config key, e.g. source.rate_hz=30 (repeatable)")
+    s.set_defaults(func=cmd_sensor)
+
+    st = sub.add_parser("status", help="print finger, address, rate, age, SSIM and forces")
+    st.add_argument("--ns", type=_host_port, default=("127.0.0.1", 9090), metavar="HOST:PORT")
+    st.add_argument("--watch", action="store_true", help="refresh until Ctrl-C")
+    st.add_argument("--wait", type=float, default=1.5, help="seconds to measure before printing")
+    st.add_argument("--serializer", default="msgpack")
+    st.set_defaults(func=cmd_status)
+
+    d = sub.add_parser("demo", help="embedded default: name server + five replay nodes + client")
+    d.add_argument("--duration", type=float, default=20.0, help="seconds to run (0: until Ctrl-C)")
+    d.add_argument("--configs", default=None, help="folder of sensor configs (default configs/sensors)")
+    d.add_argument("--ns-port", type=int, default=9090)
+    d.add_argument("--base-port", type=int, default=9101)
+    d.add_argument("--out", default="outputs", help="where the run folder is written")
+    d.add_argument("--quiet", action="store_true", help="no live table, only the summary")
+    d.set_defaults(func=cmd_demo)
+    return p
+
+
+def main(argv: Optional[list[str]] = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=args.log_level.upper(), format=LOG_FORMAT)
+    try:
+        return args.func(args) or 0
+    except FarmError as exc:
+        logging.getLogger("farm").error("%s", exc)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,209 @@
+"""The embedded default: a name server, five sensor nodes and the farm client, all on this machine.
+
+``farm demo`` starts them as separate processes (as on the rig), shows the farm's live status, samples
+what a 60 Hz control loop would see (age, rate, SSIM of every finger at every tick), and writes the
+run folder ``outputs/demo/<timestamp>/``: ``config.json`` (resolved), ``log.txt`` and the nodes'
+logs, ``ticks.csv``, ``summary.json`` and ``farm_timing.png``.
+
+Example::
+
+    farm demo --duration 20
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import logging
+import sys
+import time
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+
+from control_pc.farm.client import SensorFarm
+from control_pc.launcher import LocalFarm
+from control_pc.status import format_table
+from microtac_farm import FINGERS
+from microtac_farm.config import load_sensor_config
+from microtac_farm.errors import FarmError
+from microtac_farm.timing import CycleTimer
+
+log = logging.getLogger(__name__)
+REPO_ROOT = Path(__file__).resolve().parents[1]
+
+
+def default_configs_dir() -> Path:
+    local = Path("configs/sensors")
+    return local if local.is_dir() else REPO_ROOT / "configs" / "sensors"
+
+
+def load_farm_configs(configs_dir: Path) -> dict:
+    configs = {}
+    for finger in FINGERS:
+        path = configs_dir / f"{finger}.yaml"
+        cfg = load_sensor_config(path)
+        if cfg.source.type == "replay" and not Path(cfg.source.path).is_dir():
+            raise FarmError(
+                f"{path}: replays {cfg.source.path}, which is not on this machine. The default "
+                "configs replay the real TacTip frames in ../shared/data/tactip_real until the "
+                "twin's committed recordings exist.")
+        configs[finger] = (path, cfg)
+    return configs
+
+
+def run_folder(out_root: str, command: str) -> Path:
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    folder = Path(out_root) / command / stamp
+    n = 1
+    while folder.exists():
+        n += 1
+        folder = Path(out_root) / command / f"{stamp}-{n}"
+    folder.mkdir(parents=True)
+    return folder
+
+
+def _percentiles(values, ps=(50, 99)) -> dict:
+    arr = np.asarray([v for v in values if v is not None and np.isfinite(v)], dtype=float)
+    if arr.size == 0:
+        return {f"p{p}": None for p in ps}
+    return {f"p{p}": float(np.percentile(arr, p)) for p in ps}
+
+
+def summarise(rows: list[dict], fingers: list[str], duration_s: float) -> dict:
+    out = {"duration_s": duration_s, "ticks": len(rows) // max(1, len(fingers)), "fingers": {}}
+    for f in fingers:
+        mine = [r for r in rows if r["finger"] == f]
+        fresh = [r for r in mine if not r["stale"]]
+        indices = [r["frame_index"] for r in mine if r["frame_index"] is not None]
+        out["fingers"][f] = {
+            "rate_hz": _percentiles([r["rate_hz"] for r in fresh]),
+            "age_ms": _percentiles([r["age_ms"] for r in fresh]),
+            "latency_at_arrival_ms": _percentiles([r["latency_ms"] for r in fresh]),
+            "stale_fraction": 1 - len(fresh) / len(mine) if mine else None,
+            "new_frames_seen": len(set(indices)),
+            "ssim": _percentiles([r["ssim"] for r in fresh], (1, 50, 99)),
+        }
+    return out
+
+
+def plot_timing(rows: list[dict], fingers: list[str], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(3, 1, figsize=(8, 8), sharex=True)
+    for f in fingers:
+        mine = [r for r in rows if r["finger"] == f]
+        t = [r["t_s"] for r in mine]
+        axes[0].plot(t, [r["rate_hz"] for r in mine], label=f, lw=1)
+        axes[1].plot(t, [r["age_ms"] if r["age_ms"] is not None else np.nan for r in mine], lw=0.8)
+        axes[2].plot(t, [r["ssim"] if r["ssim"] is not None else np.nan for r in mine], lw=1)
+    axes[0].set_ylabel("rate (Hz)")
+    axes[0].legend(ncol=5, fontsize=8, loc="lower right")
+    axes[1].set_ylabel("age seen by\n60 Hz loop (ms)")
+    axes[2].set_ylabel("SSIM vs\nreference")
+    axes[2].set_xlabel("time (s)")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    fig.suptitle("Sensor farm as seen by the control PC")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def run_demo(duration_s: float = 20.0, configs_dir: Optional[str] = None, ns_port: int = 9090,
+             base_port: int = 9101, out_root: str = "outputs", live: bool = True,
+             sample_hz: float = 60.0) -> int:
+    configs = load_farm_configs(Path(configs_dir) if configs_dir else default_configs_dir())
+    folder = run_folder(out_root, "demo")
+    handler = logging.FileHandler(folder / "log.txt")
+    handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)-7s %(name)s: %(message)s"))
+    logging.getLogger().addHandler(handler)
+    descriptions = sorted({cfg.description or cfg.source.type for _p, cfg in configs.values()})
+    print("microtac-farm embedded default: name server + five sensor nodes + farm client on 127.0.0.1")
+    for d in descriptions:
+        print(f"  nodes are {d}")
+    print(f"  run folder: {folder}")
+    (folder / "config.json").write_text(json.dumps({
+        "command": "demo", "duration_s": duration_s, "ns": f"127.0.0.1:{ns_port}",
+        "sample_hz": sample_hz,
+        "sensors": {f: {"config_path": str(p), "port": base_port + i, **cfg.to_dict()}
+                    for i, (f, (p, cfg)) in enumerate(configs.items())},
+    }, indent=2))
+
+    rows: list[dict] = []
+    fingers = list(configs)
+    with LocalFarm(ns_port=ns_port, log_dir=folder / "logs") as local:
+        local.start_name_server()
+        for i, (finger, (path, _cfg)) in enumerate(configs.items()):
+            local.start_node(str(path), port=base_port + i, finger=finger, wait=False)
+        with SensorFarm("127.0.0.1", ns_port) as farm:
+            if not farm.wait_for(fingers, timeout_s=30):
+                print(format_table(farm.status()))
+                raise FarmError(f"not every node delivered readings within 30 s; see {folder / 'logs'}")
+            timer = CycleTimer(1.0 / sample_hz)
+            t0 = time.monotonic()
+            last_print = 0.0
+            with open(folder / "ticks.csv", "w", newline="") as fh:
+                writer = csv.DictWriter(fh, ["t_s", "finger", "frame_index", "rate_hz", "age_ms",
+                                             "latency_ms", "ssim", "stale", "reason"])
+                writer.writeheader()
+                try:
+                    while duration_s <= 0 or time.monotonic() - t0 < duration_s:
+                        now = timer.wait()
+                        statuses = farm.status()
+                        for s in statuses:
+                            r = s.reading
+                            row = {"t_s": round(now - t0, 4), "finger": s.finger,
+                                   "frame_index": r.frame_index if r else None,
+                                   "rate_hz": round(s.rate_hz, 2),
+                                   "age_ms": None if s.age_ms is None else round(s.age_ms, 3),
+                                   "latency_ms": None if r is None else round(r.node_latency_s * 1e3, 3),
+                                   "ssim": None if r is None or r.ssim is None else round(r.ssim, 5),
+                                   "stale": s.stale, "reason": s.reason}
+                            rows.append(row)
+                            writer.writerow(row)
+                        if live and now - last_print > 0.5:
+                            last_print = now
+                            fh.flush()
+                            _print_live(statuses, now - t0, duration_s)
+                except KeyboardInterrupt:
+                    print("\ninterrupted; writing what was recorded")
+            elapsed = time.monotonic() - t0
+    summary = summarise(rows, fingers, elapsed)
+    summary["sampler"] = timer.stats()
+    (folder / "summary.json").write_text(json.dumps(summary, indent=2))
+    plot_timing(rows, fingers, folder / "farm_timing.png")
+    logging.getLogger().removeHandler(handler)
+    handler.close()
+    print(format_summary(summary))
+    print(f"wrote {folder}/ (config.json, log.txt, logs/, ticks.csv, summary.json, farm_timing.png)")
+    return 0
+
+
+def _print_live(statuses, elapsed_s: float, duration_s: float) -> None:
+    head = f"t = {elapsed_s:5.1f} s" + (f" / {duration_s:.0f} s" if duration_s > 0 else "")
+    if sys.stdout.isatty():
+        print("\033[2J\033[H" + head + "\n" + format_table(statuses), flush=True)
+    elif int(elapsed_s * 2) % 10 == 0:  # every ~5 s when logged to a file
+        print(head + "\n" + format_table(statuses), flush=True)
+
+
+def format_summary(summary: dict) -> str:
+    lines = [f"summary over {summary['duration_s']:.1f} s ({summary['ticks']} ticks of the sampler;"
+             " age: of the newest reading when a 60 Hz loop looks; lat: capture -> reply on the node):",
+             f"{'finger':<8} {'rate p50':>9} {'age p50':>9} {'age p99':>9} {'lat p50':>9} {'lat p99':>9}"
+             f" {'stale':>7} {'frames':>7}"]
+    for f, s in summary["fingers"].items():
+        def fmt(v, unit=""):
+            return f"{v:.1f}{unit}" if v is not None else "-"
+        lines.append(f"{f:<8} {fmt(s['rate_hz']['p50'], ' Hz'):>9} {fmt(s['age_ms']['p50'], ' ms'):>9}"
+                     f" {fmt(s['age_ms']['p99'], ' ms'):>9}"
+                     f" {fmt(s['latency_at_arrival_ms']['p50'], ' ms'):>9}"
+                     f" {fmt(s['latency_at_arrival_ms']['p99'], ' ms'):>9}"
+                     f" {100 * (s['stale_fraction'] or 0):6.1f}%"
+                     f" {s['new_frames_seen']:>7}")
+    return "\n".join(lines)

@@ -1,0 +1,185 @@
+"""The sensor node: a thin Pyro5 layer over ``VirtualSensor``.
+
+The daemon listens on a fixed address and port and registers the sensor under a fixed object id,
+so its URI (``PYRO:microtac.sensor.index@10.0.0.12:9101``) survives restarts and a client's
+reconnect finds it again. A registrar thread keeps the name-server entry alive: it registers as soon
+as the name server is reachable (a node may start first), re-registers after a name-server restart,
+and unregisters on shutdown.
+
+Run a node::
+
+    farm sensor --config configs/sensors/index.yaml
+"""
+
+from __future__ import annotations
+
+import logging
+import signal
+import threading
+from typing import Optional
+
+import Pyro5.api
+import Pyro5.errors
+import Pyro5.server
+
+from microtac_farm.config import SensorConfig
+from microtac_farm.errors import FarmError, NodeUnreachableError
+from microtac_farm.node import wire  # noqa: F401  (our errors cross the wire typed)
+from microtac_farm.sensor import VirtualSensor
+
+log = logging.getLogger(__name__)
+
+SENSOR_KIND = "microtac.sensor"  # the name-server metadata every sensor node carries
+NS_OBJECT = "Pyro.NameServer"
+
+
+def finger_tag(finger: str) -> str:
+    return f"finger:{finger}"
+
+
+def name_server_proxy(host: str, port: int, timeout_s: float = 1.0) -> Pyro5.api.Proxy:
+    """A proxy to the name server at an explicit address (no broadcast, no reverse-DNS stall)."""
+    proxy = Pyro5.api.Proxy(f"PYRO:{NS_OBJECT}@{host}:{port}")
+    proxy._pyroTimeout = timeout_s
+    return proxy
+
+
+@Pyro5.api.expose
+@Pyro5.api.behavior(instance_mode="single")
+class SensorService:
+    """The remote face of one ``VirtualSensor``. Every method returns plain types."""
+
+    def __init__(self, sensor: VirtualSensor):
+        self._sensor = sensor
+
+    def ping(self) -> str:
+        return self._sensor.finger
+
+    def read(self) -> dict:
+        """The newest reading: finger, frame_index, capture_time_s, node_time_s, ssim, predictions."""
+        return self._sensor.read()
+
+    def read_next(self, after_index: int = -1, timeout_s: float = 0.5) -> Optional[dict]:
+        """Long-poll: the first reading newer than ``after_index``, or None after ``timeout_s``."""
+        return self._sensor.read_next(int(after_index), min(float(timeout_s), 5.0))
+
+    def image(self, stage: str = "processed") -> dict:
+        """An image as bytes with its shape (stage: raw, processed or reference)."""
+        return self._sensor.image(stage)
+
+    def capture_reference(self) -> dict:
+        """Take the current frame as the no-contact reference; returns it."""
+        from microtac_farm.sensor import image_payload
+
+        return image_payload(self._sensor.capture_reference())
+
+    def info(self) -> dict:
+        return self._sensor.info()
+
+
+class Registrar(threading.Thread):
+    """Keeps ``name -> uri`` registered in the name server, whenever that is up."""
+
+    def __init__(self, name: str, uri: str, metadata: set, ns_host: str, ns_port: int,
+                 retry_s: float = 0.5, check_s: float = 2.0):
+        super().__init__(name=f"registrar-{name}", daemon=True)
+        self.reg_name, self.uri, self.metadata = name, uri, metadata
+        self.ns_host, self.ns_port = ns_host, ns_port
+        self.retry_s, self.check_s = retry_s, check_s
+        self.registered = threading.Event()
+        self._halt = threading.Event()
+        self._warned = False
+
+    def run(self) -> None:
+        while not self._halt.is_set():
+            try:
+                with name_server_proxy(self.ns_host, self.ns_port) as ns:
+                    current = self._lookup(ns)
+                    if current != self.uri:
+                        ns.register(self.reg_name, self.uri, metadata=self.metadata)
+                        log.info("registered %s -> %s in the name server at %s:%d",
+                                 self.reg_name, self.uri, self.ns_host, self.ns_port)
+                    self.registered.set()
+                    self._warned = False
+            except Pyro5.errors.CommunicationError as exc:
+                self.registered.clear()
+                if not self._warned:
+                    log.warning("name server at %s:%d unreachable (%s); retrying every %.1f s",
+                                self.ns_host, self.ns_port, exc, self.retry_s)
+                    self._warned = True
+            self._halt.wait(self.check_s if self.registered.is_set() else self.retry_s)
+
+    def _lookup(self, ns) -> Optional[str]:
+        try:
+            return str(ns.lookup(self.reg_name))
+        except Pyro5.errors.NamingError:
+            return None
+
+    def stop(self, unregister: bool = True) -> None:
+        self._halt.set()
+        if not unregister:
+            return
+        try:
+            with name_server_proxy(self.ns_host, self.ns_port, timeout_s=0.5) as ns:
+                if self._lookup(ns) == self.uri:
+                    ns.remove(self.reg_name)
+                    log.info("unregistered %s", self.reg_name)
+        except Pyro5.errors.CommunicationError:
+            log.warning("could not unregister %s: name server unreachable", self.reg_name)
+
+
+class SensorNode:
+    """A running node: sensor + Pyro5 daemon + registrar. Use ``serve()`` or as a context manager."""
+
+    def __init__(self, config: SensorConfig, sensor: Optional[VirtualSensor] = None):
+        self.config = config
+        self.sensor = sensor or VirtualSensor(config)
+        node = config.node
+        try:
+            self.daemon = Pyro5.server.Daemon(host=node.host, port=node.port,
+                                              nathost=node.nat_host, natport=node.nat_port)
+        except OSError as exc:
+            raise NodeUnreachableError(
+                f"sensor '{config.finger}': cannot listen on {node.host}:{node.port} ({exc.strerror});"
+                " is another node using that port?") from exc
+        self.uri = str(self.daemon.register(SensorService(self.sensor), objectId=config.object_id))
+        self.registrar = Registrar(config.object_id, self.uri, {SENSOR_KIND, finger_tag(config.finger)},
+                                   node.name_server.host, node.name_server.port,
+                                   retry_s=node.register_retry_s)
+        self._stop = threading.Event()
+
+    def serve(self) -> None:
+        """Run until ``stop()`` (or SIGINT/SIGTERM when called from the main thread)."""
+        self.sensor.start()
+        self.registrar.start()
+        log.info("sensor '%s' serving at %s", self.config.finger, self.uri)
+        try:
+            self.daemon.requestLoop(loopCondition=lambda: not self._stop.is_set())
+        finally:
+            self.shutdown()
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    def shutdown(self) -> None:
+        self.registrar.stop(unregister=True)
+        self.sensor.close()
+        self.daemon.close()
+
+
+def run_node(config: SensorConfig) -> int:
+    """Entry point of ``farm sensor``: serve until SIGINT or SIGTERM; returns an exit code."""
+    try:
+        node = SensorNode(config)
+    except FarmError as exc:
+        log.error("%s", exc)
+        return 2
+
+    def _on_signal(signum, _frame):
+        log.info("signal %d: shutting down sensor '%s'", signum, config.finger)
+        node.stop()
+
+    signal.signal(signal.SIGTERM, _on_signal)
+    signal.signal(signal.SIGINT, _on_signal)
+    node.serve()
+    return 0

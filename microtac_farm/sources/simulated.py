@@ -1,0 +1,78 @@
+"""The entry point for simulated fingertips: a renderer turns the fingertip's contact state at a
+time into the frame its camera would see, and this source paces it like a camera.
+
+A renderer is any object with ``render(time_s) -> np.ndarray`` (uint8, grey or BGR), optionally
+``close()``. The sensor config names a factory, ``renderer: "package.module:factory"``, called with
+``renderer_args`` plus ``finger``; the digital twin provides one.
+
+Example::
+
+    class Flat:
+        def render(self, time_s):
+            return np.full((720, 1280), 40, np.uint8)
+
+    with SimulatedSource("index", Flat(), rate_hz=60) as src:
+        src.next_frame(timeout_s=1).image.shape   # (720, 1280)
+"""
+
+from __future__ import annotations
+
+import importlib
+import time
+from typing import Any, Protocol
+
+import numpy as np
+
+from microtac_farm.errors import ConfigError, FrameError
+from microtac_farm.sources.base import FrameSource
+from microtac_farm.timing import CycleTimer
+
+
+class Renderer(Protocol):
+    def render(self, time_s: float) -> np.ndarray: ...
+
+
+def load_renderer(spec: str, **kwargs: Any) -> Renderer:
+    """Import ``package.module:factory`` and call it with ``kwargs``."""
+    module_name, _, attr = spec.partition(":")
+    if not module_name or not attr:
+        raise ConfigError(f"renderer {spec!r} must look like 'package.module:factory'")
+    try:
+        factory = getattr(importlib.import_module(module_name), attr)
+    except (ImportError, AttributeError) as exc:
+        raise ConfigError(f"renderer {spec!r} cannot be imported: {exc}") from exc
+    renderer = factory(**kwargs)
+    if not callable(getattr(renderer, "render", None)):
+        raise ConfigError(f"renderer {spec!r} returned {renderer!r}, which has no render(time_s)")
+    return renderer
+
+
+class SimulatedSource(FrameSource):
+    def __init__(self, name: str, renderer: Renderer, rate_hz: float = 60.0):
+        super().__init__(name)
+        self.renderer = renderer
+        self.rate_hz = rate_hz
+        self._timer = CycleTimer(1.0 / rate_hz)
+
+    @classmethod
+    def from_config(cls, name: str, cfg) -> SimulatedSource:
+        renderer = load_renderer(cfg.renderer, finger=name, **cfg.renderer_args)
+        return cls(name, renderer, rate_hz=cfg.rate_hz or 60.0)
+
+    def _grab(self) -> tuple[np.ndarray, str]:
+        self._timer.wait()
+        image = self.renderer.render(time.monotonic())
+        if not isinstance(image, np.ndarray) or image.dtype != np.uint8 or image.ndim not in (2, 3):
+            raise FrameError(f"renderer of '{self.name}' returned an unusable frame: "
+                             f"{type(image).__name__} {getattr(image, 'shape', '')}")
+        return image, ""
+
+    def _release(self) -> None:
+        close = getattr(self.renderer, "close", None)
+        if callable(close):
+            close()
+
+    def health(self) -> dict:
+        out = super().health()
+        out.update(rate_hz=self.rate_hz, pacing=self._timer.stats())
+        return out

@@ -1,0 +1,61 @@
+import pytest
+
+from microtac_farm.config import load_sensor_config
+from microtac_farm.errors import ConfigError
+
+
+def _write(tmp_path, text):
+    p = tmp_path / "sensor.yaml"
+    p.write_text(text)
+    return p
+
+
+def test_shipped_configs_load_and_resolve_paths_against_their_folder():
+    from tests.conftest import REPO
+
+    for finger in ("thumb", "index", "middle", "ring", "little"):
+        cfg = load_sensor_config(REPO / "configs" / "sensors" / f"{finger}.yaml")
+        assert cfg.finger == finger
+        assert cfg.object_id == f"microtac.sensor.{finger}"
+        assert cfg.source.path.endswith("shared/data/tactip_real/cr_tactip/train")
+        assert cfg.processing.size == (240, 135)
+        assert cfg.model is None
+
+
+def test_malformed_yaml_names_file_and_line(tmp_path):
+    p = _write(tmp_path, "finger: index\nsource:\n  type: replay\n   path: [unclosed\n")
+    with pytest.raises(ConfigError) as err:
+        load_sensor_config(p)
+    assert str(p) in str(err.value) and "line" in str(err.value)
+
+
+@pytest.mark.parametrize("text, expected", [
+    ("finger: index\n", "missing required key 'source'"),
+    ("finger: pinky\nsource: {type: replay, path: x, rate_hz: 60}\n", "finger 'pinky'"),
+    ("finger: index\nsource: {type: replay, path: x, rate_hz: fast}\n", "key 'rate_hz'"),
+    ("finger: index\nsource: {type: replay, path: x, colour: red}\n", "unknown key(s) ['colour']"),
+    ("finger: index\nsource: {type: webcam}\n", "type 'webcam'"),
+    ("finger: index\nsource: {type: camera}\n", "needs device"),
+    ("finger: index\nsource: {type: replay, path: x}\nprocessing: {bbox: [10, 10, 5, 20]}\n", "bbox"),
+    ("finger: index\nsource: {type: replay, path: x}\nprocessing: {size: [240]}\n", "key 'size'"),
+    ("finger: index\nsource: {type: replay, path: x}\nnode: {host: 0.0.0.0}\n", "never 0.0.0.0"),
+    ("- just\n- a list\n", "expected a mapping"),
+])
+def test_invalid_configs_say_what_is_wrong(tmp_path, text, expected):
+    p = _write(tmp_path, text)
+    with pytest.raises(ConfigError) as err:
+        load_sensor_config(p)
+    assert expected in str(err.value)
+    assert str(p) in str(err.value)
+
+
+def test_missing_file_is_named(tmp_path):
+    with pytest.raises(ConfigError, match="nowhere.yaml"):
+        load_sensor_config(tmp_path / "nowhere.yaml")
+
+
+def test_overrides_merge_over_the_file(tmp_path):
+    p = _write(tmp_path, "finger: ring\nsource: {type: replay, path: rec, rate_hz: 60}\n")
+    cfg = load_sensor_config(p, {"source": {"rate_hz": 30}, "node": {"port": 9999}})
+    assert cfg.source.rate_hz == 30.0 and cfg.node.port == 9999
+    assert cfg.source.path == str(tmp_path / "rec")

@@ -1,0 +1,127 @@
+import numpy as np
+import pytest
+
+from microtac_farm.errors import CorruptFrameError, FrameError, SourceClosedError, StaleFrameError
+from microtac_farm.recordings import load_frame, read_recording, write_recording
+from microtac_farm.sources.replay import ReplaySource
+from microtac_farm.sources.simulated import SimulatedSource, load_renderer
+from tests.conftest import CR_TRAIN, needs_real_data, synthetic_frames
+
+
+def test_replay_reads_lab_layout_in_collection_order(recording):
+    rec = read_recording(recording)
+    assert len(rec) == 120
+    assert [p.name for p in rec.images[:3]] == ["image_1.png", "image_2.png", "image_3.png"]
+    assert rec.reference_image is not None and rec.reference_image.name == "image_0.png"
+    with ReplaySource("index", str(recording), rate_hz=200, loop=False) as src:
+        frames = list(src.frames(timeout_s=2))
+    # a reader always gets the newest frame (a slow reader may skip some), in recorded order
+    assert all(f.tag == f"image_{f.index + 1}.png" for f in frames)
+    assert frames[-1].index == 119 and frames[-1].tag == "image_120.png"
+    times = np.array([f.capture_time_s for f in frames])
+    assert np.all(np.diff(times) > 0) and np.all(np.diff([f.index for f in frames]) > 0)
+    # paced at the configured rate: 120 frames at 200 Hz span ~0.6 s, not a burst
+    assert times[-1] - times[0] > 0.5
+
+
+def test_replay_loops_and_starts_at_offset(recording):
+    with ReplaySource("thumb", str(recording), rate_hz=500, loop=True, start=118) as src:
+        tags = [src.next_frame(i - 1, timeout_s=2).tag for i in range(4)]
+    assert tags == ["image_119.png", "image_120.png", "image_1.png", "image_2.png"]
+
+
+def test_replay_at_recorded_timestamps(tmp_path):
+    frames = synthetic_frames(6)
+    times = [10.0, 10.05, 10.10, 10.30, 10.35, 10.40]  # a 200 ms gap in the middle
+    write_recording(tmp_path, frames, times_s=times)
+    with ReplaySource("ring", str(tmp_path), rate_hz=None, loop=False) as src:
+        got = list(src.frames(timeout_s=2))
+    t = np.array([f.capture_time_s for f in got]) - got[0].capture_time_s
+    assert len(got) == 6
+    assert np.allclose(t, np.array(times) - times[0], atol=0.03)
+
+
+def test_replay_without_timestamps_needs_a_rate(recording):
+    with pytest.raises(FrameError, match="rate_hz must be set"):
+        ReplaySource("ring", str(recording), rate_hz=None)
+
+
+def test_replay_end_closes_readers(tmp_path):
+    write_recording(tmp_path, synthetic_frames(2))
+    with ReplaySource("ring", str(tmp_path), rate_hz=100, loop=False) as src:
+        src.next_frame(-1, 2)
+        src.next_frame(0, 2)
+        with pytest.raises(SourceClosedError, match="end of"):
+            src.next_frame(1, 2)
+
+
+def test_corrupt_frame_is_named_skipped_and_counted(tmp_path):
+    write_recording(tmp_path, synthetic_frames(4))
+    bad = tmp_path / "processed_images" / "image_2.png"
+    bad.write_bytes(b"\x89PNG\r\n\x1a\n not really a png")
+    with pytest.raises(CorruptFrameError, match="image_2.png"):
+        load_frame(bad)
+    with ReplaySource("middle", str(tmp_path), rate_hz=20, loop=False) as src:
+        tags = [f.tag for f in src.frames(timeout_s=2)]
+    assert tags == ["image_1.png", "image_3.png", "image_4.png"]
+    assert src.frame_errors == 1 and "image_2.png" in src.last_error
+
+
+def test_missing_listed_image_is_named(tmp_path):
+    write_recording(tmp_path, synthetic_frames(3))
+    (tmp_path / "processed_images" / "image_3.png").unlink()
+    with pytest.raises(FrameError, match="image_3.png"):
+        read_recording(tmp_path)
+
+
+def test_latest_refuses_an_old_frame(tmp_path):
+    write_recording(tmp_path, synthetic_frames(1))
+    with ReplaySource("little", str(tmp_path), rate_hz=50, loop=False) as src:
+        frame = src.next_frame(-1, 2)
+        assert src.latest(max_age_s=5).index == frame.index
+        import time
+
+        time.sleep(0.06)
+        with pytest.raises((StaleFrameError, SourceClosedError)):
+            src.latest(max_age_s=0.02)
+
+
+@needs_real_data()
+def test_replay_of_real_tactip_folder():
+    with ReplaySource("index", str(CR_TRAIN), rate_hz=120) as src:
+        frame = src.next_frame(timeout_s=2)
+    assert frame.image.shape == (420, 420) and frame.image.dtype == np.uint8
+
+
+class _Moving:
+    def __init__(self, finger, width=64):
+        self.finger, self.width, self.calls, self.closed = finger, width, 0, False
+
+    def render(self, time_s):
+        self.calls += 1
+        img = np.zeros((36, self.width), np.uint8)
+        img[:, self.calls % self.width] = 255
+        return img
+
+    def close(self):
+        self.closed = True
+
+
+def make_moving(finger, width=64):
+    return _Moving(finger, width)
+
+
+def test_simulated_source_paces_a_renderer_and_closes_it():
+    renderer = _Moving("index")
+    with SimulatedSource("index", renderer, rate_hz=100) as src:
+        a = src.next_frame(timeout_s=1)
+        b = src.next_frame(a.index, timeout_s=1)
+    assert b.index > a.index and not np.array_equal(a.image, b.image)
+    assert renderer.closed
+
+
+def test_renderer_entry_point_is_imported_by_name():
+    r = load_renderer("tests.test_sources:make_moving", finger="ring", width=32)
+    assert r.finger == "ring" and r.render(0.0).shape == (36, 32)
+    with pytest.raises(Exception, match="package.module:factory"):
+        load_renderer("no_colon_here")
