@@ -89,28 +89,36 @@ def summarise(rows: list[dict], fingers: list[str], duration_s: float) -> dict:
 
 
 def plot_timing(rows: list[dict], fingers: list[str], path: Path) -> None:
+    """Rate over time, the distributions of age and node latency, and SSIM over the last seconds."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(3, 1, figsize=(8, 8), sharex=True)
+    fig, axes = plt.subplots(2, 2, figsize=(11, 7))
+    (ax_rate, ax_age), (ax_lat, ax_ssim) = axes
+    t_end = max((r["t_s"] for r in rows), default=0.0)
     for f in fingers:
         mine = [r for r in rows if r["finger"] == f]
-        t = [r["t_s"] for r in mine]
-        axes[0].plot(t, [r["rate_hz"] for r in mine], label=f, lw=1)
-        axes[1].plot(t, [r["age_ms"] if r["age_ms"] is not None else np.nan for r in mine], lw=0.8)
-        axes[2].plot(t, [r["ssim"] if r["ssim"] is not None else np.nan for r in mine], lw=1)
-    axes[0].set_ylabel("rate (Hz)")
-    axes[0].legend(ncol=5, fontsize=8, loc="lower right")
-    axes[1].set_ylabel("age seen by\n60 Hz loop (ms)")
-    axes[2].set_ylabel("SSIM vs\nreference")
-    axes[2].set_xlabel("time (s)")
-    for ax in axes:
+        fresh = [r for r in mine if not r["stale"]]
+        ax_rate.plot([r["t_s"] for r in mine], [r["rate_hz"] for r in mine], label=f, lw=1)
+        ages = [r["age_ms"] for r in fresh if r["age_ms"] is not None]
+        lats = [r["latency_ms"] for r in fresh if r["latency_ms"] is not None]
+        ax_age.hist(ages, bins=np.linspace(0, 40, 81), histtype="step", label=f)
+        ax_lat.hist(lats, bins=np.linspace(0, 10, 101), histtype="step", label=f)
+        tail = [r for r in mine if r["t_s"] >= t_end - 3.0 and r["ssim"] is not None]
+        ax_ssim.plot([r["t_s"] for r in tail], [r["ssim"] for r in tail], lw=1, label=f)
+    ax_rate.set(xlabel="time (s)", ylabel="rate (Hz)", title="readings per second, per finger")
+    ax_age.set(xlabel="age of the newest reading (ms)", ylabel="ticks",
+               title="age as a 60 Hz control loop sees it")
+    ax_lat.set(xlabel="capture -> reply on the node (ms)", ylabel="ticks", title="node latency")
+    ax_ssim.set(xlabel="time (s)", ylabel="SSIM vs reference", title="SSIM, last 3 s")
+    for ax in axes.flat:
         ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
     fig.suptitle("Sensor farm as seen by the control PC")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    fig.savefig(path, dpi=110)
     plt.close(fig)
 
 

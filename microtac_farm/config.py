@@ -74,6 +74,7 @@ class SourceConfig:
     rate_hz: Optional[float] = None  # None: the recorded timestamps (time_s column)
     loop: bool = True
     start: int = 0
+    preload: bool = False  # decode every frame at start (short recordings of large frames)
     # simulated
     renderer: Optional[str] = None  # "package.module:factory"
     renderer_args: dict = field(default_factory=dict)

@@ -125,3 +125,16 @@ def test_renderer_entry_point_is_imported_by_name():
     assert r.finger == "ring" and r.render(0.0).shape == (36, 32)
     with pytest.raises(Exception, match="package.module:factory"):
         load_renderer("no_colon_here")
+
+
+def test_preloaded_replay_serves_the_same_frames(recording):
+    with ReplaySource("index", str(recording), rate_hz=100, loop=False, preload=True) as src:
+        frame = src.next_frame(-1, timeout_s=2)
+    assert np.array_equal(frame.image, load_frame(recording / "processed_images" / frame.tag))
+
+
+def test_preload_names_a_corrupt_frame_at_start(tmp_path):
+    write_recording(tmp_path, synthetic_frames(3))
+    (tmp_path / "processed_images" / "image_2.png").write_bytes(b"nope")
+    with pytest.raises(CorruptFrameError, match="image_2.png"):
+        ReplaySource("index", str(tmp_path), rate_hz=10, preload=True).start()

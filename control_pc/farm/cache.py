@@ -91,7 +91,7 @@ class ReadingCache:
             arrivals = [t for t in e.arrivals if t >= now_s - e.window_s]
             address, reconnects = e.address, e.reconnects
         age = reading.age_s(now_s) if reading is not None else None
-        if len(arrivals) >= 2 and now_s - arrivals[-1] < self.stale_after_s:
+        if len(arrivals) >= 5 and now_s - arrivals[-1] < self.stale_after_s:
             rate = (len(arrivals) - 1) / (arrivals[-1] - arrivals[0]) if arrivals[-1] > arrivals[0] else 0.0
         else:
             rate = 0.0

@@ -280,8 +280,8 @@ def load_weights(path: PathLike) -> tuple[WeightsMetadata, dict[str, torch.Tenso
     path = Path(path)
     if not path.exists():
         raise WeightsError(
-            f"weights file {path} does not exist; train one with `farm train` or set model: null "
-            "in the sensor config to run without a model"
+            f"weights file {path} does not exist; train one (see the README's Models section) or set"
+            " model: null in the sensor config to run without a model"
         )
     if not path.is_file():
         raise WeightsError(f"weights file {path} is not a file; point model.weights at a .pt file")

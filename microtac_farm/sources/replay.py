@@ -22,7 +22,7 @@ from microtac_farm.timing import CycleTimer
 
 class ReplaySource(FrameSource):
     def __init__(self, name: str, path: str, rate_hz: Optional[float] = None, loop: bool = True,
-                 start: int = 0, recording: Optional[Recording] = None):
+                 start: int = 0, recording: Optional[Recording] = None, preload: bool = False):
         super().__init__(name)
         self.path = path
         self.recording = recording or read_recording(path)
@@ -36,10 +36,18 @@ class ReplaySource(FrameSource):
         self._t0: Optional[float] = None
         self._offsets = self._recorded_offsets() if rate_hz is None else None
         self._played = 0
+        self.preload = preload
+        self._decoded: dict[int, np.ndarray] = {}
 
     @classmethod
     def from_config(cls, name: str, cfg) -> ReplaySource:
-        return cls(name, cfg.path, rate_hz=cfg.rate_hz, loop=cfg.loop, start=cfg.start)
+        return cls(name, cfg.path, rate_hz=cfg.rate_hz, loop=cfg.loop, start=cfg.start,
+                   preload=cfg.preload)
+
+    def _open(self) -> None:
+        """With ``preload``, decode every frame now (a corrupt one fails the start, by name)."""
+        if self.preload:
+            self._decoded = {i: load_frame(p) for i, p in enumerate(self.recording.images)}
 
     def _recorded_offsets(self) -> np.ndarray:
         t = self.recording.times_s - self.recording.times_s[0]
@@ -57,10 +65,12 @@ class ReplaySource(FrameSource):
                 self._t0 = time.monotonic() - self._offsets[self._position]
             lap, pos = divmod(self._start + self._played, n)
             self._timer.wait_until(self._t0 + lap * self._offsets[-1] + self._offsets[pos])
-        path = self.recording.images[self._position]
-        self._position = (self._position + 1) % n
+        position = self._position
+        path = self.recording.images[position]
+        self._position = (position + 1) % n
         self._played += 1
-        return load_frame(path), path.name
+        image = self._decoded.get(position)
+        return (load_frame(path) if image is None else image), path.name
 
     def health(self) -> dict:
         out = super().health()
