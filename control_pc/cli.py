@@ -129,6 +129,13 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--serializer", default="msgpack")
     st.set_defaults(func=cmd_status)
 
+    # the twin's and the data collection's commands live beside their code
+    from microtac_farm.collection import commands as collection_commands
+    from microtac_farm.twin import commands as twin_commands
+
+    for module in (collection_commands, twin_commands):
+        module.register(sub)
+
     d = sub.add_parser("demo", help="embedded default: name server + five replay nodes + client")
     d.add_argument("--duration", type=float, default=20.0, help="seconds to run (0: until Ctrl-C)")
     d.add_argument("--configs", default=None, help="folder of sensor configs (default configs/sensors)")

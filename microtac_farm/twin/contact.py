@@ -1,0 +1,164 @@
+"""Contact mechanics of the microTac dome against a flat surface: forces and the skin's displacement.
+
+A flat surface tilted by (alpha, beta) presses the dome (radius R) to depth z along its normal, then
+shears tangentially by (x, y). Pure functions of arrays and dataclasses; units mm and N.
+
+Normal (Hertz-like, sphere on flat): contact radius a = sqrt(R z), Fz = k_n z^1.5 (k_n = 1.5 N/mm^1.5
+gives 12 N at 4 mm). Tangential (Mindlin-Cattaneo under Coulomb friction mu): the initial stiffness
+k_t grows with the contact radius, k_t = k_t2 sqrt(z / 2 mm); for a shear s below the slip distance
+s* = 1.5 mu Fz / k_t the force is T = mu Fz (1 - (1 - s/s*)^1.5) and a central stick zone of radius
+c = a (1 - T / (mu Fz))^(1/3) survives (partial slip); past s* the contact slides (gross slip),
+T = mu Fz and the skin's elastic shear stays at s*. The force label after a slip is that post-slip
+force, as in the paper.
+
+The skin's displacement field, per pin:
+- indentation pushes markers outward from the patch centre with the Hertz surface radial profile
+  and pushes them inward (towards the camera) with the Hertz normal profile;
+- tilt moves the patch off-centre, since the patch centres where the dome's normal meets the
+  surface's;
+- shear drags the stick zone by the elastic shear, less in the slip annulus, decaying outside.
+
+Example::
+
+    c = solve_contact(ContactPose(z_mm=2.0, x_mm=1.0), ContactParams())
+    c.fz_n, c.fx_n, c.slipping
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+
+@dataclass(frozen=True)
+class ContactPose:
+    """The surface's pose against the sensor (the paper's labels): depth, tilt, tangential shear."""
+
+    z_mm: float = 0.0
+    alpha_deg: float = 0.0
+    beta_deg: float = 0.0
+    x_mm: float = 0.0
+    y_mm: float = 0.0
+
+
+@dataclass(frozen=True)
+class ContactParams:
+    radius_mm: float = 10.5
+    normal_stiffness_n_per_mm15: float = 1.5
+    tangential_stiffness_n_per_mm: float = 2.0  # at z = 2 mm
+    friction_coefficient: float = 1.0
+
+
+@dataclass(frozen=True)
+class Contact:
+    """The solved contact. Forces are in the surface's frame (as the FT sensor under it reads)."""
+
+    pose: ContactPose
+    normal_axis: np.ndarray  # unit vector from the dome's centre to the patch centre (sensor frame)
+    rotation: np.ndarray  # 3x3, surface frame -> sensor frame
+    depth_mm: float
+    radius_mm: float  # contact radius a
+    stick_radius_mm: float  # c (a when fully stuck, 0 when sliding)
+    elastic_shear_mm: np.ndarray  # (2,) the skin's tangential displacement at the patch centre
+    slip_mm: float  # how far the surface slid over the skin
+    fx_n: float
+    fy_n: float
+    fz_n: float
+
+    @property
+    def in_contact(self) -> bool:
+        return self.depth_mm > 0
+
+    @property
+    def slipping(self) -> bool:
+        return self.slip_mm > 0
+
+    @property
+    def forces_n(self) -> np.ndarray:
+        return np.array([self.fx_n, self.fy_n, self.fz_n])
+
+
+def surface_rotation(alpha_deg: float, beta_deg: float) -> np.ndarray:
+    """Surface frame -> sensor frame: rotation about x by alpha, then about y by beta."""
+    return Rotation.from_euler("xy", [alpha_deg, beta_deg], degrees=True).as_matrix()
+
+
+def normal_force_n(z_mm: float, params: ContactParams) -> float:
+    return params.normal_stiffness_n_per_mm15 * max(z_mm, 0.0) ** 1.5
+
+
+def tangential_stiffness_n_per_mm(z_mm: float, params: ContactParams) -> float:
+    return params.tangential_stiffness_n_per_mm * np.sqrt(max(z_mm, 0.0) / 2.0)
+
+
+def solve_contact(pose: ContactPose, params: ContactParams) -> Contact:
+    rot = surface_rotation(pose.alpha_deg, pose.beta_deg)
+    axis = rot @ np.array([0.0, 0.0, 1.0])
+    z = max(pose.z_mm, 0.0)
+    shear = np.array([pose.x_mm, pose.y_mm], dtype=float)
+    if z <= 0:
+        return Contact(pose, axis, rot, 0.0, 0.0, 0.0, np.zeros(2), float(np.linalg.norm(shear)),
+                       0.0, 0.0, 0.0)
+    a = float(np.sqrt(params.radius_mm * z))
+    fz = normal_force_n(z, params)
+    kt = tangential_stiffness_n_per_mm(z, params)
+    mu_n = params.friction_coefficient * fz
+    s = float(np.linalg.norm(shear))
+    direction = shear / s if s > 0 else np.zeros(2)
+    s_star = 1.5 * mu_n / kt
+    if s < s_star:
+        t = mu_n * (1.0 - (1.0 - s / s_star) ** 1.5)
+        c = a * (1.0 - t / mu_n) ** (1.0 / 3.0)
+        elastic, slip = s, 0.0
+    else:
+        t, c, elastic, slip = mu_n, 0.0, s_star, s - s_star
+    fx, fy = t * direction
+    return Contact(pose, axis, rot, z, a, float(c), elastic * direction, float(slip),
+                   float(fx), float(fy), float(fz))
+
+
+def hertz_profiles(rho: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Normalised Hertz surface displacements at rho = r / a: (radial shape, normal shape).
+
+    radial: [1 - (1 - rho^2)^1.5] / rho inside, 1 / rho outside (peak 1 at the patch edge);
+    normal: w / z = 1 - rho^2 / 2 inside, ((2 - rho^2) asin(1/rho) + sqrt(rho^2 - 1)) / pi outside.
+    """
+    rho = np.maximum(rho, 1e-9)
+    inside = rho <= 1.0
+    radial = np.where(inside, (1.0 - np.clip(1.0 - rho**2, 0, None) ** 1.5) / rho, 1.0 / rho)
+    r_out = np.maximum(rho, 1.0)
+    outside_w = ((2.0 - r_out**2) * np.arcsin(1.0 / r_out) + np.sqrt(r_out**2 - 1.0)) / np.pi
+    normal = np.where(inside, 1.0 - 0.5 * rho**2, outside_w)
+    return radial, normal
+
+
+def skin_displacement(directions: np.ndarray, contact: Contact, dome_radius_mm: float = 10.5,
+                      radial_push: float = 0.08) -> tuple[np.ndarray, np.ndarray]:
+    """Displacement of the skin at each pin (unit ``directions`` (N, 3) on the dome).
+
+    Returns ``(tangential (N, 3) mm, normal (N,) mm inward)``; zero without contact.
+    """
+    n = directions.shape[0]
+    if not contact.in_contact:
+        return np.zeros((n, 3)), np.zeros(n)
+    axis = contact.normal_axis
+    radius = directions * dome_radius_mm
+    # distance from the contact axis, along the surface's plane
+    along = radius @ axis
+    offset = radius - along[:, None] * axis[None, :]
+    r = np.linalg.norm(offset, axis=1)
+    a = contact.radius_mm
+    radial_shape, normal_shape = hertz_profiles(r / a)
+    outward = offset / np.maximum(r, 1e-9)[:, None]
+    tangential = (radial_push * a * radial_shape)[:, None] * outward
+    # shear: full in the stick zone, falling off through the slip annulus, decaying outside
+    c = contact.stick_radius_mm
+    inside_slip = 1.0 - 0.3 * np.clip((r - c) / max(a - c, 1e-9), 0.0, 1.0)
+    shear_shape = np.where(r <= a, np.where(r <= c, 1.0, inside_slip), 0.7 * a / np.maximum(r, a))
+    shear3 = contact.rotation @ np.array([*contact.elastic_shear_mm, 0.0])
+    tangential = tangential + shear_shape[:, None] * shear3[None, :]
+    # keep it tangent to the dome at each pin
+    tangential -= (tangential * directions).sum(axis=1, keepdims=True) * directions
+    return tangential, contact.depth_mm * normal_shape

@@ -1,0 +1,132 @@
+"""A simulated microTac: its pins, its camera and its contact model, rendering 1280x720 frames.
+
+``TwinSensor.observe(pose)`` solves the contact, moves the markers with the skin and renders what the
+internal camera sees: white markers on the dark skin, lit unevenly, with the sensor's own camera
+placement and marker sizes. The forces it returns are the ones the frame was rendered from.
+
+Example::
+
+    twin = TwinSensor(make_sensor_params("index"))
+    frame, contact = twin.observe(ContactPose(z_mm=2.0, x_mm=0.5))
+    frame.shape, contact.fz_n          # (720, 1280), 4.2
+"""
+
+from __future__ import annotations
+
+from typing import Optional
+
+import cv2
+import numpy as np
+
+from microtac_farm.twin.contact import Contact, ContactParams, ContactPose, skin_displacement, solve_contact
+from microtac_farm.twin.geometry import SensorParams, lattice_to_dome, make_sensor_params, pin_rings
+
+_SHIFT = 4  # cv2 drawing with 1/16 px precision: sub-pixel marker motion survives down-sampling
+_ONE = 1 << _SHIFT
+
+
+class TwinSensor:
+    def __init__(self, params: Optional[SensorParams] = None, noise_frames: int = 8,
+                 noise_std: float = 2.0):
+        self.params = params or make_sensor_params("index")
+        d = self.params.design
+        self.contact_params = ContactParams(
+            radius_mm=d.dome_radius_mm,
+            normal_stiffness_n_per_mm15=d.normal_stiffness_n_per_mm15 * self.params.stiffness_scale,
+            tangential_stiffness_n_per_mm=d.tangential_stiffness_n_per_mm * self.params.stiffness_scale,
+            friction_coefficient=d.friction_coefficient * self.params.friction_scale,
+        )
+        planar = pin_rings(d.n_rings, d.pitch_mm) + self.params.pin_offsets_mm
+        self.directions = lattice_to_dome(planar, d.dome_radius_mm)  # (217, 3) unit
+        self.tip_radius_mm = d.dome_radius_mm - d.pin_length_mm
+        rot = np.deg2rad(self.params.camera_rotation_deg)
+        self._cam_rot = np.array([[np.cos(rot), -np.sin(rot)], [np.sin(rot), np.cos(rot)]])
+        self._centre_px = np.array([d.image_width / 2 + self.params.camera_offset_px[0],
+                                    d.image_height / 2 + self.params.camera_offset_px[1]])
+        self._focal = d.focal_px_per_rad * self.params.focal_scale
+        self._marker_radius = (d.marker_radius_mm * self.params.marker_scale
+                               * self.params.marker_size_jitter)
+        self.background = self._background()
+        rng = np.random.default_rng(self.params.seed + 7)
+        self._noise = [rng.normal(0, noise_std, self.background.shape).astype(np.int16)
+                       for _ in range(max(1, noise_frames))] if noise_std > 0 else []
+        self._noise_i = 0
+        self.reference_markers_px = self.project(self.marker_positions(None))[0]
+
+    # -- geometry and camera -------------------------------------------------------------------
+    def marker_positions(self, contact: Optional[Contact]) -> np.ndarray:
+        """3-D marker positions (N, 3) in mm, displaced by the contact when given."""
+        d = self.params.design
+        tips = self.directions * self.tip_radius_mm
+        if contact is None or not contact.in_contact:
+            return tips
+        tangential, inward = skin_displacement(self.directions, contact, d.dome_radius_mm, d.radial_push)
+        return tips + d.shear_gain * tangential - (d.inward_follow * inward)[:, None] * self.directions
+
+    def project(self, points_mm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Equidistant lens at ``camera_distance_mm`` behind the dome's base: (N, 2) px, (N,) mm range."""
+        d = self.params.design
+        rel = points_mm + np.array([0.0, 0.0, d.camera_distance_mm])
+        r_xy = np.hypot(rel[:, 0], rel[:, 1])
+        angle = np.arctan2(r_xy, rel[:, 2])
+        scale = self._focal * angle / np.maximum(r_xy, 1e-9)
+        px = (rel[:, :2] * scale[:, None]) @ self._cam_rot.T
+        px[:, 1] *= -1  # image rows grow downwards
+        return self._centre_px + px, np.linalg.norm(rel, axis=1)
+
+    def dome_radius_px(self) -> float:
+        d = self.params.design
+        rim = np.array([[d.dome_radius_mm, 0.0, 0.0]])
+        return float(np.linalg.norm(self.project(rim)[0] - self._centre_px))
+
+    def _background(self) -> np.ndarray:
+        """The dark skin in the dome's circle, lit with a gradient and vignetting; black outside."""
+        d, p = self.params.design, self.params
+        h, w = d.image_height, d.image_width
+        yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+        cx, cy = self._centre_px
+        rim = self.dome_radius_px() * 1.04
+        rr = np.hypot(xx - cx, yy - cy) / rim
+        skin = p.skin_level + p.light_gradient[0] * (xx - cx) / rim + p.light_gradient[1] * (yy - cy) / rim
+        skin *= 1.0 - p.vignetting * np.clip(rr, 0, 1) ** 2
+        img = np.where(rr <= 1.0, skin, 8.0)
+        # the dome's edge: a slightly brighter rim where the skin meets the tip body
+        img += 14.0 * np.exp(-((rr - 1.0) / 0.012) ** 2)
+        return np.clip(img, 0, 255).astype(np.uint8)
+
+    # -- rendering ------------------------------------------------------------------------------
+    def render_markers(self, points_mm: np.ndarray, add_noise: bool = True) -> np.ndarray:
+        """Draw the markers at ``points_mm`` over the background: a (720, 1280) uint8 frame."""
+        p = self.params
+        centres, distance = self.project(points_mm)
+        radius_px = self._focal * self._marker_radius / distance
+        img = self.background.copy()
+        # brightness falls off towards the rim, like the lighting of the skin
+        rr = np.linalg.norm(centres - self._centre_px, axis=1) / max(self.dome_radius_px(), 1.0)
+        levels = p.marker_level * (1.0 - 0.6 * p.vignetting * np.clip(rr, 0, 1) ** 2)
+        c_fixed = np.round(centres * _ONE).astype(np.int64)
+        r_fixed = np.round(radius_px * _ONE).astype(np.int64)
+        for (x, y), r, level in zip(c_fixed, r_fixed, levels):
+            cv2.circle(img, (int(x), int(y)), int(r), int(level), -1, cv2.LINE_AA, _SHIFT)
+        if add_noise and self._noise:
+            noise = self._noise[self._noise_i % len(self._noise)]
+            self._noise_i += 1
+            img = cv2.add(img.astype(np.int16), noise, dtype=cv2.CV_8U)
+        return img
+
+    def observe(self, pose: ContactPose, add_noise: bool = True) -> tuple[np.ndarray, Contact]:
+        """Solve the contact for ``pose`` and render the frame it produces."""
+        contact = solve_contact(pose, self.contact_params)
+        return self.render_markers(self.marker_positions(contact), add_noise), contact
+
+    def render_contact(self, contact: Contact, add_noise: bool = True) -> np.ndarray:
+        """Render an already solved contact (the simulated world solves its own contacts)."""
+        return self.render_markers(self.marker_positions(contact), add_noise)
+
+    def reference_frame(self, add_noise: bool = False) -> np.ndarray:
+        """The no-contact frame."""
+        return self.render_markers(self.marker_positions(None), add_noise)
+
+    def marker_displacement_px(self, contact: Contact) -> np.ndarray:
+        """(N, 2) image displacement of every marker from its no-contact position."""
+        return self.project(self.marker_positions(contact))[0] - self.reference_markers_px
