@@ -1,9 +1,10 @@
 """microTac geometry: 217 pins on a 2.1 cm dome, their markers, and each sensor's manufacturing variation.
 
 The pins sit in a centre pin and 8 rings of 6i pins (217 in all), wrapped onto the hemispherical
-dome so that arc length equals planar distance. Ring i holds 6i pins on a circumference of 2 pi i p,
-so each pin has an area of about p^2 pi / 3; with a pitch of 1.95 mm that is 3.98 mm^2 and
-25 markers/cm^2 of dome, near the paper's "about 31" (the paper counts the dome's projected area).
+dome so that arc length equals planar distance (ring i at polar angle i p / R). With a pitch of
+1.95 mm the outer ring sits at 85 degrees and the pins cover a cap of 2 pi R^2 (1 - cos 85deg) =
+6.3 cm^2: 34 markers/cm^2 of skin, as the paper's "about 31" (217 pins over a 2.1 cm hemisphere,
+6.9 cm^2).
 The markers are the white tips of the pins, inside the skin; the fingerprint bumps stand over the
 pins on the outer skin and lengthen the lever that turns skin shear into marker motion.
 

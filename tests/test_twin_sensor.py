@@ -1,0 +1,83 @@
+"""Rendering: the frames the twin's camera sees, and the five fingertips' differences."""
+
+import numpy as np
+import pytest
+
+from microtac_farm.config import ProcessingConfig
+from microtac_farm.processing import SSIMReference, process_frame
+from microtac_farm.twin import ContactPose, TwinSensor, make_sensor_params
+
+FINGERS = ("thumb", "index", "middle", "ring", "little")
+
+
+@pytest.fixture(scope="module")
+def twins():
+    return {f: TwinSensor(make_sensor_params(f)) for f in FINGERS}
+
+
+def test_frames_are_1280x720_white_markers_on_dark_skin(twins):
+    twin = twins["index"]
+    ref = twin.reference_frame()
+    assert ref.shape == (720, 1280) and ref.dtype == np.uint8
+    cx, cy = twin.reference_markers_px[0].round().astype(int)
+    assert ref[cy, cx] > 150  # the centre marker is white
+    assert np.median(ref) < 60  # the skin and the surround are dark
+    assert np.all((twin.reference_markers_px > 0) & (twin.reference_markers_px < [1280, 720]))
+
+
+def test_forces_returned_are_the_ones_rendered(twins):
+    twin = twins["middle"]
+    frame, contact = twin.observe(ContactPose(z_mm=2.5, x_mm=1.0), add_noise=False)
+    assert np.array_equal(frame, twin.render_contact(contact, add_noise=False))
+    assert contact.fz_n == pytest.approx(twin.contact_params.normal_stiffness_n_per_mm15 * 2.5**1.5)
+
+
+def test_ssim_to_the_reference_falls_with_depth(twins):
+    twin = twins["ring"]
+    params = ProcessingConfig()
+    ref = SSIMReference(process_frame(twin.reference_frame(), params))
+    scores = [ref.score(process_frame(twin.observe(ContactPose(z_mm=z))[0], params))
+              for z in (0.0, 0.5, 1.0, 2.0, 3.0, 4.0)]
+    assert np.all(np.diff(scores) < 0) and scores[0] > 0.95
+
+
+def test_the_five_sensors_are_one_design_but_not_the_same_image(twins):
+    params = ProcessingConfig()
+    refs = {f: process_frame(t.reference_frame(), params) for f, t in twins.items()}
+    own = SSIMReference(refs["index"])
+    for f in FINGERS:
+        if f != "index":
+            score = own.score(refs[f])
+            assert 0.2 < score < 0.9, f  # visibly different sensors, same marker pattern
+    forces = {f: t.observe(ContactPose(z_mm=3.0))[1].fz_n for f, t in twins.items()}
+    assert 0.85 * 7.79 < min(forces.values()) < max(forces.values()) < 1.15 * 7.79
+    assert len({round(v, 3) for v in forces.values()}) == 5  # each skin has its own stiffness
+
+
+def _dataset(twin, n, seed):
+    rng = np.random.default_rng(seed)
+    x, y = [], []
+    for _ in range(n):
+        pose = ContactPose(z_mm=rng.uniform(0.5, 4), alpha_deg=rng.uniform(-20, 20),
+                           beta_deg=rng.uniform(-20, 20), x_mm=rng.uniform(-2, 2), y_mm=rng.uniform(-2, 2))
+        frame, c = twin.observe(pose)
+        small = process_frame(frame, ProcessingConfig(size=(48, 27), interpolation="area"))
+        x.append(small.ravel() / 255.0)
+        y.append([pose.z_mm, c.fz_n])
+    return np.asarray(x), np.asarray(y)
+
+
+def test_a_model_fitted_on_one_sensor_is_worse_on_another(twins):
+    """The reason for the paper's transfer learning, with a ridge regression as the model."""
+    xa, ya = _dataset(twins["index"], 500, 0)
+    xt, yt = _dataset(twins["index"], 150, 1)
+    xb, yb = _dataset(twins["little"], 150, 2)
+    mean = xa.mean(axis=0)
+    a = xa - mean
+    w = np.linalg.solve(a.T @ a + 1.0 * np.eye(a.shape[1]), a.T @ (ya - ya.mean(axis=0)))
+
+    def mae(x, y):
+        return np.abs((x - mean) @ w + ya.mean(axis=0) - y).mean(axis=0)
+
+    own, other = mae(xt, yt), mae(xb, yb)
+    assert np.all(other > 1.5 * own), (own, other)
