@@ -52,7 +52,7 @@ def test_all_five_nodes_are_discovered_by_metadata(five_nodes):
     found = discover("127.0.0.1", local.ns_port)
     assert sorted(found) == sorted(FINGERS)
     assert all(uri.startswith(f"PYRO:microtac.sensor.{f}@127.0.0.1:") for f, uri in found.items())
-    assert farm.fingers == sorted(FINGERS)
+    assert farm.fingers == list(FINGERS)  # thumb to little
 
 
 def test_readings_arrive_from_each_node_at_the_replay_rate(five_nodes):

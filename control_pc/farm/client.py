@@ -27,6 +27,7 @@ import Pyro5.errors
 
 from control_pc.farm.cache import NodeStatus, ReadingCache
 from control_pc.farm.reading import Reading
+from microtac_farm import FINGERS
 from microtac_farm.errors import FarmError, NodeUnreachableError, StaleReadingError
 from microtac_farm.node import wire
 from microtac_farm.node.daemon import SENSOR_KIND, name_server_proxy
@@ -182,8 +183,11 @@ class SensorFarm:
     # -- reading --------------------------------------------------------------------------------
     @property
     def fingers(self) -> list[str]:
+        """Discovered fingers, thumb to little (then any others by name)."""
         with self._lock:
-            return sorted(self._pollers)
+            names = list(self._pollers)
+        order = {f: i for i, f in enumerate(FINGERS)}
+        return sorted(names, key=lambda f: (order.get(f, len(order)), f))
 
     def wait_for(self, fingers: Iterable[str], timeout_s: float = 5.0) -> bool:
         """Block until every finger has a fresh reading; False on timeout."""
