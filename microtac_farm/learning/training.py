@@ -1,0 +1,142 @@
+"""Training the pose/force CNN as in the paper's Appendix A.
+
+Adam (betas 0.9, 0.999) with the Keras-style time decay the lab's code used (``decay = 1e-6``:
+lr_t = lr_0 / (1 + decay t), t counting batches), MSE on labels scaled to [-1, 1], batch 16; on top of
+that the learning rate is reduced when the validation loss plateaus, training stops early when it
+stops improving, and the best epoch's weights are kept. Seeded; CPU or CUDA.
+
+Example::
+
+    result = train(PoseForceCNN(arch), train_ds, val_ds, TrainConfig(epochs=20))
+    model.load_state_dict(result.best_state)
+"""
+
+from __future__ import annotations
+
+import copy
+import logging
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Optional
+
+import numpy as np
+import torch
+from torch import nn
+from torch.utils.data import DataLoader
+
+from microtac_farm.learning.datasets import TactileDataset
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    epochs: int = 30
+    batch_size: int = 16
+    lr: float = 1e-3
+    betas: tuple[float, float] = (0.9, 0.999)
+    decay: float = 1e-6  # Keras-style per-batch learning-rate decay, as the paper's Adam "decay"
+    plateau_factor: float = 0.5
+    plateau_patience: int = 3
+    early_stop_patience: int = 6
+    augment_shift_px: int = 3
+    seed: int = 0
+    device: str = "cpu"
+    threads: Optional[int] = None  # torch CPU threads (None: torch's default)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class TrainResult:
+    best_state: dict
+    best_epoch: int
+    best_val_loss: float
+    history: list = field(default_factory=list)
+    seconds: float = 0.0
+    stopped_early: bool = False
+
+
+def resolve_device(name: str) -> torch.device:
+    if name == "cuda" and not torch.cuda.is_available():
+        raise RuntimeError("--device cuda asked for, but torch sees no CUDA GPU (a CPU build of torch,"
+                           " or no driver); install a CUDA build of torch (README) or use --device cpu")
+    return torch.device(name)
+
+
+def evaluate_loss(model: nn.Module, ds: TactileDataset, device: torch.device, batch_size: int = 64) -> float:
+    model.eval()
+    loader = DataLoader(ds.torch(0), batch_size=batch_size, shuffle=False)
+    total, n = 0.0, 0
+    with torch.inference_mode():
+        for x, y in loader:
+            out = model(x.to(device))
+            total += float(nn.functional.mse_loss(out, y.to(device), reduction="sum"))
+            n += y.numel()
+    return total / max(n, 1)
+
+
+def train(model: nn.Module, train_ds: TactileDataset, val_ds: TactileDataset, cfg: TrainConfig,
+          progress: bool = True, label: str = "") -> TrainResult:
+    """Train ``model`` in place from its current weights; returns the best epoch's state."""
+    torch.manual_seed(cfg.seed)
+    np.random.seed(cfg.seed)
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    device = resolve_device(cfg.device)
+    model.to(device)
+    generator = torch.Generator().manual_seed(cfg.seed)
+    loader = DataLoader(train_ds.torch(cfg.augment_shift_px, cfg.seed), batch_size=cfg.batch_size,
+                        shuffle=True, generator=generator, drop_last=False)
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, betas=cfg.betas)
+    plateau = [1.0]  # reduced on plateau; multiplies the time-decayed rate
+    decay = torch.optim.lr_scheduler.LambdaLR(opt, lambda t: plateau[0] / (1.0 + cfg.decay * t))
+    best = TrainResult(best_state=copy.deepcopy(model.state_dict()), best_epoch=-1,
+                       best_val_loss=float("inf"))
+    since_best, since_reduce = 0, 0
+    t_start = time.perf_counter()
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=cfg.epochs, desc=f"train {label}".strip(), unit="epoch", leave=False)
+    for epoch in range(cfg.epochs):
+        model.train()
+        t0 = time.perf_counter()
+        total, n = 0.0, 0
+        for x, y in loader:
+            x, y = x.to(device), y.to(device)
+            opt.zero_grad(set_to_none=True)
+            loss = nn.functional.mse_loss(model(x), y)
+            loss.backward()
+            opt.step()
+            decay.step()
+            total += float(loss.detach()) * len(y)
+            n += len(y)
+        val = evaluate_loss(model, val_ds, device)
+        lr_now = opt.param_groups[0]["lr"]
+        best.history.append({"epoch": epoch, "train_loss": total / max(n, 1), "val_loss": val,
+                             "lr": lr_now, "seconds": time.perf_counter() - t0})
+        if val < best.best_val_loss - 1e-7:
+            best.best_val_loss, best.best_epoch = val, epoch
+            best.best_state = copy.deepcopy({k: v.detach().cpu() for k, v in model.state_dict().items()})
+            since_best = since_reduce = 0
+        else:
+            since_best += 1
+            since_reduce += 1
+        if since_reduce >= cfg.plateau_patience:  # reduce on plateau, on top of the time decay
+            plateau[0] *= cfg.plateau_factor
+            since_reduce = 0
+            log.info("%s: validation loss flat for %d epochs, learning rate x%.2f", label,
+                     cfg.plateau_patience, cfg.plateau_factor)
+        if bar is not None:
+            bar.set_postfix(train=f"{total / max(n, 1):.4f}", val=f"{val:.4f}", best=best.best_epoch)
+            bar.update(1)
+        if since_best >= cfg.early_stop_patience:
+            best.stopped_early = True
+            break
+    if bar is not None:
+        bar.close()
+    best.seconds = time.perf_counter() - t_start
+    return best

@@ -1,0 +1,90 @@
+"""Datasets and the training loop on small data made here (fast)."""
+
+import numpy as np
+import pytest
+import torch
+
+from microtac_farm.config import ProcessingConfig
+from microtac_farm.learning.datasets import concat, load_dataset, split
+from microtac_farm.learning.torch_data import random_shift
+from microtac_farm.learning.training import TrainConfig, train
+from microtac_farm.model.cnn import CNNArchitecture, PoseForceCNN
+from microtac_farm.recordings import write_recording
+from tests.conftest import CR_TRAIN, needs_real_data
+
+SMALL = ProcessingConfig(size=(64, 36))
+ARCH = CNNArchitecture(conv_filters=(4, 4, 4), dense_units=(16,), input_shape=(36, 64))
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    """Frames whose brightness encodes z: a model can learn it in a few epochs."""
+    root = tmp_path_factory.mktemp("tiny")
+    rng = np.random.default_rng(0)
+    z = rng.uniform(0, 4, 64)
+    frames = [np.full((36, 64), int(20 + 50 * v), np.uint8) for v in z]
+    cols = {"pose_z": z, "pose_Rx": rng.uniform(-20, 20, 64), "pose_Ry": np.zeros(64),
+            "fx_n": np.zeros(64), "fy_n": np.zeros(64), "fz_n": 1.5 * z**1.5}
+    write_recording(root, frames, labels={k: list(v) for k, v in cols.items()})
+    return root
+
+
+def test_load_dataset_keeps_physical_targets_and_scales_by_the_ranges(tiny):
+    ds = load_dataset(tiny, preset="microtac", image_params=SMALL)
+    assert ds.images.shape == (64, 36, 64) and ds.targets.shape == (64, 6)
+    scaled = ds.scaled_targets()
+    assert np.allclose(scaled[:, 0], ds.targets[:, 0] / 2 - 1)  # z in [0, 4] mm -> [-1, 1]
+    assert np.allclose(scaled[:, 5], ds.targets[:, 5] / 6 - 1)  # Fz in [0, 12] N
+
+
+def test_seeded_splits_are_disjoint_and_reproducible(tiny):
+    ds = load_dataset(tiny, image_params=SMALL)
+    a, b = split(ds, 0.75, seed=3)
+    a2, _ = split(ds, 0.75, seed=3)
+    assert len(a) == 48 and len(b) == 16 and not set(a.names) & set(b.names)
+    assert a.names == a2.names
+    assert len(concat([a, b])) == 64
+
+
+def test_missing_target_column_is_named(tmp_path):
+    write_recording(tmp_path, [np.zeros((36, 64), np.uint8)], labels={"pose_z": [1.0]})
+    with pytest.raises(Exception, match="fx_n"):
+        load_dataset(tmp_path, preset="microtac", image_params=SMALL)
+
+
+def test_random_shift_moves_the_image_within_bounds():
+    img = np.zeros((10, 10), np.uint8)
+    img[5, 5] = 255
+    rng = np.random.default_rng(0)
+    shifted = [np.argwhere(random_shift(img, 2, rng) == 255) for _ in range(20)]
+    offsets = {tuple(s[0] - 5) for s in shifted if len(s)}
+    assert len(offsets) > 1 and all(max(map(abs, o)) <= 2 for o in offsets)
+
+
+def test_training_reduces_the_loss_and_keeps_the_best_epoch(tiny):
+    ds = load_dataset(tiny, image_params=SMALL)
+    tr, va = split(ds, 0.75, seed=0)
+    torch.manual_seed(0)
+    model = PoseForceCNN(ARCH)
+    result = train(model, tr, va, TrainConfig(epochs=8, lr=3e-3, augment_shift_px=0), progress=False)
+    losses = [h["val_loss"] for h in result.history]
+    assert min(losses) < losses[0]
+    assert result.best_val_loss == pytest.approx(min(losses))
+    assert result.history[result.best_epoch]["val_loss"] == result.best_val_loss
+
+
+def test_early_stopping_when_validation_stops_improving(tiny):
+    ds = load_dataset(tiny, image_params=SMALL)
+    tr, va = split(ds, 0.75, seed=0)
+    result = train(PoseForceCNN(ARCH), tr, va,
+                   TrainConfig(epochs=50, lr=0.0, early_stop_patience=2, augment_shift_px=0),
+                   progress=False)  # lr 0: nothing improves after the first epoch
+    assert result.stopped_early and len(result.history) == 3
+
+
+@needs_real_data()
+def test_real_tactip_ranges_come_from_the_collection_parameters():
+    ds = load_dataset(CR_TRAIN, preset="tactip_real", image_params=ProcessingConfig(size=(64, 64)),
+                      limit=8)
+    z = ds.labels[0]
+    assert (z.low, z.high) == (1.0, 5.0)  # cr_tactip's pose_llims/ulims, not the preset's
