@@ -16,17 +16,20 @@ SMALL = ProcessingConfig(size=(64, 36))
 ARCH = CNNArchitecture(conv_filters=(4, 4, 4), dense_units=(16,), input_shape=(36, 64))
 
 
-@pytest.fixture(scope="module")
-def tiny(tmp_path_factory):
+def make_tiny(root, seed=0, gain=50):
     """Frames whose brightness encodes z: a model can learn it in a few epochs."""
-    root = tmp_path_factory.mktemp("tiny")
-    rng = np.random.default_rng(0)
+    rng = np.random.default_rng(seed)
     z = rng.uniform(0, 4, 64)
-    frames = [np.full((36, 64), int(20 + 50 * v), np.uint8) for v in z]
+    frames = [np.full((36, 64), int(20 + gain * v), np.uint8) for v in z]
     cols = {"pose_z": z, "pose_Rx": rng.uniform(-20, 20, 64), "pose_Ry": np.zeros(64),
             "fx_n": np.zeros(64), "fy_n": np.zeros(64), "fz_n": 1.5 * z**1.5}
     write_recording(root, frames, labels={k: list(v) for k, v in cols.items()})
     return root
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    return make_tiny(tmp_path_factory.mktemp("tiny"))
 
 
 def test_load_dataset_keeps_physical_targets_and_scales_by_the_ranges(tiny):
@@ -88,3 +91,56 @@ def test_real_tactip_ranges_come_from_the_collection_parameters():
                       limit=8)
     z = ds.labels[0]
     assert (z.low, z.high) == (1.0, 5.0)  # cr_tactip's pose_llims/ulims, not the preset's
+
+
+@pytest.fixture(scope="module")
+def two_sensors(tmp_path_factory, tiny):
+    """Two 'sensors' (different gains) in the layout `farm datasets` writes: <finger>/train, val."""
+    root = tmp_path_factory.mktemp("two")
+    for k, (finger, gain) in enumerate((("index", 50), ("ring", 40))):
+        for j, part in enumerate(("train", "val")):
+            make_tiny(root / finger / part, seed=10 * k + j, gain=gain)
+    return root
+
+
+@pytest.mark.parametrize("strategy", ["individual", "aggregate", "progressive", "transfer"])
+def test_each_strategy_trains_a_model_per_sensor(two_sensors, strategy):
+    from microtac_farm.learning.strategies import run_strategy
+
+    data = {f: (load_dataset(two_sensors / f / "train", image_params=SMALL),
+                load_dataset(two_sensors / f / "val", image_params=SMALL)) for f in ("index", "ring")}
+    models = run_strategy(strategy, data, ARCH, TrainConfig(epochs=2, augment_shift_px=0), progress=False)
+    assert set(models) == {"index", "ring"}
+    a, b = models["index"], models["ring"]
+    shared = strategy in ("aggregate", "progressive")
+    assert (a.state is b.state) == shared
+    assert (a.finger is None) == shared
+    if strategy == "progressive":
+        assert a.stages == ["index", "ring"]
+        assert [h["stage"] for h in a.history] == ["index"] * 2 + ["ring"] * 2
+    if strategy == "transfer":
+        assert a.stages == ["index+ring", "index"]
+        assert [h["stage"] for h in a.history][:2] == ["aggregate", "aggregate"]
+        assert a.seconds > 0  # the aggregate stage is counted in each sensor's time
+        assert not torch.equal(a.state["head.output.bias"], b.state["head.output.bias"])
+
+
+def test_farm_train_then_eval_end_to_end(two_sensors, tmp_path):
+    import subprocess
+
+    from tests.conftest import PYTHON, REPO
+
+    out = subprocess.run([PYTHON, "-m", "control_pc.cli", "--log-level", "WARNING", "train",
+                          "--strategy", "individual", "--data", str(two_sensors), "--sensors", "index",
+                          "--epochs", "1", "--filters", "4,4,4", "--dense", "16", "--size", "64,36",
+                          "--out", str(tmp_path / "w")],
+                         capture_output=True, text=True, timeout=120, cwd=REPO)
+    assert out.returncode == 0, out.stderr
+    weights = tmp_path / "w" / "individual" / "index" / "model.pt"
+    assert weights.exists() and (tmp_path / "w" / "individual" / "index" / "model.pt.json").exists()
+    ev = subprocess.run([PYTHON, "-m", "control_pc.cli", "eval", "--weights", str(weights), "--data",
+                         str(two_sensors / "index" / "val"), "--out", str(tmp_path / "o")],
+                        capture_output=True, text=True, timeout=120, cwd=REPO)
+    assert ev.returncode == 0, ev.stderr
+    assert "z_mm" in ev.stdout and "fz_n" in ev.stdout
+    assert list((tmp_path / "o" / "eval").glob("*/scatter.png"))

@@ -1,0 +1,128 @@
+"""``farm train`` and ``farm eval``.
+
+Examples::
+
+    farm train --strategy transfer --data datasets --out weights --epochs 20
+    farm train --strategy individual --data datasets --sensors index,ring --device cuda
+    farm eval --weights weights/transfer/index/model.pt --data datasets/index/test
+
+``--data`` is a folder with ``<finger>/train`` and ``<finger>/val`` (as ``farm datasets`` writes);
+``farm eval`` prints the MAE per target in physical units and writes the scatter plot and a JSON
+under ``outputs/eval/<timestamp>/``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import time
+from pathlib import Path
+
+from microtac_farm import FINGERS
+from microtac_farm.errors import FarmError
+
+log = logging.getLogger(__name__)
+
+
+def _ints(text: str) -> tuple[int, ...]:
+    return tuple(int(v) for v in text.split(",") if v)
+
+
+def _image_params(size: str):
+    from microtac_farm.config import ProcessingConfig
+
+    w, h = _ints(size)
+    return ProcessingConfig(size=(w, h), interpolation="area" if w < 240 else "bilinear")
+
+
+def register(subparsers) -> None:
+    t = subparsers.add_parser("train", help="train pose/force models by one of the paper's strategies")
+    t.add_argument("--strategy", required=True, choices=["individual", "aggregate", "progressive",
+                                                         "transfer"])
+    t.add_argument("--data", required=True, help="folder with <finger>/train and <finger>/val")
+    t.add_argument("--sensors", default=",".join(FINGERS), help="comma-separated sensor folders")
+    t.add_argument("--preset", default="microtac", help="microtac or tactip_real")
+    t.add_argument("--out", default="weights", help="writes <out>/<strategy>/<sensor>/model.pt")
+    t.add_argument("--epochs", type=int, default=30)
+    t.add_argument("--finetune-epochs", type=int, default=None, help="transfer: epochs per sensor")
+    t.add_argument("--filters", type=_ints, default=(32, 32, 32, 32), help="conv filters per layer")
+    t.add_argument("--dense", type=_ints, default=(512, 512))
+    t.add_argument("--size", default="240,135", help="network input width,height")
+    t.add_argument("--lr", type=float, default=1e-3)
+    t.add_argument("--shift", type=int, default=3, help="random-shift augmentation, pixels")
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--device", default="cpu", help="cpu or cuda")
+    t.add_argument("--threads", type=int, default=None)
+    t.add_argument("--pretrained", default=None, help="transfer: start from this model.pt")
+    t.set_defaults(func=run_train)
+
+    e = subparsers.add_parser("eval", help="MAE per target and scatter plots of a model on data")
+    e.add_argument("--weights", required=True)
+    e.add_argument("--data", required=True, help="a labelled lab-layout folder")
+    e.add_argument("--preset", default=None, help="label preset (default: from the weights)")
+    e.add_argument("--out", default="outputs")
+    e.set_defaults(func=run_eval)
+
+
+def run_train(args) -> int:
+    from microtac_farm.learning.datasets import load_dataset
+    from microtac_farm.learning.strategies import run_strategy
+    from microtac_farm.learning.training import TrainConfig
+    from microtac_farm.model.cnn import CNNArchitecture
+    from microtac_farm.model.weights import WeightsMetadata, load_weights, save_weights
+
+    root = Path(args.data)
+    sensors = [s for s in args.sensors.split(",") if s]
+    params = _image_params(args.size)
+    data = {}
+    for s in sensors:
+        folder = root / s
+        if not (folder / "train").is_dir() or not (folder / "val").is_dir():
+            raise FarmError(f"{folder} needs train/ and val/ folders (run `farm datasets --out {root}`)")
+        data[s] = (load_dataset(folder / "train", args.preset, params, progress=True),
+                   load_dataset(folder / "val", args.preset, params, progress=True))
+    labels = data[sensors[0]][0].labels
+    arch = CNNArchitecture(conv_filters=args.filters, dense_units=args.dense,
+                           input_shape=(params.size[1], params.size[0]), n_outputs=len(labels))
+    cfg = TrainConfig(epochs=args.epochs, lr=args.lr, augment_shift_px=args.shift, seed=args.seed,
+                      device=args.device, threads=args.threads)
+    finetune = None
+    if args.finetune_epochs:
+        finetune = dataclasses.replace(cfg, epochs=args.finetune_epochs)
+    pretrained = load_weights(args.pretrained)[1] if args.pretrained else None
+    t0 = time.perf_counter()
+    models = run_strategy(args.strategy, data, arch, cfg, progress=True, pretrained=pretrained,
+                          finetune_cfg=finetune)
+    for s, m in models.items():
+        finger = s if s in FINGERS and m.finger is not None else None
+        meta = WeightsMetadata(architecture=arch, image=params, labels=labels, finger=finger,
+                               sensor=s, training={"strategy": args.strategy, "stages": m.stages,
+                                                   "seconds": m.seconds, "config": cfg.to_dict(),
+                                                   "data": str(root), "history": m.history})
+        path = save_weights(Path(args.out) / args.strategy / s / "model.pt", m.state, meta)
+        best = min((h["val_loss"] for h in m.history), default=float("nan"))
+        print(f"{s}: {path} (best validation loss {best:.5f}, {m.seconds / 60:.1f} min)")
+    print(f"strategy {args.strategy}: {time.perf_counter() - t0:.0f} s in all")
+    return 0
+
+
+def run_eval(args) -> int:
+    from microtac_farm.learning.datasets import load_dataset
+    from microtac_farm.learning.evaluate import evaluate, plot_scatter
+    from microtac_farm.model.predictor import TorchPredictor
+
+    pred = TorchPredictor(args.weights)
+    preset = args.preset or ("microtac" if pred.output_keys[-1] == "fz_n" else "tactip_real")
+    ds = load_dataset(args.data, preset, pred.metadata.processing(), progress=True)
+    scores = evaluate(pred, ds)
+    folder = Path(args.out) / "eval" / time.strftime("%Y%m%d-%H%M%S")
+    folder.mkdir(parents=True, exist_ok=True)
+    png = plot_scatter(scores, folder / "scatter.png", title=f"{args.weights} on {args.data}")
+    (folder / "summary.json").write_text(json.dumps({"weights": args.weights, "data": args.data,
+                                                      "n": len(ds), "mae": scores.mae}, indent=2))
+    print(f"{len(ds)} frames of {args.data}; MAE per target:")
+    for key, value in scores.mae.items():
+        print(f"  {key:<12} {value:.4f}")
+    print(f"wrote {png} and {folder / 'summary.json'}")
+    return 0

@@ -1,0 +1,78 @@
+"""Scoring a model on a labelled dataset: MAE per target in physical units, and the paper's scatter plots.
+
+Example::
+
+    pred = TorchPredictor("weights/index/model.pt")
+    scores = evaluate(pred, load_dataset("datasets/index/test"))
+    scores.mae            # {'z_mm': 0.02, 'alpha_deg': 0.3, ...}
+    plot_scatter(scores, "outputs/eval/index.png", title="index, standard transfer")
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from microtac_farm.learning.datasets import TactileDataset
+from microtac_farm.model.labels import output_keys
+
+
+@dataclass
+class Scores:
+    keys: tuple[str, ...]
+    predictions: np.ndarray  # (N, n) physical units
+    targets: np.ndarray
+    labels: tuple
+
+    @property
+    def mae(self) -> dict[str, float]:
+        err = np.abs(self.predictions - self.targets).mean(axis=0)
+        return {k: float(e) for k, e in zip(self.keys, err)}
+
+
+def evaluate(predictor, ds: TactileDataset, batch_size: int = 64) -> Scores:
+    """Run ``predictor.predict_batch`` over ``ds`` and pair with its targets."""
+    if tuple(s.name for s in predictor.metadata.labels) != tuple(s.name for s in ds.labels):
+        raise ValueError(f"the model predicts {[s.name for s in predictor.metadata.labels]} but "
+                         f"{ds.root} is labelled {[s.name for s in ds.labels]}")
+    preds = np.concatenate([predictor.predict_batch(ds.images[i: i + batch_size])
+                            for i in range(0, len(ds), batch_size)])
+    return Scores(keys=output_keys(ds.labels), predictions=preds, targets=ds.targets, labels=ds.labels)
+
+
+def plot_scatter(scores: Scores, path, title: str = "") -> Path:
+    """Predicted against target for each output, with its MAE, as the paper's prediction figure."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    n = len(scores.keys)
+    cols = 3
+    rows = int(np.ceil(n / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(3.4 * cols, 3.2 * rows), squeeze=False)
+    for i, (key, spec) in enumerate(zip(scores.keys, scores.labels)):
+        ax = axes[i // cols][i % cols]
+        t, p = scores.targets[:, i], scores.predictions[:, i]
+        ax.scatter(t, p, s=4, alpha=0.5, c=np.abs(p - t), cmap="viridis")
+        lo, hi = spec.low, spec.high
+        ax.plot([lo, hi], [lo, hi], "k--", lw=0.8)
+        ax.set_xlim(lo, hi)
+        ax.set_ylim(lo, hi)
+        unit = {"n": "N"}.get(spec.unit, spec.unit)
+        ax.set_xlabel(f"target {spec.name} ({unit})")
+        ax.set_ylabel(f"predicted {spec.name} ({unit})")
+        ax.set_title(f"MAE {scores.mae[key]:.3f} {unit}", fontsize=10)
+        ax.grid(alpha=0.3)
+    for j in range(n, rows * cols):
+        axes[j // cols][j % cols].axis("off")
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
