@@ -17,7 +17,9 @@ def test_shipped_configs_load_and_resolve_paths_against_their_folder():
         cfg = load_sensor_config(REPO / "configs" / "sensors" / f"{finger}.yaml")
         assert cfg.finger == finger
         assert cfg.object_id == f"microtac.sensor.{finger}"
-        assert cfg.source.path.endswith("shared/data/tactip_real/cr_tactip/train")
+        assert cfg.source.path == str(REPO / "recordings" / finger)
+        assert cfg.source.rate_hz is None  # the recorded time_s column
+        assert cfg.reference == str(REPO / "recordings" / finger / "processed_images" / "image_0.png")
         assert cfg.processing.size == (240, 135)
         assert cfg.model is None
 

@@ -1,23 +1,23 @@
 # Sensor node of the little fingertip.
-# Until the microTac twin's recordings exist (issue 3) this node replays REAL TacTip frames from the
-# Bristol lab (sensor cr_tactip, a larger TacTip, not a microTac) and runs no model: its readings
-# carry SSIM only, no forces. Relative paths are resolved against this file's folder.
+# It replays the microTac digital twin's committed recording of this fingertip (simulated frames,
+# not a real sensor; regenerate with `farm twin-record --out recordings`) and runs no model yet
+# (weights come in a later issue): its readings carry SSIM only, no forces. Relative paths are
+# resolved against this file's folder.
 finger: little
-description: "replaying real TacTip frames (cr_tactip, Bristol lab; not a microTac), no model"
+description: "replaying the microTac twin's recording (simulated), no model"
 source:
   type: replay
-  path: ../../../shared/data/tactip_real/cr_tactip/train
-  rate_hz: 60
+  path: ../../recordings/little
+  rate_hz: null           # the recorded time_s column (60 Hz)
   loop: true
-  start: 1920          # each finger starts at a different frame
 processing:
   gray: true
-  bbox: null              # these frames are already cropped to the dome (420x420)
+  bbox: null              # the recording is already the whole frame, stored at 240x135
   size: [240, 135]        # width, height, as the paper
   interpolation: bilinear
-  threshold: null         # already thresholded by the lab
+  threshold: null
   circle_mask_radius: null
-reference: ../../../shared/data/tactip_real/cr_tactip/train/processed_images/image_0.png
+reference: ../../recordings/little/processed_images/image_0.png
 model: null
 node:
   host: 127.0.0.1
