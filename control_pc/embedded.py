@@ -46,9 +46,9 @@ def load_farm_configs(configs_dir: Path) -> dict:
         cfg = load_sensor_config(path)
         if cfg.source.type == "replay" and not Path(cfg.source.path).is_dir():
             raise FarmError(
-                f"{path}: replays {cfg.source.path}, which is not on this machine. The default "
-                "configs replay the real TacTip frames in ../shared/data/tactip_real until the "
-                "twin's committed recordings exist.")
+                f"{path}: replays {cfg.source.path}, which is not on this machine; the default "
+                "configs replay the twin's committed recordings (regenerate them with "
+                "`farm twin-record --out recordings`)")
         configs[finger] = (path, cfg)
     return configs
 

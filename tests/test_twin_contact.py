@@ -44,7 +44,7 @@ def test_normal_force_follows_the_hertz_law_over_the_papers_range():
 
 def test_small_shear_is_elastic_with_the_tangential_stiffness():
     c = solve_contact(ContactPose(z_mm=2.0, x_mm=0.01), P)
-    assert c.fx_n / 0.01 == pytest.approx(2.0, rel=0.01)  # k_t at z = 2 mm
+    assert c.fx_n / 0.01 == pytest.approx(1.7, rel=0.01)  # k_t at z = 2 mm
     assert c.fy_n == 0 and not c.slipping and c.stick_radius_mm > 0.99 * c.radius_mm
 
 
@@ -57,7 +57,7 @@ def test_shear_of_2mm_gives_about_4n_before_slip():
 def test_mindlin_partial_slip_then_gross_slip_at_the_coulomb_limit():
     z = 1.0
     mu_n = 1.0 * 1.5
-    s_star = 1.5 * mu_n / (2.0 * np.sqrt(0.5))
+    s_star = 1.5 * mu_n / (1.7 * np.sqrt(0.5))  # k_t = 1.7 N/mm at 2 mm, times sqrt(z / 2 mm)
     partial = solve_contact(ContactPose(z_mm=z, x_mm=0.5 * s_star), P)
     assert partial.fx_n == pytest.approx(mu_n * (1 - 0.5**1.5))
     assert 0 < partial.stick_radius_mm < partial.radius_mm

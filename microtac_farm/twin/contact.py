@@ -47,7 +47,7 @@ class ContactPose:
 class ContactParams:
     radius_mm: float = 10.5
     normal_stiffness_n_per_mm15: float = 1.5
-    tangential_stiffness_n_per_mm: float = 2.0  # at z = 2 mm
+    tangential_stiffness_n_per_mm: float = 1.7  # at z = 2 mm
     friction_coefficient: float = 1.0
 
 
@@ -134,31 +134,75 @@ def hertz_profiles(rho: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return radial, normal
 
 
+def hertz_normal_slope(rho: np.ndarray) -> np.ndarray:
+    """d(w / z) / d(r / a) of the Hertz normal profile: -rho inside, and outside
+    (2 / pi) (sqrt(rho^2 - 1) / rho - rho asin(1 / rho)); -1 at the patch edge from both sides."""
+    rho = np.maximum(rho, 1e-9)
+    r_out = np.maximum(rho, 1.0)
+    outside = (2.0 / np.pi) * (np.sqrt(r_out**2 - 1.0) / r_out - r_out * np.arcsin(1.0 / r_out))
+    return np.where(rho <= 1.0, -rho, outside)
+
+
+def rim_taper(directions: np.ndarray, width_rad: float = 0.5) -> np.ndarray:
+    """1 over most of the dome, falling to 0 at its base, where the skin is clamped to the tip body."""
+    polar = np.arccos(np.clip(directions[:, 2], -1.0, 1.0))
+    return np.clip((np.pi / 2 - polar) / width_rad, 0.0, 1.0)
+
+
+def _patch_coordinates(directions: np.ndarray, contact: Contact, dome_radius_mm: float):
+    """Each pin's distance from the contact axis (in the surface's plane) and the outward direction."""
+    radius = directions * dome_radius_mm
+    along = radius @ contact.normal_axis
+    offset = radius - along[:, None] * contact.normal_axis[None, :]
+    r = np.linalg.norm(offset, axis=1)
+    return r, offset / np.maximum(r, 1e-9)[:, None]
+
+
 def skin_displacement(directions: np.ndarray, contact: Contact, dome_radius_mm: float = 10.5,
                       radial_push: float = 0.08) -> tuple[np.ndarray, np.ndarray]:
     """Displacement of the skin at each pin (unit ``directions`` (N, 3) on the dome).
 
-    Returns ``(tangential (N, 3) mm, normal (N,) mm inward)``; zero without contact.
+    Returns ``(tangential (N, 3) mm, normal (N,) mm)``: the in-surface part (outward push and shear,
+    tangent to the dome, tapered to zero at the clamped base) and the depth the skin is pushed in,
+    along the surface's normal. Zero without contact.
     """
     n = directions.shape[0]
     if not contact.in_contact:
         return np.zeros((n, 3)), np.zeros(n)
-    axis = contact.normal_axis
-    radius = directions * dome_radius_mm
-    # distance from the contact axis, along the surface's plane
-    along = radius @ axis
-    offset = radius - along[:, None] * axis[None, :]
-    r = np.linalg.norm(offset, axis=1)
+    r, outward = _patch_coordinates(directions, contact, dome_radius_mm)
     a = contact.radius_mm
     radial_shape, normal_shape = hertz_profiles(r / a)
-    outward = offset / np.maximum(r, 1e-9)[:, None]
     tangential = (radial_push * a * radial_shape)[:, None] * outward
     # shear: full in the stick zone, falling off through the slip annulus, decaying outside
     c = contact.stick_radius_mm
-    inside_slip = 1.0 - 0.3 * np.clip((r - c) / max(a - c, 1e-9), 0.0, 1.0)
-    shear_shape = np.where(r <= a, np.where(r <= c, 1.0, inside_slip), 0.7 * a / np.maximum(r, a))
+    inside_slip = 1.0 - 0.15 * np.clip((r - c) / max(a - c, 1e-9), 0.0, 1.0)
+    shear_shape = np.where(r <= a, np.where(r <= c, 1.0, inside_slip), 0.85 * a / np.maximum(r, a))
     shear3 = contact.rotation @ np.array([*contact.elastic_shear_mm, 0.0])
     tangential = tangential + shear_shape[:, None] * shear3[None, :]
-    # keep it tangent to the dome at each pin
+    # keep it tangent to the dome at each pin, and clamped at the base
     tangential -= (tangential * directions).sum(axis=1, keepdims=True) * directions
-    return tangential, contact.depth_mm * normal_shape
+    return tangential * rim_taper(directions)[:, None], contact.depth_mm * normal_shape
+
+
+def marker_displacement(directions: np.ndarray, contact: Contact, dome_radius_mm: float = 10.5,
+                        radial_push: float = 0.08, lever_mm: float = 1.6, follow: float = 0.55,
+                        shear_gain: float = 1.0) -> np.ndarray:
+    """How far each marker (the tip of a pin, inside the skin) moves: (N, 3) mm.
+
+    The tip follows the skin: its in-surface motion (``shear_gain`` times), and the push along the
+    surface's normal (``follow`` of it; a tilted surface so pushes the skin sideways too). The pin is a
+    cantilever standing on the skin: where the indented skin slopes, the pin turns with it and swings
+    its tip outward by ``lever_mm`` sin(slope) (pin plus fingerprint bump).
+    """
+    n = directions.shape[0]
+    if not contact.in_contact:
+        return np.zeros((n, 3))
+    tangential, w = skin_displacement(directions, contact, dome_radius_mm, radial_push)
+    r, outward = _patch_coordinates(directions, contact, dome_radius_mm)
+    slope = -(contact.depth_mm / contact.radius_mm) * hertz_normal_slope(r / contact.radius_mm)
+    swing = lever_mm * np.sin(np.arctan(slope))
+    swing_dir = outward - (outward * directions).sum(axis=1, keepdims=True) * directions
+    swing_dir /= np.maximum(np.linalg.norm(swing_dir, axis=1, keepdims=True), 1e-9)
+    return (shear_gain * tangential
+            - (follow * w)[:, None] * contact.normal_axis[None, :]
+            + (swing * rim_taper(directions))[:, None] * swing_dir)

@@ -35,7 +35,7 @@ class MicroTacDesign:
     pitch_mm: float = 1.95
     pin_length_mm: float = 1.2  # markers sit this far inside the outer skin
     bump_height_mm: float = 0.4  # fingerprint bump over each pin
-    marker_radius_mm: float = 0.45
+    marker_radius_mm: float = 0.38
     # camera inside the tip, on the dome's axis, looking out through the clear gel
     camera_distance_mm: float = 4.0  # behind the dome's base plane
     image_width: int = 1280
@@ -43,12 +43,12 @@ class MicroTacDesign:
     focal_px_per_rad: float = 290.0  # equidistant (fisheye-like) lens: the dome spans the frame height
     # contact mechanics (see twin.contact)
     normal_stiffness_n_per_mm15: float = 1.5  # Fz = k z^1.5: z = 4 mm -> 12 N
-    tangential_stiffness_n_per_mm: float = 2.0  # at z = 2 mm; grows with the contact radius
+    tangential_stiffness_n_per_mm: float = 1.7  # at z = 2 mm; grows with the contact radius
     friction_coefficient: float = 1.0
     # skin kinematics
     radial_push: float = 0.08  # outward marker push at the patch edge, per mm of contact radius
-    inward_follow: float = 0.8  # fraction of the skin's normal displacement the marker follows
-    shear_gain: float = 1.0  # marker / skin tangential displacement (bumps lengthen the lever)
+    inward_follow: float = 0.55  # fraction of the skin's push (along the surface normal) the marker follows
+    shear_gain: float = 0.8  # marker / skin tangential displacement (bumps lengthen the lever)
 
 
 @dataclass(frozen=True)

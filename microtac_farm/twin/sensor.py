@@ -13,12 +13,19 @@ Example::
 
 from __future__ import annotations
 
+import zlib
 from typing import Optional
 
 import cv2
 import numpy as np
 
-from microtac_farm.twin.contact import Contact, ContactParams, ContactPose, skin_displacement, solve_contact
+from microtac_farm.twin.contact import (
+    Contact,
+    ContactParams,
+    ContactPose,
+    marker_displacement,
+    solve_contact,
+)
 from microtac_farm.twin.geometry import SensorParams, lattice_to_dome, make_sensor_params, pin_rings
 
 _SHIFT = 4  # cv2 drawing with 1/16 px precision: sub-pixel marker motion survives down-sampling
@@ -47,7 +54,7 @@ class TwinSensor:
         self._marker_radius = (d.marker_radius_mm * self.params.marker_scale
                                * self.params.marker_size_jitter)
         self.background = self._background()
-        rng = np.random.default_rng(self.params.seed + 7)
+        rng = np.random.default_rng([self.params.seed, zlib.crc32(self.params.name.encode())])
         self._noise = [rng.normal(0, noise_std, self.background.shape).astype(np.int16)
                        for _ in range(max(1, noise_frames))] if noise_std > 0 else []
         self._noise_i = 0
@@ -60,8 +67,9 @@ class TwinSensor:
         tips = self.directions * self.tip_radius_mm
         if contact is None or not contact.in_contact:
             return tips
-        tangential, inward = skin_displacement(self.directions, contact, d.dome_radius_mm, d.radial_push)
-        return tips + d.shear_gain * tangential - (d.inward_follow * inward)[:, None] * self.directions
+        return tips + marker_displacement(self.directions, contact, d.dome_radius_mm, d.radial_push,
+                                          d.pin_length_mm + d.bump_height_mm, d.inward_follow,
+                                          d.shear_gain)
 
     def project(self, points_mm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Equidistant lens at ``camera_distance_mm`` behind the dome's base: (N, 2) px, (N,) mm range."""
