@@ -37,7 +37,7 @@ def timed(fn, n: int) -> np.ndarray:
 
 
 def row(name: str, ms: np.ndarray) -> str:
-    return f"{name:<28} {np.percentile(ms, 50):8.3f} {np.percentile(ms, 99):8.3f} {ms.mean():8.3f}"
+    return f"{name:<40} {np.percentile(ms, 50):8.3f} {np.percentile(ms, 99):8.3f} {ms.mean():8.3f}"
 
 
 def main() -> None:
@@ -47,6 +47,7 @@ def main() -> None:
     import torch
 
     from microtac_farm.model.cnn import DEFAULT, PAPER_480
+    from microtac_farm.model.onnx_runtime import OnnxPredictor, export_onnx
     from microtac_farm.model.predictor import TorchPredictor
     from microtac_farm.model.weights import make_untrained_weights
 
@@ -59,7 +60,7 @@ def main() -> None:
         ref = SSIMReference(process_frame(load_frame(rec.reference_image), params))
         n = args.frames
         print(f"one frame, 1280x720 BGR in, {params.size[0]}x{params.size[1]} out; ms over {n} frames")
-        print(f"{'stage':<28} {'p50':>8} {'p99':>8} {'mean':>8}")
+        print(f"{'stage':<40} {'p50':>8} {'p99':>8} {'mean':>8}")
         print(row("capture (PNG decode)", timed(lambda i: load_frame(rec.images[i % 60]), n)))
         print(row("process", timed(lambda i: process_frame(raw[i % 60], params), n)))
         print(row("ssim", timed(lambda i: ref.score(processed[i % 60]), n)))
@@ -68,7 +69,11 @@ def main() -> None:
             for i in range(20):
                 pred.predict(processed[i % 60])
             label = f"predict {name} {'x'.join(map(str, arch.conv_filters))}"
-            print(row(label, timed(lambda i, p=pred: p.predict(processed[i % 60]), n)))
+            print(row(label + " torch", timed(lambda i, p=pred: p.predict(processed[i % 60]), n)))
+            onnx_pred = OnnxPredictor(export_onnx(pred.weights_path), threads=1)
+            for i in range(20):
+                onnx_pred.predict(processed[i % 60])
+            print(row(label + " onnx", timed(lambda i, p=onnx_pred: p.predict(processed[i % 60]), n)))
 
 
 if __name__ == "__main__":

@@ -100,8 +100,8 @@ class ModelConfig:
     threads: int = 1
 
     def __post_init__(self) -> None:
-        if self.runtime not in ("torch",):
-            raise ValueError(f"runtime {self.runtime!r} is not one of: torch")
+        if self.runtime not in ("torch", "onnx"):
+            raise ValueError(f"runtime {self.runtime!r} is not one of: torch, onnx")
 
 
 @dataclass(frozen=True)

@@ -313,6 +313,6 @@ def test_load_predictor_picks_the_runtime(weights):
     pred = load_predictor(ModelConfig(weights=weights, threads=0))
     assert isinstance(pred, TorchPredictor) and pred.metadata.finger == "index"
     cfg = ModelConfig(weights=weights)
-    object.__setattr__(cfg, "runtime", "onnx")  # not yet a valid runtime in ModelConfig
-    with pytest.raises(WeightsError, match=f"{weights}.*runtime 'onnx'"):
+    object.__setattr__(cfg, "runtime", "tensorrt")  # past the config's own check
+    with pytest.raises(WeightsError, match=f"{weights}.*runtime 'tensorrt'"):
         load_predictor(cfg)

@@ -66,17 +66,24 @@ def test_info_reports_source_and_stage_timings(sensor):
     assert np.isfinite(info["stages"]["ssim"]["p50_ms"])
 
 
-def _with_model(tmp_path, recording, finger="index", weights_finger="index", size=(240, 135)):
+def _with_model(tmp_path, recording, finger="index", weights_finger="index", size=(240, 135),
+                runtime="torch"):
     from microtac_farm.model.weights import make_untrained_weights
 
     weights = make_untrained_weights(tmp_path / "w.pt", finger=weights_finger)
+    if runtime == "onnx":
+        from microtac_farm.model.onnx_runtime import export_onnx
+
+        weights = export_onnx(weights)
     cfg = write_sensor_config(tmp_path / "s.yaml", finger, recording, 9999, 9998,
-                              model={"weights": str(weights)}, processing={"size": list(size)})
+                              model={"weights": str(weights), "runtime": runtime},
+                              processing={"size": list(size)})
     return load_sensor_config(cfg)
 
 
-def test_node_with_weights_predicts_six_named_values_in_physical_units(tmp_path, recording):
-    with VirtualSensor(_with_model(tmp_path, recording)) as s:
+@pytest.mark.parametrize("runtime", ["torch", "onnx"])
+def test_node_with_weights_predicts_six_named_values_in_physical_units(tmp_path, recording, runtime):
+    with VirtualSensor(_with_model(tmp_path, recording, runtime=runtime)) as s:
         r = s.read_next(-1, timeout_s=5)
         direct = s.predict(s.process(s.capture(timeout_s=2)))
     keys = ["z_mm", "alpha_deg", "beta_deg", "fx_n", "fy_n", "fz_n"]

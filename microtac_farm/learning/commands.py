@@ -5,6 +5,7 @@ Examples::
     farm train --strategy transfer --data datasets --out weights --epochs 20
     farm train --strategy individual --data datasets --sensors index,ring --device cuda
     farm eval --weights weights/transfer/index/model.pt --data datasets/index/test
+    farm export-onnx --weights weights/*/model.pt
 
 ``--data`` is a folder with ``<finger>/train`` and ``<finger>/val`` (as ``farm datasets`` writes);
 ``farm eval`` prints the MAE per target in physical units and writes the scatter plot and a JSON
@@ -63,6 +64,28 @@ def register(subparsers) -> None:
     e.add_argument("--preset", default=None, help="label preset (default: from the weights)")
     e.add_argument("--out", default="outputs")
     e.set_defaults(func=run_eval)
+
+    x = subparsers.add_parser("export-onnx", help="write <weights>.onnx for the ONNX Runtime option")
+    x.add_argument("--weights", required=True, nargs="+", help="model.pt file(s)")
+    x.set_defaults(func=run_export)
+
+
+def run_export(args) -> int:
+    import numpy as np
+
+    from microtac_farm.model.onnx_runtime import OnnxPredictor, export_onnx
+    from microtac_farm.model.predictor import TorchPredictor
+
+    for weights in args.weights:
+        out = export_onnx(weights)
+        torch_pred, onnx_pred = TorchPredictor(weights), OnnxPredictor(out)
+        h, w = torch_pred.input_shape
+        images = np.random.default_rng(0).integers(0, 256, (16, h, w), dtype=np.uint8)
+        diff = float(np.abs(torch_pred.predict_batch(images) - onnx_pred.predict_batch(images)).max())
+        if diff > 1e-4:
+            raise FarmError(f"{out}: ONNX predictions differ from PyTorch's by {diff:.2e} (> 1e-4)")
+        print(f"{out} (max difference from PyTorch over 16 frames: {diff:.1e})")
+    return 0
 
 
 def run_train(args) -> int:

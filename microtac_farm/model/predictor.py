@@ -131,9 +131,16 @@ class TorchPredictor(Predictor):
                 f"finger={self.metadata.finger!r})")
 
 
-#: Runtime name -> factory(model_cfg). Add "onnx" here when it exists.
+def _onnx(cfg: ModelConfig) -> Predictor:
+    from microtac_farm.model.onnx_runtime import OnnxPredictor
+
+    return OnnxPredictor(cfg.weights, threads=cfg.threads)
+
+
+#: Runtime name -> factory(model_cfg).
 RUNTIMES: dict[str, Callable[[ModelConfig], Predictor]] = {
     "torch": lambda cfg: TorchPredictor(cfg.weights, device=cfg.device, threads=cfg.threads),
+    "onnx": _onnx,
 }
 
 
