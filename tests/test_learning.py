@@ -144,3 +144,36 @@ def test_farm_train_then_eval_end_to_end(two_sensors, tmp_path):
     assert ev.returncode == 0, ev.stderr
     assert "z_mm" in ev.stdout and "fz_n" in ev.stdout
     assert list((tmp_path / "o" / "eval").glob("*/scatter.png"))
+
+
+def test_farm_compare_reduced_runs_all_four_strategies(two_sensors, tmp_path):
+    """The reduced comparison: two sensors, tiny data, one epoch (the full one is `farm compare`)."""
+    import json
+    import shutil
+    import subprocess
+
+    from tests.conftest import PYTHON, REPO
+
+    for finger in ("index", "ring"):  # a test set per sensor, as `farm datasets` writes
+        shutil.copytree(two_sensors / finger / "val", tmp_path / "data" / finger / "test")
+        for part in ("train", "val"):
+            shutil.copytree(two_sensors / finger / part, tmp_path / "data" / finger / part)
+    out = subprocess.run([PYTHON, "-m", "control_pc.cli", "--log-level", "WARNING", "compare",
+                          "--data", str(tmp_path / "data"), "--sensors", "index,ring", "--epochs", "1",
+                          "--filters", "4,4,4", "--dense", "16", "--size", "64,36",
+                          "--out", str(tmp_path / "o"), "--save-weights", str(tmp_path / "w")],
+                         capture_output=True, text=True, timeout=240, cwd=REPO)
+    assert out.returncode == 0, out.stderr
+    folder = next((tmp_path / "o" / "compare").iterdir())
+    summary = json.loads((folder / "summary.json").read_text())
+    assert set(summary["mean_mae"]) == {"individual", "aggregate", "progressive", "transfer"}
+    assert set(summary["improvement_over_individual_pct"]) == {"aggregate", "progressive", "transfer"}
+    for per_sensor in summary["per_sensor_mae"].values():
+        assert set(per_sensor) == {"index", "ring"}
+        for mae in per_sensor.values():
+            assert set(mae) == {"z_mm", "alpha_deg", "beta_deg", "fx_n", "fy_n", "fz_n"}
+            assert all(v >= 0 for v in mae.values())
+    tables = (folder / "tables.md").read_text()
+    assert "paper, standard transfer" in tables and "per sensor" in tables
+    assert (tmp_path / "w" / "ring" / "model.pt").exists()
+    assert (tmp_path / "w" / "ring" / "model.onnx").exists()

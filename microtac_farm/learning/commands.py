@@ -65,9 +65,104 @@ def register(subparsers) -> None:
     e.add_argument("--out", default="outputs")
     e.set_defaults(func=run_eval)
 
+    c = subparsers.add_parser("compare", help="the paper's comparison of the four strategies")
+    c.add_argument("--data", required=True, help="folder with <finger>/train, val and test")
+    c.add_argument("--sensors", default=",".join(FINGERS))
+    c.add_argument("--strategies", default="individual,aggregate,progressive,transfer")
+    c.add_argument("--preset", default="microtac")
+    c.add_argument("--epochs", type=int, default=12)
+    c.add_argument("--finetune-epochs", type=int, default=None)
+    c.add_argument("--filters", type=_ints, default=(32, 32, 32, 32))
+    c.add_argument("--dense", type=_ints, default=(512, 512))
+    c.add_argument("--size", default="240,135", help="network input width,height")
+    c.add_argument("--lr", type=float, default=1e-3)
+    c.add_argument("--shift", type=int, default=3)
+    c.add_argument("--seed", type=int, default=0)
+    c.add_argument("--device", default="cpu")
+    c.add_argument("--threads", type=int, default=None)
+    c.add_argument("--out", default="outputs")
+    c.add_argument("--docs", default=None, help="also copy the tables and figures here")
+    c.add_argument("--save-weights", default=None,
+                   help="write the standard-transfer models as <dir>/<sensor>/model.pt (+ .onnx)")
+    c.set_defaults(func=run_compare)
+
     x = subparsers.add_parser("export-onnx", help="write <weights>.onnx for the ONNX Runtime option")
     x.add_argument("--weights", required=True, nargs="+", help="model.pt file(s)")
     x.set_defaults(func=run_export)
+
+
+def run_compare(args) -> int:
+    import shutil
+
+    from microtac_farm.learning.compare import compare, format_tables, per_sensor_table
+    from microtac_farm.learning.evaluate import plot_scatter
+    from microtac_farm.learning.training import TrainConfig
+    from microtac_farm.model.cnn import CNNArchitecture
+
+    sensors = [s for s in args.sensors.split(",") if s]
+    strategies = tuple(s for s in args.strategies.split(",") if s)
+    params = _image_params(args.size)
+    folder = Path(args.out) / "compare" / time.strftime("%Y%m%d-%H%M%S")
+    folder.mkdir(parents=True, exist_ok=True)
+    handler = logging.FileHandler(folder / "log.txt")
+    logging.getLogger().addHandler(handler)
+    cfg = TrainConfig(epochs=args.epochs, lr=args.lr, augment_shift_px=args.shift, seed=args.seed,
+                      device=args.device, threads=args.threads)
+    finetune = dataclasses.replace(cfg, epochs=args.finetune_epochs) if args.finetune_epochs else None
+    n_outputs = 6 if args.preset == "microtac" else 5
+    arch = CNNArchitecture(conv_filters=args.filters, dense_units=args.dense,
+                           input_shape=(params.size[1], params.size[0]), n_outputs=n_outputs)
+    (folder / "config.json").write_text(json.dumps({**vars(args), "func": None,
+                                                    "architecture": arch.to_dict()}, indent=2, default=str))
+
+    def note(line: str) -> None:
+        print(line, flush=True)
+        log.info("%s", line)
+
+    t0 = time.perf_counter()
+    result = compare(Path(args.data), sensors, arch, cfg, strategies, args.preset, params, finetune,
+                     progress=True, log=note)
+    tables = format_tables(result)
+    per_sensor = per_sensor_table(result)
+    (folder / "tables.md").write_text(tables + "\n\nPer sensor (test sets):\n\n" + per_sensor + "\n")
+    summary = {
+        "sensors": sensors, "wall_s": time.perf_counter() - t0, "config": result.config,
+        "mean_mae": {s: r.mean_mae for s, r in result.results.items()},
+        "per_sensor_mae": {s: {k: v.mae for k, v in r.scores.items()} for s, r in result.results.items()},
+        "strategy_wall_s": {s: r.seconds for s, r in result.results.items()},
+        "model_seconds": {s: {k: m.seconds for k, m in r.models.items()} for s, r in result.results.items()},
+    }
+    if "individual" in result.results:
+        summary["improvement_over_individual_pct"] = result.improvement_over_individual()
+    (folder / "summary.json").write_text(json.dumps(summary, indent=2))
+    for s in ("individual", "transfer"):
+        if s in result.results:
+            for sensor, sc in result.results[s].scores.items():
+                plot_scatter(sc, folder / f"scatter_{s}_{sensor}.png", title=f"{s} model, {sensor} test set")
+    print(tables)
+    print(f"wrote {folder}/ (config.json, log.txt, tables.md, summary.json, scatter_*.png)")
+    if args.docs:
+        docs = Path(args.docs)
+        docs.mkdir(parents=True, exist_ok=True)
+        for name in ["tables.md", "summary.json"] + [p.name for p in folder.glob("scatter_*.png")]:
+            shutil.copy(folder / name, docs / name)
+    if args.save_weights and "transfer" in result.results:
+        from microtac_farm.model.onnx_runtime import export_onnx
+        from microtac_farm.model.weights import WeightsMetadata, save_weights
+
+        labels = next(iter(result.results["transfer"].scores.values())).labels
+        for sensor, m in result.results["transfer"].models.items():
+            meta = WeightsMetadata(architecture=arch, image=params, labels=labels,
+                                   finger=sensor if sensor in FINGERS else None, sensor=sensor,
+                                   training={"strategy": "transfer", "seconds": m.seconds,
+                                             "config": result.config, "stages": m.stages,
+                                             "test_mae": result.results["transfer"].scores[sensor].mae})
+            path = save_weights(Path(args.save_weights) / sensor / "model.pt", m.state, meta)
+            export_onnx(path)
+            print(f"saved {path} (+ .onnx)")
+    logging.getLogger().removeHandler(handler)
+    handler.close()
+    return 0
 
 
 def run_export(args) -> int:
