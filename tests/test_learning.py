@@ -91,6 +91,9 @@ def test_real_tactip_ranges_come_from_the_collection_parameters():
                       limit=8)
     z = ds.labels[0]
     assert (z.low, z.high) == (1.0, 5.0)  # cr_tactip's pose_llims/ulims, not the preset's
+    common = load_dataset(CR_TRAIN, preset="tactip_real", image_params=ProcessingConfig(size=(64, 64)),
+                          limit=8, collection_ranges=False)
+    assert (common.labels[0].low, common.labels[0].high) == (0.0, 6.0)  # the preset's, for aggregating
 
 
 @pytest.fixture(scope="module")

@@ -56,6 +56,9 @@ def register(subparsers) -> None:
     t.add_argument("--device", default="cpu", help="cpu or cuda")
     t.add_argument("--threads", type=int, default=None)
     t.add_argument("--pretrained", default=None, help="transfer: start from this model.pt")
+    t.add_argument("--preset-ranges", action="store_true",
+                   help="scale labels by the preset's ranges, not each dataset's (for sensors "
+                        "collected over different ranges, e.g. the two real TacTips)")
     t.set_defaults(func=run_train)
 
     e = subparsers.add_parser("eval", help="MAE per target and scatter plots of a model on data")
@@ -198,8 +201,9 @@ def run_train(args) -> int:
         folder = root / s
         if not (folder / "train").is_dir() or not (folder / "val").is_dir():
             raise FarmError(f"{folder} needs train/ and val/ folders (run `farm datasets --out {root}`)")
-        data[s] = (load_dataset(folder / "train", args.preset, params, progress=True),
-                   load_dataset(folder / "val", args.preset, params, progress=True))
+        own = not args.preset_ranges
+        data[s] = (load_dataset(folder / "train", args.preset, params, progress=True, collection_ranges=own),
+                   load_dataset(folder / "val", args.preset, params, progress=True, collection_ranges=own))
     labels = data[sensors[0]][0].labels
     arch = CNNArchitecture(conv_filters=args.filters, dense_units=args.dense,
                            input_shape=(params.size[1], params.size[0]), n_outputs=len(labels))

@@ -127,8 +127,13 @@ def _ranges_from_collection(root: Path, targets: Sequence[Target]) -> list[Label
 
 
 def load_dataset(root, preset: str = "microtac", image_params: Optional[ProcessingConfig] = None,
-                 limit: Optional[int] = None, progress: bool = False) -> TactileDataset:
-    """Read a lab-layout folder into memory, processed to the model's input (default 240x135)."""
+                 limit: Optional[int] = None, progress: bool = False,
+                 collection_ranges: bool = True) -> TactileDataset:
+    """Read a lab-layout folder into memory, processed to the model's input (default 240x135).
+
+    Label ranges come from the folder's ``collect_params.json`` when it has them and
+    ``collection_ranges`` is true; otherwise from the preset (use that to train one model on
+    sensors collected over different ranges)."""
     root = Path(root)
     if preset not in PRESETS:
         raise ValueError(f"preset {preset!r} is not one of {sorted(PRESETS)}")
@@ -137,7 +142,8 @@ def load_dataset(root, preset: str = "microtac", image_params: Optional[Processi
     missing = [t.column for t in targets if t.column not in rec.columns]
     if missing:
         raise FrameError(f"{root}: targets.csv lacks the column(s) {missing} that preset '{preset}' needs")
-    labels = tuple(_ranges_from_collection(root, targets))
+    labels = tuple(_ranges_from_collection(root, targets) if collection_ranges else
+                   (t.spec for t in targets))
     params = image_params or ProcessingConfig()
     paths = rec.images[:limit] if limit else rec.images
     iterator = paths
