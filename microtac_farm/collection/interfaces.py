@@ -76,8 +76,8 @@ class CollectionArm(ABC):
         """The sensor's current pose relative to the surface."""
 
 
-class ForceTorqueSensor(ABC):
-    """The FT sensor under the surface: a stream of timestamped force samples."""
+class Stream(ABC):
+    """A device that streams timestamped data on its own clock."""
 
     rate_hz: float
 
@@ -91,7 +91,11 @@ class ForceTorqueSensor(ABC):
 
     @abstractmethod
     def clock(self) -> float:
-        """The sensor's own clock, read now (seconds)."""
+        """The device's own clock, read now (seconds)."""
+
+
+class ForceTorqueSensor(Stream):
+    """The FT sensor under the surface: a stream of timestamped force samples."""
 
     @abstractmethod
     def tare(self) -> None:
@@ -110,23 +114,10 @@ class FrameStamp:
     t_s: float
 
 
-class TactileCamera(ABC):
+class TactileCamera(Stream):
     """The microTac's internal camera: a stream of timestamped frames."""
 
-    rate_hz: float
     latency_s: float  # known (calibrated) time from exposure to timestamp
-
-    @abstractmethod
-    def start(self) -> None:
-        """Start streaming."""
-
-    @abstractmethod
-    def stop(self) -> None:
-        """Stop streaming."""
-
-    @abstractmethod
-    def clock(self) -> float:
-        """The camera's own clock, read now (seconds)."""
 
     @abstractmethod
     def frames_since(self, t_s: float) -> list[FrameStamp]:

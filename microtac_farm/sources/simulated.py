@@ -17,13 +17,13 @@ Example::
 
 from __future__ import annotations
 
-import importlib
 import time
 from typing import Any, Protocol
 
 import numpy as np
 
 from microtac_farm.errors import ConfigError, FrameError
+from microtac_farm.plugins import import_factory
 from microtac_farm.sources.base import FrameSource
 from microtac_farm.timing import CycleTimer
 
@@ -34,14 +34,7 @@ class Renderer(Protocol):
 
 def load_renderer(spec: str, **kwargs: Any) -> Renderer:
     """Import ``package.module:factory`` and call it with ``kwargs``."""
-    module_name, _, attr = spec.partition(":")
-    if not module_name or not attr:
-        raise ConfigError(f"renderer {spec!r} must look like 'package.module:factory'")
-    try:
-        factory = getattr(importlib.import_module(module_name), attr)
-    except (ImportError, AttributeError) as exc:
-        raise ConfigError(f"renderer {spec!r} cannot be imported: {exc}") from exc
-    renderer = factory(**kwargs)
+    renderer = import_factory(spec, "renderer")(**kwargs)
     if not callable(getattr(renderer, "render", None)):
         raise ConfigError(f"renderer {spec!r} returned {renderer!r}, which has no render(time_s)")
     return renderer

@@ -42,7 +42,6 @@ Example::
 
 from __future__ import annotations
 
-import importlib
 import math
 from dataclasses import dataclass
 from typing import Any, Callable, Optional, Protocol, runtime_checkable
@@ -50,6 +49,7 @@ from typing import Any, Callable, Optional, Protocol, runtime_checkable
 import numpy as np
 
 from microtac_farm.errors import ConfigError
+from microtac_farm.plugins import import_factory
 from microtac_farm.twin.contact import Contact, ContactPose
 from microtac_farm.twin.geometry import make_sensor_params
 from microtac_farm.twin.sensor import TwinSensor
@@ -149,14 +149,7 @@ class ScriptedContact:
 
 def load_provider(spec: str, finger: str, **kwargs: Any) -> ContactStateProvider:
     """Import ``package.module:factory`` and call it with ``finger`` and ``kwargs`` (the world seam)."""
-    module_name, _, attr = spec.partition(":")
-    if not module_name or not attr:
-        raise ConfigError(f"contact provider {spec!r} must look like 'package.module:factory'")
-    try:
-        factory = getattr(importlib.import_module(module_name), attr)
-    except (ImportError, AttributeError) as exc:
-        raise ConfigError(f"contact provider {spec!r} cannot be imported: {exc}") from exc
-    provider = factory(finger=finger, **kwargs)
+    provider = import_factory(spec, "contact provider")(finger=finger, **kwargs)
     if not any(callable(getattr(provider, m, None)) for m in ("contact", "contact_pose")):
         raise ConfigError(f"contact provider {spec!r} returned {provider!r}, which has neither"
                           " contact_pose(finger, time_s) nor contact(finger, time_s)")
