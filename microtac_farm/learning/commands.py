@@ -85,6 +85,8 @@ def register(subparsers) -> None:
     c.add_argument("--threads", type=int, default=None)
     c.add_argument("--out", default="outputs")
     c.add_argument("--docs", default=None, help="also copy the tables and figures here")
+    c.add_argument("--limit", type=int, default=None,
+                   help="use the first N frames of each set (a reduced run)")
     c.add_argument("--save-weights", default=None,
                    help="write the standard-transfer models as <dir>/<sensor>/model.pt (+ .onnx)")
     c.set_defaults(func=run_compare)
@@ -124,7 +126,7 @@ def run_compare(args) -> int:
 
     t0 = time.perf_counter()
     result = compare(Path(args.data), sensors, arch, cfg, strategies, args.preset, params, finetune,
-                     progress=True, log=note)
+                     progress=True, log=note, limit=args.limit)
     tables = format_tables(result)
     per_sensor = per_sensor_table(result)
     (folder / "tables.md").write_text(tables + "\n\nPer sensor (test sets):\n\n" + per_sensor + "\n")

@@ -82,22 +82,24 @@ class Comparison:
 
 
 def load_sets(root: Path, sensors: list[str], preset: str, image: ProcessingConfig,
-              progress: bool = True) -> dict[str, tuple[TactileDataset, TactileDataset, TactileDataset]]:
-    return {s: tuple(load_dataset(root / s / part, preset, image, progress=progress)
+              progress: bool = True, limit: Optional[int] = None
+              ) -> dict[str, tuple[TactileDataset, TactileDataset, TactileDataset]]:
+    """Each sensor's (train, val, test); ``limit`` keeps the first N of each (reduced runs)."""
+    return {s: tuple(load_dataset(root / s / part, preset, image, progress=progress, limit=limit)
                      for part in ("train", "val", "test")) for s in sensors}
 
 
 def compare(root: Path, sensors: list[str], arch: CNNArchitecture, cfg: TrainConfig,
             strategies: tuple[str, ...] = STRATEGIES, preset: str = "microtac",
             image: Optional[ProcessingConfig] = None, finetune_cfg: Optional[TrainConfig] = None,
-            progress: bool = True, log=print) -> Comparison:
+            progress: bool = True, log=print, limit: Optional[int] = None) -> Comparison:
     image = image or ProcessingConfig(size=(arch.input_shape[1], arch.input_shape[0]))
-    sets = load_sets(Path(root), sensors, preset, image, progress)
+    sets = load_sets(Path(root), sensors, preset, image, progress, limit)
     data = {s: (tr, va) for s, (tr, va, _te) in sets.items()}
     labels = next(iter(sets.values()))[0].labels
     out = Comparison(sensors=sensors, config={"architecture": arch.to_dict(), "train": cfg.to_dict(),
                                               "finetune": (finetune_cfg or cfg).to_dict(),
-                                              "root": str(root), "preset": preset})
+                                              "root": str(root), "preset": preset, "limit": limit})
     aggregate_state = None
     for strategy in strategies:
         t0 = time.perf_counter()
