@@ -28,6 +28,7 @@ from control_pc.status import format_table
 from microtac_farm import FINGERS
 from microtac_farm.config import load_sensor_config
 from microtac_farm.errors import FarmError
+from microtac_farm.runs import run_folder
 from microtac_farm.timing import CycleTimer
 
 log = logging.getLogger(__name__)
@@ -51,17 +52,6 @@ def load_farm_configs(configs_dir: Path) -> dict:
                 "`farm twin-record --out recordings`)")
         configs[finger] = (path, cfg)
     return configs
-
-
-def run_folder(out_root: str, command: str) -> Path:
-    stamp = time.strftime("%Y%m%d-%H%M%S")
-    folder = Path(out_root) / command / stamp
-    n = 1
-    while folder.exists():
-        n += 1
-        folder = Path(out_root) / command / f"{stamp}-{n}"
-    folder.mkdir(parents=True)
-    return folder
 
 
 def _percentiles(values, ps=(50, 99)) -> dict:

@@ -160,7 +160,7 @@ def test_twin_check_command_writes_its_run_folder(tmp_path):
     real = REAL if REAL.is_dir() else tmp_path / "no_real_data"
     assert main(["twin-check", "--n", "12", "--fingers", "index", "--out", str(tmp_path / "out"),
                  "--real", str(real), "--no-progress", "--docs", str(tmp_path / "docs")]) == 0
-    (folder,) = (tmp_path / "out").iterdir()
+    (folder,) = (tmp_path / "out" / "twin_check").iterdir()
     for name in ("real_vs_twin.png", "checks.png", "table.md", "table.csv", "summary.json", "log.txt"):
         assert (folder / name).stat().st_size > 0, name
     summary = json.loads((folder / "summary.json").read_text())  # strict JSON: no NaN

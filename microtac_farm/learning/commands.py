@@ -22,6 +22,7 @@ from pathlib import Path
 
 from microtac_farm import FINGERS
 from microtac_farm.errors import FarmError
+from microtac_farm.runs import run_folder
 
 log = logging.getLogger(__name__)
 
@@ -107,8 +108,7 @@ def run_compare(args) -> int:
     sensors = [s for s in args.sensors.split(",") if s]
     strategies = tuple(s for s in args.strategies.split(",") if s)
     params = _image_params(args.size)
-    folder = Path(args.out) / "compare" / time.strftime("%Y%m%d-%H%M%S")
-    folder.mkdir(parents=True, exist_ok=True)
+    folder = run_folder(args.out, "compare")
     handler = logging.FileHandler(folder / "log.txt")
     logging.getLogger().addHandler(handler)
     cfg = TrainConfig(epochs=args.epochs, lr=args.lr, augment_shift_px=args.shift, seed=args.seed,
@@ -240,8 +240,7 @@ def run_eval(args) -> int:
     preset = args.preset or ("microtac" if pred.output_keys[-1] == "fz_n" else "tactip_real")
     ds = load_dataset(args.data, preset, pred.metadata.processing(), progress=True)
     scores = evaluate(pred, ds)
-    folder = Path(args.out) / "eval" / time.strftime("%Y%m%d-%H%M%S")
-    folder.mkdir(parents=True, exist_ok=True)
+    folder = run_folder(args.out, "eval")
     png = plot_scatter(scores, folder / "scatter.png", title=f"{args.weights} on {args.data}")
     (folder / "summary.json").write_text(json.dumps({"weights": args.weights, "data": args.data,
                                                       "n": len(ds), "mae": scores.mae}, indent=2))

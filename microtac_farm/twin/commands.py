@@ -26,6 +26,8 @@ from typing import Optional
 
 import numpy as np
 
+from microtac_farm.runs import run_folder
+
 log = logging.getLogger("farm.twin")
 REPO_ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_REAL = "../shared/data/tactip_real"
@@ -37,16 +39,6 @@ def _progress(iterable, desc: str, total: Optional[int] = None):
     from tqdm import tqdm
 
     return tqdm(iterable, desc=desc, total=total, unit="frame", leave=False, dynamic_ncols=True)
-
-
-def _run_folder(out_root: Path) -> Path:
-    stamp = time.strftime("%Y%m%d-%H%M%S")
-    folder, n = out_root / stamp, 1
-    while folder.exists():
-        n += 1
-        folder = out_root / f"{stamp}-{n}"
-    folder.mkdir(parents=True)
-    return folder
 
 
 def resolve_real(path: Optional[str]) -> Path:
@@ -375,7 +367,7 @@ def cmd_twin_check(args) -> int:
 
         raise ConfigError(f"--fingers: {unknown} not among {list(FINGERS)}")
     real_root = resolve_real(args.real)
-    folder = _run_folder(Path(args.out))
+    folder = run_folder(args.out, "twin_check")
     handler = logging.FileHandler(folder / "log.txt")
     handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)-7s %(name)s: %(message)s"))
     handler.setLevel(logging.INFO)
@@ -458,7 +450,7 @@ def cmd_twin_record(args) -> int:
 def register(subparsers) -> None:
     """Add this package's subcommands to the `farm` command's subparsers."""
     c = subparsers.add_parser("twin-check", help="check the microTac twin against the real TacTip frames")
-    c.add_argument("--out", default="outputs/twin_check", help="run folders go under here")
+    c.add_argument("--out", default="outputs", help="writes <out>/twin_check/<timestamp>/")
     c.add_argument("--real", default=None, help=f"real data folder (default {DEFAULT_REAL})")
     c.add_argument("--n", type=int, default=300, help="frames per real sensor and poses per twin sensor")
     c.add_argument("--fingers", default=None, help="twin sensors, comma-separated (default all five)")
