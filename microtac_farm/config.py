@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Optional, Union
@@ -194,10 +195,6 @@ def load_sensor_config(path: Union[str, os.PathLike], overrides: Optional[dict] 
     return build(SensorConfig, raw, f"sensor config {path}")
 
 
-def sensor_config_from_dict(raw: dict, where: str = "sensor config") -> SensorConfig:
-    return build(SensorConfig, dict(raw), where)
-
-
 def _resolve_paths(raw: dict, base: Path) -> None:
     for keys in _PATH_KEYS:
         holder = raw
@@ -224,7 +221,7 @@ def build(cls: type, raw: Any, where: str) -> Any:
     """Build dataclass ``cls`` from a plain mapping, checking keys and types; errors name the key."""
     if not isinstance(raw, dict):
         raise ConfigError(f"{where}: expected a mapping, got {type(raw).__name__} ({raw!r})")
-    hints = _type_hints(cls)
+    hints = typing.get_type_hints(cls)
     known = {f.name for f in dataclasses.fields(cls)}
     unknown = sorted(set(raw) - known)
     if unknown:
@@ -242,15 +239,7 @@ def build(cls: type, raw: Any, where: str) -> Any:
         raise ConfigError(f"{where}: {exc}") from exc
 
 
-def _type_hints(cls: type) -> dict:
-    import typing
-
-    return typing.get_type_hints(cls)
-
-
 def _coerce(hint: Any, value: Any, where: str) -> Any:
-    import typing
-
     origin = typing.get_origin(hint)
     args = typing.get_args(hint)
     if origin is Union:

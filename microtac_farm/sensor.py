@@ -24,6 +24,7 @@ from typing import Optional
 import numpy as np
 
 from microtac_farm.config import SensorConfig
+from microtac_farm.config import _to_plain as _plain
 from microtac_farm.errors import (
     ConfigError,
     CorruptFrameError,
@@ -56,10 +57,6 @@ def image_from_payload(payload: dict) -> np.ndarray:
 
         data = serpent.tobytes(data)
     return np.frombuffer(data, dtype=np.dtype(payload["dtype"])).reshape(payload["shape"])
-
-
-def _plain(value):
-    return list(value) if isinstance(value, (tuple, list)) else value
 
 
 class VirtualSensor:
@@ -205,7 +202,6 @@ class VirtualSensor:
             "ssim": None if ssim_value is None else float(ssim_value),
             "predictions": None if predictions is None else {k: float(v) for k, v in predictions.items()},
             "has_predictions": predictions is not None,
-            "problem": self.source.problem(),
         }
         return reading, processed
 
@@ -235,6 +231,7 @@ class VirtualSensor:
                 self._cond.notify_all()
 
     def _stamp(self, reading: dict) -> dict:
+        """Add the reply time and the source's state now (a frozen camera shows here)."""
         out = dict(reading)
         out["node_time_s"] = time.monotonic()
         out["problem"] = self.source.problem()
