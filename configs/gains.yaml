@@ -1,0 +1,62 @@
+# Controller gains and parameters (read by control_pc.controllers.config.load_gains).
+#
+# The PID gains and the leader-follower gains are the paper's Appendix C, "Table of Control
+# Parameters" (Ford et al., shear-based grasp control). Keys left out keep those defaults; unknown
+# keys are an error. Units: shear rates in N/s, PID outputs in hand ticks/s (the hand position
+# integrates them), forces in N, velocities in m/s.
+
+description: "Appendix C, Table of Control Parameters (Experiments 1-3)"
+
+# Gentle grasp (Section "Control Framework"): two sequential P controllers on the mean SSIM.
+# The paper gives no numbers; these are placeholders to calibrate against the (simulated) sensors.
+gentle:
+  contact_threshold: 0.98        # mean SSIM >= this: no contact yet, keep closing
+  set_point: 0.93                # mean SSIM the contact law holds
+  tolerance: 0.005               # |SSIM - set_point| under this counts as on the set point
+  hold_ticks: 10                 # consecutive ticks on the set point: grasp established
+  k_approach: 0.05               # approach step = k_approach * (closed limit - position) per tick
+  max_approach_step_ticks: 100.0
+  k_contact_ticks: 400.0         # contact step = k_contact_ticks * (SSIM - set_point) per tick
+  max_contact_step_ticks: 30.0
+
+# Experiment 1, static robot (Table of Control Parameters, column "Experiment 1").
+force_feedback:
+  pid:
+    kp: 110                      # K_P
+    ki: 0.05                     # K_I
+    kd: 0.01                     # K_D
+    derivative_tau_s: 0.0        # not in the paper: derivative low-pass (0 = unfiltered)
+    output_limits: null          # not in the paper: [low, high] in ticks/s
+    integral_limit: null         # not in the paper: bound on |K_I * integral|
+  window: 50                     # dFy = (Fy[i] - Fy[i-50]) / (t[i] - t[i-50])
+  x_weight: 0.0                  # dFx is taken as 0 with the hand upright
+  output_scale: 1.0              # ticks/s per unit of PID output
+
+# Experiment 2, moving robot (column "Experiment 2").
+gravity_scaled:
+  pid_x:
+    kp: 300                      # K_Px
+    ki: 1                        # K_Ix
+    kd: 0.1                      # K_Dx
+    derivative_tau_s: 0.0
+    output_limits: null
+    integral_limit: null
+  pid_y:
+    kp: 110                      # K_Py
+    ki: 0.05                     # K_Iy
+    kd: 0.01                     # K_Dy
+    derivative_tau_s: 0.0
+    output_limits: null
+    integral_limit: null
+  window: 50
+  output_scale: 1.0
+
+# Experiment 3, leader-follower (column "Experiment 3"): v = k0 |F| F / F_max.
+leader_follower:
+  k0: [500, 500, 1500]           # K_0,x, K_0,y, K_0,z (paper units, read as mm/s)
+  f_max_n: [20, 20, 60]          # F_x,max, F_y,max, F_z,max (Section "Control of robot under externally-applied forces")
+  deadband_n: 0.2                # no motion below 0.2 N
+  velocity_unit_m_s: 0.001       # one paper velocity unit (mm/s) in m/s
+  max_speed_m_s: 0.25            # not in the paper: clamp on the speed
+  axis_signs: [1, 1, 1]
+  subtract_shear_baseline: true  # not in the paper: zero Fx, Fy (the object's weight) at the start

@@ -1,0 +1,237 @@
+"""Typed gains and parameters of the controllers, with the paper's Appendix C as defaults.
+
+``configs/gains.yaml`` holds the same numbers with comments naming the paper's table; the loader
+rejects unknown keys and non-numeric values with a ``ConfigError`` that names the file and the key.
+
+Example:
+
+>>> from control_pc.controllers.config import ControlGains, load_gains
+>>> gains = load_gains()  # configs/gains.yaml
+>>> gains.force_feedback.pid.kp, gains.gravity_scaled.pid_x.kp, gains.leader_follower.k0
+(110.0, 300.0, (500.0, 500.0, 1500.0))
+>>> load_gains(overrides={"force_feedback.pid.kp": 120}).force_feedback.pid.kp
+120.0
+>>> import dataclasses
+>>> dataclasses.replace(load_gains(), description="") == ControlGains()  # the file holds the defaults
+True
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Optional, Union
+
+import yaml
+
+from microtac_farm.config import build
+from microtac_farm.errors import ConfigError
+
+DEFAULT_GAINS_PATH = Path(__file__).resolve().parents[2] / "configs" / "gains.yaml"
+
+#: The hand's default position range in encoder ticks (0 open, about 19000 closed); pass the range the
+#: device reports (``Hand.limits_ticks``) to the controllers instead where one is at hand.
+DEFAULT_POSITION_LIMITS_TICKS = (0.0, 19000.0)
+
+
+def _finite(name: str, value: float) -> None:
+    if not math.isfinite(value):
+        raise ValueError(f"{name} must be a finite number, got {value!r}")
+
+
+def _non_negative(name: str, value: float) -> None:
+    _finite(name, value)
+    if value < 0:
+        raise ValueError(f"{name} must be >= 0, got {value!r}")
+
+
+def _positive(name: str, value: float) -> None:
+    _finite(name, value)
+    if value <= 0:
+        raise ValueError(f"{name} must be > 0, got {value!r}")
+
+
+@dataclass(frozen=True)
+class PIDGains:
+    """Gains of one PID (see ``control_pc.controllers.pid.PID`` for the units of each term)."""
+
+    kp: float
+    ki: float = 0.0
+    kd: float = 0.0
+    derivative_tau_s: float = 0.0  # first-order low-pass on the derivative; 0: unfiltered
+    output_limits: Optional[tuple[float, float]] = None  # (low, high) of the output; None: unlimited
+    integral_limit: Optional[float] = None  # |ki * integral| never exceeds this; None: unlimited
+
+    def __post_init__(self) -> None:
+        for name in ("kp", "ki", "kd", "derivative_tau_s"):
+            _non_negative(name, getattr(self, name))
+        if self.output_limits is not None:
+            low, high = self.output_limits
+            _finite("output_limits[0]", low)
+            _finite("output_limits[1]", high)
+            if not low < high:
+                raise ValueError(f"output_limits {list(self.output_limits)} must be [low, high], low < high")
+        if self.integral_limit is not None:
+            _positive("integral_limit", self.integral_limit)
+
+
+@dataclass(frozen=True)
+class GentleGraspConfig:
+    """The two sequential proportional controllers of the gentle grasp (mean SSIM over the sensors).
+
+    The SSIM numbers are placeholders until they are calibrated against the (simulated) sensors.
+    """
+
+    contact_threshold: float = 0.98  # mean SSIM >= this: no contact yet (approach law)
+    set_point: float = 0.93  # mean SSIM the contact law holds
+    tolerance: float = 0.005  # |SSIM - set_point| below this counts as on the set point
+    hold_ticks: int = 10  # consecutive ticks on the set point before the grasp counts as established
+    k_approach: float = 0.05  # approach step = k_approach * (closed limit - position), per tick
+    max_approach_step_ticks: float = 100.0  # largest approach step per tick
+    k_contact_ticks: float = 400.0  # contact step = k_contact_ticks * (SSIM - set_point), per tick
+    max_contact_step_ticks: float = 30.0  # largest contact step per tick, either way
+
+    def __post_init__(self) -> None:
+        for name in ("contact_threshold", "set_point"):
+            value = getattr(self, name)
+            _finite(name, value)
+            if not 0.0 < value <= 1.0:
+                raise ValueError(f"{name} must be in (0, 1], got {value!r}")
+        if not self.set_point < self.contact_threshold:
+            raise ValueError(
+                f"set_point {self.set_point} must be below contact_threshold {self.contact_threshold}"
+                " (the contact law holds a deformation the approach law has already detected)")
+        _positive("tolerance", self.tolerance)
+        if self.hold_ticks < 1:
+            raise ValueError(f"hold_ticks must be >= 1, got {self.hold_ticks}")
+        _positive("k_approach", self.k_approach)
+        _positive("max_approach_step_ticks", self.max_approach_step_ticks)
+        _positive("k_contact_ticks", self.k_contact_ticks)
+        _positive("max_contact_step_ticks", self.max_contact_step_ticks)
+
+
+def _check_window(window: int) -> None:
+    if window < 1:
+        raise ValueError(f"window must be >= 1 sample, got {window}")
+
+
+@dataclass(frozen=True)
+class ForceFeedbackConfig:
+    """Experiment 1 (static robot): PID on the rate of change of summed y-shear (Appendix C)."""
+
+    pid: PIDGains = field(default_factory=lambda: PIDGains(kp=110.0, ki=0.05, kd=0.01))
+    window: int = 50  # backward difference over this many samples
+    x_weight: float = 0.0  # error = dFy + x_weight * dFx; the paper takes dFx = 0 with the hand upright
+    output_scale: float = 1.0  # position rate in ticks/s per unit of PID output
+
+    def __post_init__(self) -> None:
+        _check_window(self.window)
+        _finite("x_weight", self.x_weight)
+        _positive("output_scale", self.output_scale)
+
+
+@dataclass(frozen=True)
+class GravityScaledConfig:
+    """Experiment 2 (moving robot): two PIDs on the gravity-scaled shear rates (Appendix C)."""
+
+    pid_x: PIDGains = field(default_factory=lambda: PIDGains(kp=300.0, ki=1.0, kd=0.1))
+    pid_y: PIDGains = field(default_factory=lambda: PIDGains(kp=110.0, ki=0.05, kd=0.01))
+    window: int = 50
+    output_scale: float = 1.0
+
+    def __post_init__(self) -> None:
+        _check_window(self.window)
+        _positive("output_scale", self.output_scale)
+
+
+@dataclass(frozen=True)
+class LeaderFollowerConfig:
+    """Experiment 3: v_i = k0_i |F_i| F_i / F_max_i (Appendix C), in the paper's mm/s, scaled to m/s."""
+
+    k0: tuple[float, float, float] = (500.0, 500.0, 1500.0)  # paper units: mm/s at F = F_max
+    f_max_n: tuple[float, float, float] = (20.0, 20.0, 60.0)  # F_x,max, F_y,max, F_z,max
+    deadband_n: float = 0.2  # |F| below this gives no motion on that axis
+    velocity_unit_m_s: float = 0.001  # one paper velocity unit (mm/s) in m/s
+    max_speed_m_s: float = 0.25  # the velocity vector's norm is clamped to this
+    axis_signs: tuple[float, float, float] = (1.0, 1.0, 1.0)  # flip an axis if the sensors read it reversed
+    subtract_shear_baseline: bool = True  # also zero Fx, Fy at the start (the held object's weight)
+
+    def __post_init__(self) -> None:
+        for i in range(3):
+            _positive(f"k0[{i}]", self.k0[i])
+            _positive(f"f_max_n[{i}]", self.f_max_n[i])
+            if self.axis_signs[i] not in (1.0, -1.0):
+                raise ValueError(f"axis_signs[{i}] must be 1 or -1, got {self.axis_signs[i]!r}")
+        _non_negative("deadband_n", self.deadband_n)
+        _positive("velocity_unit_m_s", self.velocity_unit_m_s)
+        _positive("max_speed_m_s", self.max_speed_m_s)
+
+
+@dataclass(frozen=True)
+class ControlGains:
+    """Every controller's parameters; the defaults are the paper's (Appendix C table)."""
+
+    gentle: GentleGraspConfig = field(default_factory=GentleGraspConfig)
+    force_feedback: ForceFeedbackConfig = field(default_factory=ForceFeedbackConfig)
+    gravity_scaled: GravityScaledConfig = field(default_factory=GravityScaledConfig)
+    leader_follower: LeaderFollowerConfig = field(default_factory=LeaderFollowerConfig)
+    description: str = ""
+
+
+def load_gains(path: Union[str, os.PathLike] = DEFAULT_GAINS_PATH,
+               overrides: Optional[dict] = None) -> ControlGains:
+    """Read and validate a gains YAML file; keys left out keep the paper's defaults.
+
+    ``overrides`` is merged over the file: either nested (``{"force_feedback": {"pid": {"kp": 120}}}``)
+    or with dotted keys (``{"force_feedback.pid.kp": 120}``).
+    """
+    path = Path(path)
+    where = f"gains config {path}"
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ConfigError(f"{where}: cannot read it ({exc.strerror})") from exc
+    try:
+        raw = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        at = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+        raise ConfigError(f"{where}: malformed YAML{at}: {getattr(exc, 'problem', None) or exc}") from exc
+    if raw is None:
+        raw = {}
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{where}: expected a mapping at the top, got {type(raw).__name__}")
+    if overrides:
+        raw = _merge(raw, _expand_dotted(overrides, where))
+        where = f"{where} (with overrides)"
+    return build(ControlGains, raw, where)
+
+
+def _expand_dotted(overrides: dict, where: str) -> dict:
+    out: dict = {}
+    for key, value in overrides.items():
+        if isinstance(value, dict):
+            value = _expand_dotted(value, where)
+        parts = str(key).split(".")
+        holder = out
+        for part in parts[:-1]:
+            holder = holder.setdefault(part, {})
+            if not isinstance(holder, dict):
+                raise ConfigError(f"{where}: override '{key}' goes below a value that is not a mapping")
+        if isinstance(value, dict) and isinstance(holder.get(parts[-1]), dict):
+            holder[parts[-1]] = _merge(holder[parts[-1]], value)
+        else:
+            holder[parts[-1]] = value
+    return out
+
+
+def _merge(base: dict, over: dict) -> dict:
+    out: dict[str, Any] = dict(base)
+    for key, value in over.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _merge(out[key], value)
+        else:
+            out[key] = value
+    return out

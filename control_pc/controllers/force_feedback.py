@@ -1,0 +1,110 @@
+"""Experiment 1's force-feedback controller: a PID on the rate of change of summed y-shear.
+
+**Error.** ``error = dFy + x_weight * dFx`` in N/s (``ShearRate``: backward difference over 50
+samples, divided by the time it spans), set point 0. The paper takes dFx = 0 with the hand upright,
+so ``x_weight`` defaults to 0. Nothing happens until the window is full (the algorithm's
+``doNothing()``), and the PID starts from rest on the first full-window tick.
+
+**Incremental output (velocity form).** The error is a rate of change of shear: it returns to zero
+once the load stops changing, however much load was added. An absolute ``position = PID(dFy)`` would
+therefore release the grasp as soon as the disturbance ends. Instead the PID output ``u`` is a
+position *rate* in ticks/s and the command integrates it:
+
+    position_ticks[k] = position_ticks[k-1] + output_scale * u[k] * dt[k]
+
+so the proportional term tightens the grasp by ``kp`` ticks per newton of shear added
+(``integral of dFy dt = the change of Fy``), independent of the loop rate, and the grasp holds
+once the load is steady. ``dt`` is the time between successive calls (their timestamps). The
+command integrates from its own previous value, not from the measured position, so the motor's lag
+does not swallow increments; the ``position_ticks`` passed in seeds it on every tick until the
+window is full. The command is clamped to the hand's limits.
+
+**Sign.** A positive dFy (the load pulling the object along gravity, i.e. along the grasp frame's
+-y, increasing) gives a positive ``u`` and tightens the grasp (more ticks = more closed); a load
+that decreases loosens it.
+
+Example:
+
+>>> from control_pc.controllers.force_feedback import ForceFeedback
+>>> from control_pc.controllers.grasp_frame import GraspFrame
+>>> ff = ForceFeedback()
+>>> for i in range(51):  # 51 samples at 50 Hz, constant shear: the window fills, no motion
+...     out = ff.step(i * 0.02, GraspFrame(0.0, 1.0, 3.0), position_ticks=8000.0)
+>>> out.ready, out.delta_fy_n_per_s, out.position_ticks
+(True, 0.0, 8000.0)
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Optional
+
+from control_pc.controllers.config import DEFAULT_POSITION_LIMITS_TICKS, ForceFeedbackConfig
+from control_pc.controllers.grasp_frame import GraspFrame, ShearRate
+from control_pc.controllers.pid import PID
+
+
+@dataclass(frozen=True)
+class ForceFeedbackOutput:
+    time_s: float
+    position_ticks: float  # the command to send (the seed, unchanged, while not ready)
+    ready: bool  # False until the shear-rate window is full: send nothing new
+    delta_fx_n_per_s: Optional[float]
+    delta_fy_n_per_s: Optional[float]
+    error_n_per_s: Optional[float]  # the PID's input
+    u: float  # PID output: position rate in ticks/s (before output_scale); 0 while not ready
+
+
+class ForceFeedback:
+    """``step(time_s, frame, position_ticks) -> ForceFeedbackOutput``."""
+
+    def __init__(self, config: Optional[ForceFeedbackConfig] = None,
+                 position_limits_ticks: tuple[float, float] = DEFAULT_POSITION_LIMITS_TICKS) -> None:
+        self.config = config or ForceFeedbackConfig()
+        self.position_limits_ticks = check_position_limits(position_limits_ticks)
+        self.pid = PID.from_gains(self.config.pid)
+        self.shear_rate = ShearRate(self.config.window)
+        self.reset()
+
+    def reset(self) -> None:
+        self.pid.reset()
+        self.shear_rate.reset()
+        self.command_ticks: Optional[float] = None
+        self._previous_time_s: Optional[float] = None
+
+    def step(self, time_s: float, frame: GraspFrame, position_ticks: float) -> ForceFeedbackOutput:
+        rate = self.shear_rate.push(time_s, frame.fx_n, frame.fy_n)
+        dt = None if self._previous_time_s is None else float(time_s) - self._previous_time_s
+        self._previous_time_s = float(time_s)
+        if rate is None:
+            self.command_ticks = clamp_position(position_ticks, self.position_limits_ticks)
+            return ForceFeedbackOutput(float(time_s), self.command_ticks, False, None, None, None, 0.0)
+        delta_fx, delta_fy = rate
+        error = delta_fy + self.config.x_weight * delta_fx
+        u = self.pid.step(error, dt)  # dt is set: a full window holds at least two samples
+        self.command_ticks = integrate_position(self.command_ticks, u, dt, self.config.output_scale,
+                                       self.position_limits_ticks)
+        return ForceFeedbackOutput(float(time_s), self.command_ticks, True, delta_fx, delta_fy, error, u)
+
+
+def integrate_position(position_ticks: float, u: float, dt: float, output_scale: float,
+              limits_ticks: tuple[float, float]) -> float:
+    """``position + output_scale * u * dt``, clamped to ``limits_ticks`` (the velocity-form update)."""
+    low, high = limits_ticks
+    return min(max(position_ticks + output_scale * u * dt, low), high)
+
+
+def clamp_position(position_ticks: float, limits_ticks: tuple[float, float]) -> float:
+    position_ticks = float(position_ticks)
+    if not math.isfinite(position_ticks):
+        raise ValueError(f"hand position must be finite, got {position_ticks!r}")
+    low, high = limits_ticks
+    return min(max(position_ticks, low), high)
+
+
+def check_position_limits(limits: tuple[float, float]) -> tuple[float, float]:
+    low, high = (float(v) for v in limits)
+    if not low < high:
+        raise ValueError(f"position_limits_ticks {limits} must be (open, closed) with open < closed")
+    return low, high

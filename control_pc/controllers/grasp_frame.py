@@ -1,0 +1,106 @@
+"""The grasp frame (summed fingertip forces) and the rate of change of its shear.
+
+**Sum, not average.** The paper's text defines the grasp frame with "the sum of the shear forces
+across all fingers" (Section "Static robot with external disturbance") and takes Fx, Fy "as the sum
+from each fingertip" and Fz as "the sum of the normal force experienced by all fingers"
+(leader-follower); only the caption of the grasp-frame figure says "averaging". We follow the text.
+The leader-follower's F_max agree with it: F_x,max = F_y,max = 20 N and F_z,max = 60 N are five
+times the per-sensor label ranges (|Fx|, |Fy| <= 4 N, Fz <= 12 N). The gains act on sums, so an
+average would need gains five times larger.
+
+**Rate in N/s.** The paper's algorithm writes ``dFy = Fy[i] - Fy[i - 50]`` but reports dF and its
+settling band (+-0.05 N/s, error under 0.25 N/s) in N/s, so ``ShearRate`` divides the 50-sample
+difference by the time it spans: ``(F[i] - F[i-50]) / (t[i] - t[i-50])``. At the paper's 60 Hz
+(50 samples = 0.83 s) this is 1.2 times the bare difference in newtons; it does not depend on the
+loop rate, and a late tick does not masquerade as a jump in load.
+
+**When it is ready.** As in the algorithm (``if i >= delta``), the first rate comes with the sample
+of index 50, i.e. the 51st pushed: there must be a sample 50 samples back.
+
+Example:
+
+>>> from control_pc.controllers.grasp_frame import GraspFrame, ShearRate
+>>> frame = GraspFrame.from_fingers({"thumb": (0.1, -0.2, 1.0), "index": (0.3, 0.5, 2.0)})
+>>> round(frame.fx_n, 6), round(frame.fy_n, 6), round(frame.fz_n, 6)
+(0.4, 0.3, 3.0)
+>>> rate = ShearRate(window=2)
+>>> rate.push(0.0, 0.0, 0.0), rate.push(0.5, 1.0, 0.0), rate.push(1.0, 2.0, -1.0)
+(None, None, (2.0, -1.0))
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Optional
+
+
+@dataclass(frozen=True)
+class GraspFrame:
+    """Summed fingertip forces in newtons: shear ``fx_n``, ``fy_n`` and normal ``fz_n``."""
+
+    fx_n: float
+    fy_n: float
+    fz_n: float
+    fingers: tuple[str, ...] = ()  # the fingers that were summed (a missing one lowers the sums)
+
+    @classmethod
+    def from_fingers(cls, forces_n: Mapping[str, Sequence[float]]) -> GraspFrame:
+        """Sum a mapping finger -> (fx_n, fy_n, fz_n) (each in that fingertip's sensor frame)."""
+        if not forces_n:
+            raise ValueError("a grasp frame needs the forces of at least one fingertip")
+        fx = fy = fz = 0.0
+        for finger, force in forces_n.items():
+            if len(force) != 3:
+                raise ValueError(f"finger '{finger}': expected (fx_n, fy_n, fz_n), got {force!r}")
+            x, y, z = (float(v) for v in force)
+            if not all(math.isfinite(v) for v in (x, y, z)):
+                raise ValueError(f"finger '{finger}': forces must be finite, got {force!r}")
+            fx += x
+            fy += y
+            fz += z
+        return cls(fx, fy, fz, tuple(forces_n))
+
+
+class ShearRate:
+    """Backward difference of the summed shear over ``window`` samples, in N/s.
+
+    ``push(time_s, fx_n, fy_n)`` returns ``(delta_fx_n_per_s, delta_fy_n_per_s)`` once a sample
+    ``window`` samples back exists, else ``None``; the last value is kept in ``rate``.
+    """
+
+    def __init__(self, window: int = 50) -> None:
+        if int(window) < 1:
+            raise ValueError(f"window must be >= 1 sample, got {window}")
+        self.window = int(window)
+        self._samples: deque[tuple[float, float, float]] = deque(maxlen=self.window + 1)
+        self.rate: Optional[tuple[float, float]] = None
+
+    @property
+    def ready(self) -> bool:
+        return self.rate is not None
+
+    def __len__(self) -> int:
+        return len(self._samples)
+
+    def reset(self) -> None:
+        self._samples.clear()
+        self.rate = None
+
+    def push(self, time_s: float, fx_n: float, fy_n: float) -> Optional[tuple[float, float]]:
+        time_s, fx_n, fy_n = float(time_s), float(fx_n), float(fy_n)
+        if not all(math.isfinite(v) for v in (time_s, fx_n, fy_n)):
+            raise ValueError(f"time and shear must be finite, got t={time_s!r}, fx={fx_n!r}, fy={fy_n!r}")
+        if self._samples and time_s <= self._samples[-1][0]:
+            raise ValueError(
+                f"time_s {time_s} is not after the previous sample's {self._samples[-1][0]};"
+                " feed one monotonic clock")
+        self._samples.append((time_s, fx_n, fy_n))
+        if len(self._samples) <= self.window:
+            return None
+        t0, fx0, fy0 = self._samples[0]
+        span_s = time_s - t0
+        self.rate = ((fx_n - fx0) / span_s, (fy_n - fy0) / span_s)
+        return self.rate
