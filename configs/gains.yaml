@@ -10,14 +10,18 @@ description: "Appendix C, Table of Control Parameters (Experiments 1-3)"
 # Gentle grasp (Section "Control Framework"): two sequential P controllers on the mean SSIM.
 # The paper gives no numbers; these are placeholders to calibrate against the (simulated) sensors.
 gentle:
-  contact_threshold: 0.98        # mean SSIM >= this: no contact yet, keep closing
-  set_point: 0.93                # mean SSIM the contact law holds
-  tolerance: 0.005               # |SSIM - set_point| under this counts as on the set point
-  hold_ticks: 10                 # consecutive ticks on the set point: grasp established
+  # Calibrated on the simulated fingertips (the twin, 160x90 processed frames): the noise floor of
+  # the mean SSIM is 0.9998 (sd 1e-5); a mean of 0.9975 is a summed normal force of about 0.5 N,
+  # the light grasp under which the empty cup slips after about 20 g of rice (docs/world.md).
+  # Real microTacs need their own calibration: run the gentle grasp and read the SSIM in the log.
+  contact_threshold: 0.9995      # mean SSIM >= this: no contact yet, keep closing
+  set_point: 0.9975              # mean SSIM the contact law holds
+  tolerance: 0.0003              # |SSIM - set_point| under this counts as on the set point
+  hold_ticks: 15                 # consecutive ticks on the set point: grasp established
   k_approach: 0.05               # approach step = k_approach * (closed limit - position) per tick
-  max_approach_step_ticks: 100.0
-  k_contact_ticks: 400.0         # contact step = k_contact_ticks * (SSIM - set_point) per tick
-  max_contact_step_ticks: 30.0
+  max_approach_step_ticks: 8.0   # slow enough to stop on first contact (start from a pre-grasp pose)
+  k_contact_ticks: 2000.0        # contact step = k_contact_ticks * (SSIM - set_point) per tick
+  max_contact_step_ticks: 5.0
 
 # Experiment 1, static robot (Table of Control Parameters, column "Experiment 1").
 force_feedback:
@@ -58,5 +62,5 @@ leader_follower:
   deadband_n: 0.2                # no motion below 0.2 N
   velocity_unit_m_s: 0.001       # one paper velocity unit (mm/s) in m/s
   max_speed_m_s: 0.25            # not in the paper: clamp on the speed
-  axis_signs: [1, 1, 1]
+  axis_signs: [1, -1, 1]         # the sensors' Fy is positive along y' = R (0, -1, 0): a push along y' moves -y
   subtract_shear_baseline: true  # not in the paper: zero Fx, Fy (the object's weight) at the start

@@ -1,0 +1,28 @@
+# Sensor node of the thumb fingertip on the simulated world: the microTac twin renders, live, the
+# contact the world service solves for this fingertip (frames are simulated, not a real sensor).
+# Start the world first (`farm world`); the provider finds it through the name server.
+finger: thumb
+description: "live twin frames of the simulated world's contact"
+source:
+  type: simulated
+  renderer: "microtac_farm.twin.live:make_renderer"
+  renderer_args:
+    provider: "control_pc.world.provider:make_provider"
+    provider_args: {ns_host: 127.0.0.1, ns_port: 9090}
+  rate_hz: 60
+processing:
+  gray: true
+  bbox: null
+  size: [240, 135]
+  interpolation: bilinear
+  threshold: null
+  circle_mask_radius: null
+reference: null           # taken at start from the first (out of contact) frame
+model: null
+node:
+  host: 127.0.0.1
+  port: 9101
+  object_id: microtac.sensor.thumb
+  name_server:
+    host: 127.0.0.1
+    port: 9090

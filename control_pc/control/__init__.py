@@ -1,0 +1,1 @@
+"""The control loop: readings in, controller, commands out, at the camera rate."""

@@ -1,0 +1,121 @@
+"""The paper's controllers as control-loop steps: readings in, a ``Command`` out.
+
+The controllers (``control_pc.controllers``) are pure; these adapters only turn the tick's
+readings into their inputs (mean SSIM, the grasp frame, the arm's orientation) and their outputs
+into commands and a record for the tick log.
+
+Example::
+
+    gains = load_gains()
+    loop.set_controller(GentleGraspStep(GentleGrasp(gains.gentle, hand.limits_ticks)))
+"""
+
+from __future__ import annotations
+
+from typing import Optional
+
+import numpy as np
+
+from control_pc.control.loop import Command, TickInputs
+from control_pc.controllers import ForceFeedback, GentleGrasp, GraspFrame, GravityScaledPair, LeaderFollower
+from control_pc.controllers.gravity import gravity_angles, rotation_from_ur_pose
+from control_pc.controllers.leader_follower import velocity_to_base
+
+
+def grasp_frame(inputs: TickInputs) -> GraspFrame:
+    return GraspFrame.from_fingers({f: r.forces_n for f, r in inputs.readings.items()})
+
+
+def mean_ssim(inputs: TickInputs) -> float:
+    values = [r.ssim for r in inputs.readings.values()]
+    if any(v is None for v in values):
+        missing = sorted(f for f, r in inputs.readings.items() if r.ssim is None)
+        raise ValueError(f"no SSIM from {missing}: those nodes have no reference frame")
+    return float(np.mean(values))
+
+
+def _ssim_or_none(inputs: TickInputs) -> Optional[float]:
+    values = [r.ssim for r in inputs.readings.values()]
+    return None if any(v is None for v in values) else float(np.mean(values))
+
+
+def _frame_record(frame: GraspFrame) -> dict:
+    return {"fx_sum_n": frame.fx_n, "fy_sum_n": frame.fy_n, "fz_sum_n": frame.fz_n}
+
+
+class GentleGraspStep:
+    def __init__(self, controller: GentleGrasp):
+        self.controller = controller
+
+    def step(self, inputs: TickInputs) -> Command:
+        ssim = mean_ssim(inputs)
+        target = self.controller.step(ssim, inputs.hand_position_ticks)
+        return Command(hand_position_ticks=target, done=self.controller.established,
+                       record={"controller": "gentle", "state": self.controller.state, "ssim_mean": ssim})
+
+
+class ForceFeedbackStep:
+    """Experiment 1; the hand's command starts from where the gentle grasp left it."""
+
+    def __init__(self, controller: ForceFeedback):
+        self.controller = controller
+
+    def step(self, inputs: TickInputs) -> Command:
+        frame = grasp_frame(inputs)
+        out = self.controller.step(inputs.time_s, frame, inputs.hand_position_ticks)
+        return Command(hand_position_ticks=out.position_ticks if out.ready else None,
+                       record={"controller": "force_feedback", "ssim_mean": _ssim_or_none(inputs),
+                               **_frame_record(frame), "delta_fx_n_per_s": out.delta_fx_n_per_s,
+                               "delta_fy_n_per_s": out.delta_fy_n_per_s, "u": out.u})
+
+
+class GravityScaledStep:
+    """Experiment 2: the arm's pose gives the grasp frame's orientation (rotation vector)."""
+
+    def __init__(self, controller: GravityScaledPair, R_wrist_from_grasp=None):
+        self.controller = controller
+        self.R_wrist_from_grasp = R_wrist_from_grasp
+
+    def step(self, inputs: TickInputs) -> Command:
+        frame = grasp_frame(inputs)
+        orientation = rotation_from_ur_pose(inputs.arm_pose, self.R_wrist_from_grasp)
+        out = self.controller.step(inputs.time_s, frame, orientation, inputs.hand_position_ticks)
+        theta_x, theta_y = gravity_angles(orientation)
+        return Command(hand_position_ticks=out.position_ticks if out.ready else None,
+                       record={"controller": "gravity_scaled", "ssim_mean": _ssim_or_none(inputs),
+                               **_frame_record(frame), "delta_fx_n_per_s": out.delta_fx_n_per_s,
+                               "delta_fy_n_per_s": out.delta_fy_n_per_s, "u_x": out.u_x, "u_y": out.u_y,
+                               "theta_x_deg": float(np.degrees(theta_x)),
+                               "theta_y_deg": float(np.degrees(theta_y)), "u": out.u})
+
+
+class LeaderFollowerStep:
+    """Experiment 3: the grasp-frame force becomes a ``speedL`` velocity in the base frame."""
+
+    def __init__(self, controller: LeaderFollower, R_wrist_from_grasp=None):
+        self.controller = controller
+        self.R_wrist_from_grasp = R_wrist_from_grasp
+
+    def step(self, inputs: TickInputs) -> Command:
+        frame = grasp_frame(inputs)
+        out = self.controller.step(frame)
+        rotation = rotation_from_ur_pose(inputs.arm_pose, self.R_wrist_from_grasp)
+        v_base = velocity_to_base(out.velocity_m_s, rotation)
+        return Command(arm_velocity=np.concatenate([v_base, np.zeros(3)]),
+                       record={"controller": "leader_follower", **_frame_record(frame),
+                               "force_rel_n": list(out.force_n), "v_grasp_m_s": list(out.velocity_m_s),
+                               "v_base_m_s": [float(v) for v in v_base], "clamped": out.clamped})
+
+
+class HoldStep:
+    """A constant hand position (the paper's constant-grasp baseline), recording what the sensors read."""
+
+    def __init__(self, position_ticks: Optional[float] = None):
+        self.position_ticks = position_ticks
+
+    def step(self, inputs: TickInputs) -> Command:
+        if self.position_ticks is None:
+            self.position_ticks = float(inputs.hand_position_ticks)
+        frame = grasp_frame(inputs) if all(r.has_predictions for r in inputs.readings.values()) else None
+        return Command(hand_position_ticks=self.position_ticks,
+                       record={"controller": "hold", **(_frame_record(frame) if frame else {})})

@@ -1,0 +1,157 @@
+"""Lock-step mode: the world, the five fingertips and the control loop in one process, in simulated
+time (faster than real time, and the same result every run under a seed).
+
+Each tick: the world advances one camera period, every fingertip renders its frame from the world's
+contact with its own twin, processes it and runs its model exactly as a sensor node does
+(``VirtualSensor``'s stages), and the control loop ticks on those readings.
+
+``oracle=True`` skips the model and reads the world's true contact forces instead (the frames are
+still rendered for SSIM when ``render=True``): a way to test the plant and the controllers apart
+from the model's errors, and said so in every reading's ``problem``-free ``source`` tag.
+
+Example::
+
+    api = WorldAPI(World(WorldParams()))
+    tips = LockstepFingertips(api, oracle=True)
+    rig = LockstepRig(api, tips, controller)
+    rig.run(5.0)
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Callable, Optional
+
+from control_pc.control.loop import Controller, ControlLoop, LoopConfig, TickRecord
+from control_pc.farm.reading import Reading
+from control_pc.hardware.mock import MockArm, MockHand
+from control_pc.world.api import WorldAPI
+from microtac_farm import FINGERS
+from microtac_farm.config import ProcessingConfig, SensorConfig, load_sensor_config
+from microtac_farm.errors import StaleReadingError
+from microtac_farm.processing import process_frame
+from microtac_farm.processing.ssim import SSIMReference
+from microtac_farm.twin.geometry import make_sensor_params
+from microtac_farm.twin.sensor import TwinSensor
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+class _Fingertip:
+    def __init__(self, finger: str, config: Optional[SensorConfig], seed: int, render: bool, oracle: bool,
+                 processing: Optional[ProcessingConfig] = None):
+        from microtac_farm.sensor import VirtualSensor
+
+        self.finger = finger
+        self.twin = TwinSensor(make_sensor_params(finger, seed)) if render else None
+        self.sensor = None
+        self.processing = processing or (config.processing if config else ProcessingConfig())
+        if config is not None and not oracle and config.model is not None:
+            self.sensor = VirtualSensor(config, source=_NoSource())
+            self.processing = config.processing
+        self.ssim = None
+        if self.twin is not None:
+            self.ssim = SSIMReference(process_frame(self.twin.reference_frame(), self.processing))
+        self.alive = True
+        self.latest: Optional[Reading] = None
+        self.index = 0
+
+
+class _NoSource:
+    """Lock-step fingertips are fed frames directly; the sensor's own source is never started."""
+
+    def start(self) -> None: ...
+
+    def close(self) -> None: ...
+
+
+def sensor_configs(folder: Path = REPO / "configs" / "sensors") -> dict:
+    return {f: load_sensor_config(folder / f"{f}.yaml") for f in FINGERS}
+
+
+class LockstepFingertips:
+    """The farm's ``latest(finger, max_age_s)`` for in-process fingertips on the simulated clock."""
+
+    def __init__(self, api: WorldAPI, configs: Optional[dict] = None, oracle: bool = False,
+                 render: bool = True, seed: int = 0, processing: Optional[ProcessingConfig] = None):
+        if not oracle and configs is None:
+            configs = sensor_configs()
+        self.api, self.oracle = api, oracle
+        self.render = render  # False: skip rendering (no SSIM); with a model that needs frames, keep it
+        self.tips = {f: _Fingertip(f, (configs or {}).get(f), seed, render, oracle, processing)
+                     for f in FINGERS}
+        self.now_s = 0.0
+
+    def capture(self, time_s: float) -> None:
+        self.now_s = time_s
+        for f, tip in self.tips.items():
+            if not tip.alive:
+                continue
+            contact = self.api.world.contact(f)
+            ssim = None
+            processed = None
+            if tip.twin is not None and (self.render or tip.sensor is not None):
+                frame = tip.twin.render_contact(contact, add_noise=True)
+                processed = process_frame(frame, tip.processing)
+                ssim = float(tip.ssim.score(processed))
+            if self.oracle or tip.sensor is None:
+                pred = {"z_mm": contact.pose.z_mm, "alpha_deg": contact.pose.alpha_deg,
+                        "beta_deg": contact.pose.beta_deg, "fx_n": contact.fx_n, "fy_n": contact.fy_n,
+                        "fz_n": contact.fz_n} if self.oracle else None
+            else:
+                pred = tip.sensor.predict(processed)
+            tip.index += 1
+            tip.latest = Reading(f, tip.index, time_s, time_s, 0.0, ssim,
+                                 None if pred is None else {k: float(v) for k, v in pred.items()})
+
+    def kill(self, finger: str) -> None:
+        """Fault injection: the fingertip stops delivering (its node died)."""
+        self.tips[finger].alive = False
+
+    def revive(self, finger: str) -> None:
+        self.tips[finger].alive = True
+
+    def latest(self, finger: str, max_age_s: Optional[float] = None) -> Reading:
+        r = self.tips[finger].latest
+        if r is None:
+            raise StaleReadingError(f"sensor '{finger}' (lock-step): no reading yet")
+        age = self.now_s - r.capture_time_s
+        if max_age_s is not None and age > max_age_s + 1e-9:
+            raise StaleReadingError(f"sensor '{finger}' (lock-step): newest reading is {age * 1e3:.0f} ms old"
+                                    f" (limit {max_age_s * 1e3:.0f} ms)")
+        return r
+
+
+class LockstepRig:
+    """World + fingertips + mock hand and arm + control loop, stepped together in simulated time."""
+
+    def __init__(self, api: WorldAPI, fingertips: LockstepFingertips, controller: Controller,
+                 config: Optional[LoopConfig] = None, on_tick: Optional[Callable[[TickRecord], None]] = None):
+        self.api, self.fingertips = api, fingertips
+        self.hand, self.arm = MockHand(api), MockArm(api)
+        self.config = config or LoopConfig()
+        self.dt_s = 1.0 / self.config.rate_hz
+        self.loop = ControlLoop(fingertips, self.hand, self.arm, controller, self.config, on_tick,
+                                clock=lambda: self.api.world.time_s)
+        self.records: list[TickRecord] = []
+
+    def step(self) -> TickRecord:
+        self.api.advance(self.dt_s)
+        t = self.api.world.time_s
+        self.fingertips.capture(t)
+        record = self.loop.tick(t)
+        self.records.append(record)
+        return record
+
+    def run(self, duration_s: float,
+            until: Optional[Callable[[TickRecord], bool]] = None) -> list[TickRecord]:
+        out = []
+        for _ in range(int(round(duration_s / self.dt_s))):
+            r = self.step()
+            out.append(r)
+            if until is not None and until(r):
+                break
+        return out
+
+
+__all__ = ["LockstepFingertips", "LockstepRig", "sensor_configs"]

@@ -1,0 +1,140 @@
+"""The world's interface in plain types: what the mock hand and arm command and the simulated
+fingertips query. The same object serves in-process (lock-step tests) and behind Pyro5
+(``control_pc.world.service``), so the mock adapters cannot tell the two apart.
+
+Example::
+
+    api = WorldAPI(World(WorldParams()))
+    api.command_hand(7400)
+    api.advance(0.5)              # lock-step only; the service advances in real time
+    api.contact_state("index")    # {'z_mm': ..., 'x_mm': ..., 'friction': 0.6, ...}
+"""
+
+from __future__ import annotations
+
+import threading
+from typing import Optional
+
+from scipy.spatial.transform import Rotation
+
+from control_pc.world.params import WorldParams
+from control_pc.world.world import World
+from microtac_farm import FINGERS
+
+
+def _floats(values) -> list[float]:
+    return [float(v) for v in values]
+
+
+class WorldAPI:
+    def __init__(self, world: Optional[World] = None):
+        self.world = world or World(WorldParams())
+        self.lock = threading.RLock()
+
+    # ---- hand -------------------------------------------------------------------------------
+    def hand_limits(self) -> list[int]:
+        return [int(v) for v in self.world.params.hand.limits_ticks]
+
+    def activate_hand(self, on: bool = True) -> None:
+        with self.lock:
+            self.world.activate_hand(bool(on))
+
+    def command_hand(self, position_ticks: float) -> int:
+        with self.lock:
+            return self.world.command_hand(float(position_ticks))
+
+    def hand_state(self) -> dict:
+        with self.lock:
+            w = self.world
+            return {"position_ticks": int(round(w.hand_position_ticks)),
+                    "command_ticks": int(round(w.hand_command_ticks)),
+                    # the motor's current follows its load: the grasp force through the tendon
+                    "current_ma": int(round(40.0 + 110.0 * w.grasp_force_n())),
+                    "active": bool(w.hand_active)}
+
+    # ---- arm --------------------------------------------------------------------------------
+    def arm_state(self) -> dict:
+        with self.lock:
+            a = self.world.arm
+            return {"pose": _floats([*a.position_m, *a.rotation.as_rotvec()]),
+                    "velocity": _floats(a.velocity), "fault": a.fault,
+                    "moving": bool(self.world.arm_moving())}
+
+    def command_arm_velocity(self, velocity: list, acceleration: float = 0.5, time_s: float = 0.0) -> None:
+        with self.lock:
+            self.world.command_arm_velocity(_floats(velocity), float(acceleration), float(time_s))
+
+    def command_arm_pose(self, pose: list, speed_m_s: float = 0.1, angular_speed_rad_s: float = 0.5) -> None:
+        pose = _floats(pose)
+        with self.lock:
+            self.world.command_arm_pose(pose[:3], Rotation.from_rotvec(pose[3:6]), float(speed_m_s),
+                                        float(angular_speed_rad_s))
+
+    def stop_arm(self) -> None:
+        with self.lock:
+            self.world.stop_arm()
+
+    # ---- fingertips -------------------------------------------------------------------------
+    def contact_state(self, finger: str) -> dict:
+        """The fingertip's contact as the twin's labels (z, alpha, beta, x, y) plus the friction and
+        the forces it was solved to (the renderer re-solves it with ``solve_contact``)."""
+        with self.lock:
+            c = self.world.contact(finger)
+            return {"time_s": float(self.world.time_s), "z_mm": float(c.pose.z_mm),
+                    "alpha_deg": float(c.pose.alpha_deg), "beta_deg": float(c.pose.beta_deg),
+                    "x_mm": float(c.pose.x_mm), "y_mm": float(c.pose.y_mm),
+                    "friction": float(self.world.friction), "fx_n": float(c.fx_n), "fy_n": float(c.fy_n),
+                    "fz_n": float(c.fz_n)}
+
+    def skin_params(self) -> dict:
+        s = self.world.params.skin
+        return {"radius_mm": s.radius_mm, "normal_stiffness_n_per_mm15": s.normal_stiffness_n_per_mm15,
+                "tangential_stiffness_n_per_mm": s.tangential_stiffness_n_per_mm}
+
+    # ---- the experiment's hands on the world ------------------------------------------------
+    def add_rice(self, mass_kg: float, duration_s: float = 0.3) -> None:
+        with self.lock:
+            self.world.add_rice(float(mass_kg), float(duration_s))
+
+    def remove_support(self) -> None:
+        with self.lock:
+            self.world.remove_support()
+
+    def start_leader(self) -> None:
+        with self.lock:
+            self.world.start_leader()
+
+    def ft_reading(self) -> list[float]:
+        with self.lock:
+            return _floats(self.world.ft_reading_n())
+
+    def truth(self) -> dict:
+        with self.lock:
+            return self.world.truth()
+
+    def time_s(self) -> float:
+        with self.lock:
+            return float(self.world.time_s)
+
+    def advance(self, dt_s: float) -> None:
+        with self.lock:
+            self.world.advance(float(dt_s))
+
+    def reset(self, params: Optional[WorldParams] = None) -> None:
+        with self.lock:
+            self.world = World(params or self.world.params)
+
+    def fingers(self) -> list[str]:
+        return list(FINGERS)
+
+
+def contact_from_state(state: dict, skin: dict):
+    """Rebuild the twin ``Contact`` a fingertip renders from a ``contact_state`` dict."""
+    from microtac_farm.twin.contact import ContactParams, ContactPose, solve_contact
+
+    pose = ContactPose(z_mm=state["z_mm"], alpha_deg=state["alpha_deg"], beta_deg=state["beta_deg"],
+                       x_mm=state["x_mm"], y_mm=state["y_mm"])
+    return solve_contact(pose, ContactParams(friction_coefficient=state["friction"], **skin))
+
+
+__all__ = ["WorldAPI", "contact_from_state"]

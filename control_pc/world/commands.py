@@ -1,0 +1,54 @@
+"""``farm world``: the simulated world as a real-time Pyro5 service.
+
+Example::
+
+    farm ns &
+    farm world --config configs/world.yaml --port 9110
+    farm sensor --config configs/sensors/live/index.yaml     # a fingertip rendering the world
+"""
+
+from __future__ import annotations
+
+import logging
+import signal
+
+log = logging.getLogger(__name__)
+
+
+def register(subparsers) -> None:
+    w = subparsers.add_parser("world", help="run the simulated world (cup, rice, hand, arm, leader)"
+                                            " as a real-time service")
+    w.add_argument("--config", default=None, help="configs/world.yaml (default: built-in parameters)")
+    w.add_argument("--host", default="127.0.0.1")
+    w.add_argument("--port", type=int, default=9110)
+    w.add_argument("--ns-host", default="127.0.0.1")
+    w.add_argument("--ns-port", type=int, default=9090)
+    w.add_argument("--seed", type=int, default=None)
+    w.add_argument("--object", choices=["cup", "bar"], default=None, help="what the hand will hold")
+    w.add_argument("--period-ms", type=float, default=2.0, help="how often the world advances")
+    w.set_defaults(func=run_world)
+
+
+def run_world(args) -> int:
+    import Pyro5
+
+    from control_pc.world.params import load_world_params
+    from control_pc.world.service import WorldServer
+
+    overrides = {}
+    if args.seed is not None:
+        overrides["seed"] = args.seed
+    if args.object is not None:
+        overrides["obj"] = args.object
+    params = load_world_params(args.config, overrides)
+    Pyro5.config.POLLTIMEOUT = 0.2
+    server = WorldServer(params, args.host, args.port, args.ns_host, args.ns_port, args.period_ms / 1000.0)
+
+    def _on_signal(signum, _frame):
+        log.info("signal %d: stopping the world", signum)
+        server.stop()
+
+    signal.signal(signal.SIGTERM, _on_signal)
+    signal.signal(signal.SIGINT, _on_signal)
+    server.serve()
+    return 0

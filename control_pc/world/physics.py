@@ -1,0 +1,128 @@
+"""The pure mechanics of the simulated world: how a fingertip's normal force follows the hand's
+motor, how the object balances between thumb and fingers, and the tangential (Mindlin) law.
+
+The normal path from motor to object is a chain of springs in series: the elastic finger joint
+(linear), the fingertip dome (Hertz, the twin's ``k_n z^1.5``) and the object's wall (linear, plus a
+relaxing Maxwell branch and any permanent dent). The tangential law is the twin's
+(``microtac_farm.twin.contact``): the same stiffness, slip distance and partial-slip force, so the
+forces the world integrates are the ones the fingertips' frames are rendered from.
+
+Example::
+
+    law = NormalLaw(joint_n_per_mm=1.0, hertz_n_per_mm15=1.5, wall_n_per_mm=1.2)
+    law.force_n(np.array([0.5, 1.0]))          # N, for 0.5 and 1.0 mm of motor travel past contact
+    hertz_depth_mm(law.force_n(1.0), 1.5)       # how far the dome is pressed in
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+def hertz_depth_mm(fz_n, k_n: float):
+    """The dome's indentation for a normal force: z = (F / k_n)^(2/3)."""
+    return (np.maximum(fz_n, 0.0) / k_n) ** (2.0 / 3.0)
+
+
+@dataclass
+class NormalLaw:
+    """Force of one contact against the travel that compresses its chain (joint + dome + wall)."""
+
+    joint_n_per_mm: float
+    hertz_n_per_mm15: float
+    wall_n_per_mm: float
+    max_force_n: float = 40.0
+
+    def __post_init__(self) -> None:
+        f = np.concatenate([[0.0], np.geomspace(1e-5, self.max_force_n, 4000)])
+        self._f = f
+        self._x = f / self.joint_n_per_mm + hertz_depth_mm(f, self.hertz_n_per_mm15) + f / self.wall_n_per_mm
+
+    def travel_mm(self, fz_n):
+        return np.interp(fz_n, self._f, self._x)
+
+    def force_n(self, travel_mm):
+        """Force for a compressed length (0 for a gap); beyond the table it grows at the joint rate."""
+        t = np.asarray(travel_mm, dtype=float)
+        f = np.interp(t, self._x, self._f, left=0.0, right=np.nan)
+        over = np.isnan(f)
+        if np.any(over):
+            f = np.where(over, self.max_force_n + (t - self._x[-1]) * self.joint_n_per_mm, f)
+        return f
+
+    def stiffness_n_per_mm(self, travel_mm):
+        """dF/dx, for Newton steps (the slope of the table)."""
+        t = np.asarray(travel_mm, dtype=float)
+        h = 1e-3
+        return (self.force_n(t + h) - self.force_n(t - h)) / (2 * h) + 1e-6
+
+
+def balance_normal(law: NormalLaw, finger_travel_mm: np.ndarray, thumb_travel_mm: float,
+                   load_toward_fingers_n: float, shift_guess_mm: float = 0.0,
+                   max_shift_mm: float = 40.0) -> tuple[float, np.ndarray, float]:
+    """Where the object settles between thumb and fingers.
+
+    The object shifts by ``s`` towards the fingers until the fingers push back with what the thumb
+    pushes plus the external load: ``sum F_i(x_i + s) - F_t(x_t - s) = load``. Returns
+    ``(s, finger forces, thumb force)``. With no contact on either side and no load the object stays.
+    """
+
+    def residual(s: float) -> tuple[float, np.ndarray, float]:
+        ff = law.force_n(finger_travel_mm + s)
+        ft = float(law.force_n(thumb_travel_mm - s))
+        return float(ff.sum() - ft - load_toward_fingers_n), ff, ft
+
+    s = float(shift_guess_mm)
+    r, ff, ft = residual(s)
+    if abs(r) < 1e-6:
+        return s, ff, ft
+    for _ in range(8):  # Newton from the last solution (the object moves little between steps)
+        slope = float(law.stiffness_n_per_mm(finger_travel_mm + s).sum()
+                      + law.stiffness_n_per_mm(thumb_travel_mm - s))
+        s_new = min(max(s - r / slope, -max_shift_mm), max_shift_mm)
+        r_new, ff, ft = residual(s_new)
+        if abs(r_new) >= abs(r) and abs(r) > 1e-4:
+            break  # Newton lost its way (a contact opened or closed): bisect instead
+        s, r = s_new, r_new
+        if abs(r) < 1e-5:
+            return s, ff, ft
+    lo, hi = -max_shift_mm, max_shift_mm
+    r_lo, r_hi = residual(lo)[0], residual(hi)[0]
+    if r_lo > 0 or r_hi < 0:  # the load exceeds what either side can hold: push to the stop
+        s = lo if r_lo > 0 else hi
+        _, ff, ft = residual(s)
+        return s, ff, ft
+    for _ in range(50):
+        mid = 0.5 * (lo + hi)
+        if residual(mid)[0] > 0:
+            hi = mid
+        else:
+            lo = mid
+    s = 0.5 * (lo + hi)
+    _, ff, ft = residual(s)
+    return s, ff, ft
+
+
+def tangential_stiffness_n_per_mm(depth_mm, k_t2: float):
+    """The twin's k_t = k_t2 sqrt(z / 2 mm)."""
+    return k_t2 * np.sqrt(np.maximum(depth_mm, 0.0) / 2.0)
+
+
+def slip_distance_mm(fz_n, depth_mm, friction: float, k_t2: float):
+    """s* = 1.5 mu Fz / k_t: beyond it the contact slides."""
+    kt = tangential_stiffness_n_per_mm(depth_mm, k_t2)
+    return np.where(kt > 0, 1.5 * friction * np.maximum(fz_n, 0.0) / np.maximum(kt, 1e-12), 0.0)
+
+
+def mindlin_force_n(shear_mm: np.ndarray, fz_n, depth_mm, friction: float, k_t2: float) -> np.ndarray:
+    """Tangential force (N, along the shear) of each contact for its elastic shear (N, 2) in mm:
+    T = mu Fz (1 - (1 - s / s*)^1.5) up to s*, mu Fz beyond (the twin's ``solve_contact``)."""
+    s = np.linalg.norm(shear_mm, axis=1)
+    s_star = slip_distance_mm(fz_n, depth_mm, friction, k_t2)
+    mu_n = friction * np.maximum(fz_n, 0.0)
+    u = np.clip(s / np.maximum(s_star, 1e-12), 0.0, 1.0)
+    t = np.where(s_star > 0, mu_n * (1.0 - (1.0 - u) ** 1.5), 0.0)
+    direction = shear_mm / np.maximum(s, 1e-12)[:, None]
+    return t[:, None] * direction

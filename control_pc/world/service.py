@@ -1,0 +1,120 @@
+"""The world as a Pyro5 service (real-time mode): one process steps the world on the wall clock,
+the mock hand and arm command it, and the simulated fingertips (sensor nodes with the twin's live
+renderer) ask it for their contacts.
+
+Run it::
+
+    farm world --host 127.0.0.1 --port 9110 --ns-host 127.0.0.1 --ns-port 9090
+
+It registers as ``microtac.world`` (metadata ``microtac.world``) with a fixed object id, like the
+sensor nodes, so its URI survives restarts.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from typing import Optional
+
+import Pyro5.api
+import Pyro5.server
+
+from control_pc.world.api import WorldAPI
+from control_pc.world.params import WorldParams
+from control_pc.world.world import World
+from microtac_farm.errors import NodeUnreachableError
+from microtac_farm.node.daemon import Registrar
+from microtac_farm.timing import CycleTimer
+
+log = logging.getLogger(__name__)
+
+WORLD_NAME = "microtac.world"
+WORLD_KIND = "microtac.world"
+
+
+@Pyro5.api.expose
+@Pyro5.api.behavior(instance_mode="single")
+class WorldService(WorldAPI):
+    """Every method of ``WorldAPI`` over the wire (plain types in and out)."""
+
+    def ping(self) -> str:
+        return WORLD_NAME
+
+
+class RealTimeRunner(threading.Thread):
+    """Advances the world by the wall-clock time that passed, every ``period_s``."""
+
+    def __init__(self, api: WorldAPI, period_s: float = 0.002, speed: float = 1.0):
+        super().__init__(name="world-clock", daemon=True)
+        self.api, self.period_s, self.speed = api, period_s, speed
+        self.timer = CycleTimer(period_s)
+        self._halt = threading.Event()
+
+    def run(self) -> None:
+        last = time.monotonic()
+        while not self._halt.is_set():
+            self.timer.wait()
+            now = time.monotonic()
+            # after a stall (a loaded machine) catch up by at most 50 ms: the world then runs slow
+            # rather than jumping
+            self.api.advance(min(now - last, 0.05) * self.speed)
+            last = now
+
+    def stop(self) -> None:
+        self._halt.set()
+
+
+class WorldServer:
+    """World + real-time clock + Pyro5 daemon + registrar; ``serve()`` until ``stop()``."""
+
+    def __init__(self, params: Optional[WorldParams] = None, host: str = "127.0.0.1", port: int = 9110,
+                 ns_host: str = "127.0.0.1", ns_port: int = 9090, period_s: float = 0.002):
+        self.service = WorldService(World(params or WorldParams()))
+        try:
+            self.daemon = Pyro5.server.Daemon(host=host, port=port)
+        except OSError as exc:
+            raise NodeUnreachableError(
+                f"world service: cannot listen on {host}:{port} ({exc.strerror})") from exc
+        self.uri = str(self.daemon.register(self.service, objectId=WORLD_NAME))
+        self.registrar = Registrar(WORLD_NAME, self.uri, {WORLD_KIND}, ns_host, ns_port)
+        self.runner = RealTimeRunner(self.service, period_s)
+        self._stop = threading.Event()
+
+    def serve(self) -> None:
+        self.runner.start()
+        self.registrar.start()
+        log.info("world serving at %s", self.uri)
+        try:
+            self.daemon.requestLoop(loopCondition=lambda: not self._stop.is_set())
+        finally:
+            self.registrar.stop(unregister=True)
+            self.runner.stop()
+            self.daemon.close()
+
+    def stop(self) -> None:
+        self._stop.set()
+
+
+def world_proxy(uri: str, timeout_s: float = 1.0) -> Pyro5.api.Proxy:
+    proxy = Pyro5.api.Proxy(uri)
+    proxy._pyroTimeout = timeout_s
+    proxy._pyroSerializer = "msgpack"
+    return proxy
+
+
+def find_world(ns_host: str, ns_port: int, timeout_s: float = 10.0) -> str:
+    """The world's URI from the name server, waiting up to ``timeout_s`` for it to register."""
+    from microtac_farm.node.daemon import name_server_proxy
+
+    deadline = time.monotonic() + timeout_s
+    last = ""
+    while time.monotonic() < deadline:
+        try:
+            with name_server_proxy(ns_host, ns_port) as ns:
+                return str(ns.lookup(WORLD_NAME))
+        except Exception as exc:  # noqa: BLE001 - name server down or world not yet registered
+            last = str(exc)
+        time.sleep(0.1)
+    raise NodeUnreachableError(f"no world service registered in the name server at {ns_host}:{ns_port}"
+                               f" after {timeout_s:.0f} s ({last}); is `farm world` running?")

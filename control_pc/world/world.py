@@ -1,0 +1,498 @@
+"""The simulated world: the SoftHand, its five fingertip contacts, a paper cup with rice (or the
+sensorised bar and a human leader), and the UR5 that sets the grasp frame's pose against gravity.
+
+Pure logic in simulated time: ``advance(dt)`` integrates it (sub-steps of ``params.step_s``), the
+mock adapters command it, and ``contact(finger)`` gives each fingertip's solved twin contact, which is
+what that fingertip's frame is rendered from. Deterministic under ``params.seed``.
+
+Frames and signs. The grasp frame is the arm's tool frame (R, base from grasp). The summed shear is
+measured along x' = R (1, 0, 0) and y' = R (0, -1, 0), the paper's axes (upright: y' points down,
+so the cup's weight gives positive Fy); every fingertip's shear axes are taken as these (the paper's
+grasp-frame assumption). n' = R (0, 0, 1) points from the thumb to the fingers; a load along n'
+presses the object into the fingers. Fingertip normal forces are positive when pressing.
+
+Example::
+
+    world = World(WorldParams())
+    world.command_hand(7600)
+    world.advance(1.0)
+    world.remove_support()
+    world.add_rice(0.1, duration_s=0.3)
+    world.advance(2.0)
+    world.truth()["dropped"], world.contact("index").fz_n
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Optional
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from control_pc.world.params import WorldParams
+from control_pc.world.physics import (
+    NormalLaw,
+    balance_normal,
+    hertz_depth_mm,
+    mindlin_force_n,
+    slip_distance_mm,
+)
+from microtac_farm import FINGERS
+from microtac_farm.twin.contact import Contact, ContactParams, ContactPose, solve_contact
+
+FINGERS_NOT_THUMB = tuple(f for f in FINGERS if f != "thumb")
+_Y_SENSE = np.array([0.0, -1.0, 0.0])
+
+
+@dataclass
+class RiceInput:
+    start_s: float
+    duration_s: float
+    mass_kg: float
+
+    def rate_kg_per_s(self, t: float) -> float:
+        if self.duration_s <= 0:
+            return 0.0
+        return self.mass_kg / self.duration_s if self.start_s <= t < self.start_s + self.duration_s else 0.0
+
+
+@dataclass
+class ArmState:
+    position_m: np.ndarray
+    rotation: Rotation
+    velocity: np.ndarray = field(default_factory=lambda: np.zeros(6))  # base frame, m/s and rad/s
+    velocity_command: np.ndarray = field(default_factory=lambda: np.zeros(6))
+    command_until_s: float = 0.0  # a speed command lapses (as the UR's does) unless renewed
+    acceleration: float = 0.5
+    move_target: Optional[tuple] = None  # (position, rotation, speed m/s, angular speed rad/s)
+    fault: str = ""
+
+
+class World:
+    def __init__(self, params: Optional[WorldParams] = None):
+        self.params = p = params or WorldParams()
+        self.rng = np.random.default_rng(p.seed)
+        self.time_s = 0.0
+        obj = p.cup if p.obj == "cup" else p.bar
+        self.friction = obj.friction
+        self.law = NormalLaw(p.hand.joint_stiffness_n_per_mm, p.skin.normal_stiffness_n_per_mm15,
+                             obj.wall_stiffness_n_per_mm)
+        self.contact_params = ContactParams(radius_mm=p.skin.radius_mm,
+                                            normal_stiffness_n_per_mm15=p.skin.normal_stiffness_n_per_mm15,
+                                            tangential_stiffness_n_per_mm=p.skin.tangential_stiffness_n_per_mm,
+                                            friction_coefficient=self.friction)
+        self.r_mm = np.array([p.contact_xy_mm[f] for f in FINGERS], dtype=float)
+        # hand
+        self.hand_command_ticks = float(p.hand.limits_ticks[0])
+        self.hand_position_ticks = float(p.hand.limits_ticks[0])
+        self.hand_active = True
+        self.servo_integral_ticks = 0.0
+        # object
+        self.rice_kg = 0.0
+        self.rice_inputs: list[RiceInput] = []
+        self.poured_out_kg = 0.0
+        self.supported = True  # on its stand (or in the leader's hand) until the grasp takes it
+        self.dropped = False
+        self.drop_time_s: Optional[float] = None
+        self.crushed = False
+        self.crush_time_s: Optional[float] = None
+        self.max_grasp_force_n = 0.0
+        self.dent_mm = 0.0  # permanent, shared by the contacts
+        self.relax_mm = np.zeros(len(FINGERS))  # Maxwell-branch creep per contact
+        self.shift_mm = 0.0  # normal, towards the fingers
+        self.disp_mm = np.zeros(2)  # tangential displacement of the object in the grasp plane
+        self.vel_mm_s = np.zeros(2)
+        self.angle_rad = 0.0  # rotation of the object about n' in the grasp
+        self.ang_vel = 0.0
+        self.anchors_mm = np.zeros((len(FINGERS), 2))
+        self.slid_mm = 0.0  # how far the object has moved in the grasp since the support went
+        self.gross_slip_mm = 0.0  # how far the surface has slid over the skins (mean over contacts)
+        self.slip_onset_kg: Optional[float] = None  # rice in the cup when gross slip first passed 0.2 mm
+        self.com_mm = np.zeros(2)  # the rice's centre of mass, in the grasp plane
+        self.fz_n = np.zeros(len(FINGERS))
+        self.shear_force_n = np.zeros((len(FINGERS), 2))
+        self.load_n = np.zeros(3)
+        # arm
+        a = p.arm
+        self.arm = ArmState(np.array(a.start_position_m, dtype=float),
+                            Rotation.from_euler("xyz", a.start_euler_sxyz_deg, degrees=True))
+        # leader (experiment 3)
+        self.leader_active = False
+        self.leader_index = 0
+        self.leader_origin_m = None
+        self.leader_dwell_until: Optional[float] = None
+        self.leader_released_s: Optional[float] = None
+        self.leader_force_n = np.zeros(3)  # base frame
+        self.reached: list[tuple[int, float]] = []
+        self._contacts: Optional[dict] = None
+
+    # ---- commands ---------------------------------------------------------------------------
+    def command_hand(self, position_ticks: float) -> int:
+        lo, hi = self.params.hand.limits_ticks
+        self.hand_command_ticks = float(min(max(position_ticks, lo), hi))
+        return int(round(self.hand_command_ticks))
+
+    def activate_hand(self, on: bool = True) -> None:
+        self.hand_active = on
+        if on:
+            self.hand_command_ticks = self.hand_position_ticks
+
+    def remove_support(self) -> None:
+        self.supported = False
+
+    def add_rice(self, mass_kg: float, duration_s: float = 0.3, start_s: Optional[float] = None) -> None:
+        """Pour ``mass_kg`` of rice into the cup over ``duration_s`` (a step when short, a ramp when long)."""
+        if mass_kg < 0:
+            raise ValueError(f"rice mass must be >= 0, got {mass_kg}")
+        start = self.time_s if start_s is None else start_s
+        self.rice_inputs.append(RiceInput(start, max(duration_s, 1e-3), mass_kg))
+
+    def command_arm_velocity(self, velocity: Sequence[float], acceleration: float = 0.5,
+                             time_s: float = 0.0) -> None:
+        a = self.params.arm
+        v = np.asarray(velocity, dtype=float)[:6]
+        lin, ang = np.linalg.norm(v[:3]), np.linalg.norm(v[3:])
+        if lin > a.max_speed_m_s:
+            v[:3] *= a.max_speed_m_s / lin
+        if ang > a.max_angular_rad_s:
+            v[3:] *= a.max_angular_rad_s / ang
+        self.arm.velocity_command = v
+        self.arm.acceleration = min(max(acceleration, 1e-3), a.max_acceleration_m_s2)
+        self.arm.command_until_s = self.time_s + (time_s if time_s > 0 else 0.1)
+        self.arm.move_target = None
+
+    def command_arm_pose(self, position_m: Sequence[float], rotation: Rotation, speed_m_s: float = 0.1,
+                         angular_speed_rad_s: float = 0.5) -> None:
+        a = self.params.arm
+        self.arm.move_target = (np.asarray(position_m, dtype=float), rotation,
+                                min(speed_m_s, a.max_speed_m_s),
+                                min(angular_speed_rad_s, a.max_angular_rad_s))
+        self.arm.velocity_command = np.zeros(6)
+
+    def stop_arm(self) -> None:
+        self.arm.velocity_command = np.zeros(6)
+        self.arm.move_target = None
+
+    def arm_moving(self) -> bool:
+        return self.arm.move_target is not None or bool(np.any(np.abs(self.arm.velocity) > 1e-6))
+
+    def start_leader(self) -> None:
+        self.leader_active = True
+        self.leader_index = 1
+        self.leader_origin_m = self.arm.position_m.copy()
+        self.supported = False
+
+    # ---- state ------------------------------------------------------------------------------
+    @property
+    def mass_kg(self) -> float:
+        base = self.params.cup.mass_kg if self.params.obj == "cup" else self.params.bar.mass_kg
+        return base + self.rice_kg
+
+    def grasp_axes(self) -> np.ndarray:
+        """Rows x', y', n' (base frame) along which the grasp frame's forces are measured."""
+        m = self.arm.rotation.as_matrix()
+        return np.stack([m[:, 0], m @ _Y_SENSE, m[:, 2]])
+
+    def tilt_deg(self) -> float:
+        """The cup's tilt from upright: the angle between gravity and y' (the paper's theta_y)."""
+        y = self.grasp_axes()[1]
+        return float(np.degrees(np.arccos(np.clip(-y[2], -1.0, 1.0))))
+
+    def grasp_force_n(self) -> float:
+        return float(self.fz_n.sum())
+
+    # ---- integration ------------------------------------------------------------------------
+    def advance(self, dt_s: float) -> None:
+        """Integrate ``dt_s`` seconds of simulated time in steps of ``params.step_s``."""
+        n = max(1, int(round(dt_s / self.params.step_s)))
+        h = dt_s / n
+        for _ in range(n):
+            self._step(h)
+        self._contacts = None
+        if not (self.supported or self.dropped):  # report the forces of the state reached
+            k_t2 = self.params.skin.tangential_stiffness_n_per_mm
+            depth = hertz_depth_mm(self.fz_n, self.params.skin.normal_stiffness_n_per_mm15)
+            self.shear_force_n = mindlin_force_n(self._shear_mm(), self.fz_n, depth, self.friction, k_t2)
+
+    def _step(self, h: float) -> None:
+        self.time_s += h
+        self._step_rice(h)
+        self._step_motor(h)
+        self._step_arm(h)
+        self._step_leader(h)
+        self._step_normal(h)
+        self._step_tangential(h)
+
+    def _step_rice(self, h: float) -> None:
+        if self.params.obj != "cup":
+            return
+        cup = self.params.cup
+        rate = sum(r.rate_kg_per_s(self.time_s) for r in self.rice_inputs)
+        room = max(cup.capacity_kg - self.rice_kg, 0.0)
+        added = min(rate * h, room)
+        self.rice_kg += added
+        self._inflow_kg_per_s = added / h
+        tilt = self.tilt_deg()
+        over = tilt - cup.pour_angle_deg(self.rice_kg)
+        if over > 0 and self.rice_kg > 0 and not self.dropped:
+            out = min(cup.pour_rate_kg_per_s_per_deg * over * h, self.rice_kg)
+            self.rice_kg -= out
+            self.poured_out_kg += out
+        # the rice's centre of mass runs to the low side of the grasp plane, lagging the tilt
+        g_plane = self.grasp_axes()[:2] @ np.array([0.0, 0.0, -1.0])
+        fill = self.rice_kg / cup.capacity_kg
+        target = np.array([cup.com_offset_full_mm * fill * g_plane[0], 0.0])
+        self.com_mm += (target - self.com_mm) * min(h / cup.slosh_time_s, 1.0)
+
+    def _step_motor(self, h: float) -> None:
+        hp = self.params.hand
+        if not self.hand_active:
+            return
+        droop = hp.servo_droop_ticks_per_n * self.grasp_force_n()
+        err = self.hand_command_ticks - droop + self.servo_integral_ticks - self.hand_position_ticks
+        # the integral action wins the droop back (it tracks the droop, so it cannot wind up)
+        gain = min(h / hp.servo_integral_time_s, 1.0)
+        self.servo_integral_ticks += (droop - self.servo_integral_ticks) * gain
+        rate = np.clip(err / hp.motor_time_constant_s, -hp.motor_max_speed_ticks_per_s,
+                       hp.motor_max_speed_ticks_per_s)
+        self.hand_position_ticks += rate * h
+
+    def _step_arm(self, h: float) -> None:
+        """Speed commands (lapsing unless renewed) and pose moves, under the arm's acceleration limits."""
+        arm, a = self.arm, self.params.arm
+        acc_lin, acc_ang = a.max_acceleration_m_s2, a.max_angular_acceleration_rad_s2
+        if arm.move_target is not None:
+            desired = self._move_velocity(h)
+            if desired is None:
+                return
+        elif self.time_s < arm.command_until_s:
+            desired = arm.velocity_command
+            acc_lin = arm.acceleration
+        else:
+            desired = np.zeros(6)  # the command lapsed: brake
+        dv = desired - arm.velocity
+        dv[:3] = _limit(dv[:3], acc_lin * h)
+        dv[3:] = _limit(dv[3:], acc_ang * h)
+        self._arm_acc = dv[:3] / h
+        arm.velocity = arm.velocity + dv
+        arm.position_m = arm.position_m + arm.velocity[:3] * h
+        if np.any(arm.velocity[3:]):
+            arm.rotation = Rotation.from_rotvec(arm.velocity[3:] * h) * arm.rotation
+
+    def _move_velocity(self, h: float) -> Optional[np.ndarray]:
+        """The velocity towards a pose target: both parts arrive together and brake into it; None
+        (and the arm put on the target) once it is there."""
+        arm, a = self.arm, self.params.arm
+        pos, rot, speed, ang_speed = arm.move_target
+        dpos = pos - arm.position_m
+        drot = (rot * arm.rotation.inv()).as_rotvec()
+        dist, ang = float(np.linalg.norm(dpos)), float(np.linalg.norm(drot))
+        t = max(dist / max(speed, 1e-9), ang / max(ang_speed, 1e-9))
+        if t <= h or (dist < 1e-6 and ang < 1e-6):
+            arm.position_m, arm.rotation = pos.copy(), rot
+            arm.move_target, arm.velocity = None, np.zeros(6)
+            self._arm_acc = np.zeros(3)
+            return None
+        brake = 1.0
+        if dist > 1e-6:
+            brake = min(brake, np.sqrt(2 * a.max_acceleration_m_s2 * dist) / speed)
+        if ang > 1e-6:
+            brake = min(brake, np.sqrt(2 * a.max_angular_acceleration_rad_s2 * ang) / ang_speed)
+        return np.concatenate([dpos / t, drot / t]) * max(brake, 0.02)
+
+    def _step_leader(self, h: float) -> None:
+        lp = self.params.leader
+        if not self.leader_active or self.leader_origin_m is None:
+            self.leader_force_n = np.zeros(3)
+            return
+        if self.leader_index >= len(lp.waypoints_mm):
+            self.leader_force_n = np.zeros(3)  # let go
+            if self.leader_released_s is None:
+                self.leader_released_s = self.time_s
+            return
+        target = self.leader_origin_m + np.asarray(lp.waypoints_mm[self.leader_index], dtype=float) / 1000.0
+        err = target - self.arm.position_m
+        force = lp.stiffness_n_per_m * err - lp.damping_n_s_per_m * self.arm.velocity[:3]
+        force = _limit(force, lp.max_force_n) + self.rng.normal(0.0, lp.tremor_n, 3)
+        if np.linalg.norm(err) * 1000.0 < lp.reach_mm:
+            if self.leader_dwell_until is None:
+                self.leader_dwell_until = self.time_s + lp.dwell_s
+                self.reached.append((self.leader_index, self.time_s))
+            force = self.rng.normal(0.0, lp.tremor_n, 3)  # holding still, hands resting on the bar
+            if self.time_s >= self.leader_dwell_until:
+                self.leader_index += 1
+                self.leader_dwell_until = None
+        self.leader_force_n = force
+
+    def _external_load(self) -> np.ndarray:
+        """The load on the object (N) along x', y', n': gravity, the arm's acceleration, the rice
+        landing in it, the leader's pull."""
+        g = np.array([0.0, 0.0, -self.params.gravity_m_s2])
+        acc = getattr(self, "_arm_acc", np.zeros(3))
+        force = self.mass_kg * (g - acc) + self.leader_force_n
+        inflow = getattr(self, "_inflow_kg_per_s", 0.0)
+        if inflow > 0:
+            force = force + inflow * self.params.cup.impact_speed_m_s * np.array([0.0, 0.0, -1.0])
+        return self.grasp_axes() @ force
+
+    def _step_normal(self, h: float) -> None:
+        p = self.params
+        hp = p.hand
+        q = self.hand_position_ticks
+        travel = np.array([hp.travel_mm_per_tick[f] * (q - hp.contact_ticks[f]) for f in FINGERS])
+        travel = travel - self.relax_mm - self.dent_mm
+        if p.obj == "cup" and not self.supported:
+            travel = travel + self.disp_mm[1] * np.tan(np.radians(p.cup.taper_deg))
+        self.load_n = load = self._external_load()
+        if self.dropped:
+            self.fz_n[:] = 0.0
+            return
+        normal_load = 0.0 if self.supported else float(load[2])
+        i_thumb = FINGERS.index("thumb")
+        fingers = [i for i in range(len(FINGERS)) if i != i_thumb]
+        s, ff, ft = balance_normal(self.law, travel[fingers], float(travel[i_thumb]), normal_load,
+                                   self.shift_mm)
+        self.shift_mm = s
+        fz = np.empty(len(FINGERS))
+        fz[fingers] = ff
+        fz[i_thumb] = ft
+        self.fz_n = fz
+        total = float(fz.sum())
+        self.max_grasp_force_n = max(self.max_grasp_force_n, total)
+        # viscoelastic relaxation: each wall creeps towards F / k_relax
+        obj = p.cup if p.obj == "cup" else None
+        if obj is not None:
+            target = fz / obj.relax_stiffness_n_per_mm
+            self.relax_mm += (target - self.relax_mm) * min(h / obj.relax_time_s, 1.0)
+            limit = obj.crush_force_n(self.rice_kg)
+            if total > limit:  # the wall buckles: a permanent dent that gives way until the force is down
+                if not self.crushed:
+                    self.crushed, self.crush_time_s = True, self.time_s
+                k = float(np.sum(self.law.stiffness_n_per_mm(travel)))
+                self.dent_mm += 0.5 * (total - limit) / max(k, 1e-3)
+
+    def _step_tangential(self, h: float) -> None:
+        p = self.params
+        if self.dropped:
+            return
+        if self.supported:
+            # on the stand: the object does not move; the fingertips' contacts re-centre on it
+            self.disp_mm[:] = 0.0
+            self.vel_mm_s[:] = 0.0
+            self.angle_rad = 0.0
+            self.ang_vel = 0.0
+            self.anchors_mm[:] = 0.0
+            self.shear_force_n[:] = 0.0
+            return
+        k_t2 = p.skin.tangential_stiffness_n_per_mm
+        depth = hertz_depth_mm(self.fz_n, p.skin.normal_stiffness_n_per_mm15)
+        perp = np.stack([-self.r_mm[:, 1], self.r_mm[:, 0]], axis=1)
+        surface = self.disp_mm[None, :] + self.angle_rad * perp
+        shear = surface - self.anchors_mm
+        s = np.linalg.norm(shear, axis=1)
+        s_star = slip_distance_mm(self.fz_n, depth, self.friction, k_t2)
+        over = s > s_star
+        if np.any(over):  # gross slip at those contacts: the skin holds s*, the surface slides
+            scale = np.where(over, s_star / np.maximum(s, 1e-12), 1.0)
+            new_shear = shear * scale[:, None]
+            new_anchors = surface - new_shear
+            self.gross_slip_mm += float(np.linalg.norm(new_anchors - self.anchors_mm, axis=1).mean())
+            if self.slip_onset_kg is None and self.gross_slip_mm > 0.2:
+                self.slip_onset_kg = self.rice_kg
+            self.anchors_mm = new_anchors
+            shear = new_shear
+        forces = mindlin_force_n(shear, self.fz_n, depth, self.friction, k_t2)  # on the skins
+        self.shear_force_n = forces
+        load = self.load_n[:2]
+        mass = self.mass_kg
+        com = self.com_mm if p.obj == "cup" else np.zeros(2)
+        rice_share = self.rice_kg / mass if mass > 0 else 0.0
+        torque_load = rice_share * (com[0] * load[1] - com[1] * load[0])  # N mm about n'
+        k_total = float(np.sum(np.where(depth > 0, k_t2 * np.sqrt(depth / 2.0), 0.0)))  # N/mm
+        zeta = p.skin.damping_ratio
+        # m [kg] * a [mm/s^2] / 1000 = F [N]
+        c_lin = 2 * zeta * np.sqrt(max(k_total, 1e-9) * 1000.0 * mass)  # N s/m
+        acc = 1000.0 * (load - forces.sum(axis=0) - c_lin * self.vel_mm_s / 1000.0) / mass
+        self.vel_mm_s = self.vel_mm_s + acc * h
+        self.disp_mm = self.disp_mm + self.vel_mm_s * h
+        inertia = mass * (35.0**2) / 2.0  # kg mm^2, a 70 mm cup
+        torque = torque_load - float(np.sum(perp * forces))  # N mm
+        k_rot = float(np.sum(np.where(depth > 0, k_t2 * np.sqrt(depth / 2.0), 0.0) * (self.r_mm**2).sum(1)))
+        c_rot = 2 * zeta * np.sqrt(max(k_rot, 1e-9) * 1000.0 * inertia)  # N mm s (k_rot in N mm)
+        # inertia [kg mm^2] * alpha / 1000 = torque [N mm]  (1 N mm = 1 kg mm^2 / s^2 / 1000)
+        ang_acc = 1000.0 * (torque - c_rot * self.ang_vel / 1000.0) / inertia
+        self.ang_vel += ang_acc * h
+        self.angle_rad += self.ang_vel * h
+        self.slid_mm = float(np.linalg.norm(self.disp_mm))
+        gone = (self.slid_mm > (p.cup.drop_slip_mm if p.obj == "cup" else 30.0)
+                or (self.fz_n.sum() < 1e-4 and np.linalg.norm(load) > 0))
+        if gone and not self.dropped:
+            self.dropped, self.drop_time_s = True, self.time_s
+            self.fz_n[:] = 0.0
+            self.shear_force_n[:] = 0.0
+
+    # ---- what the sensors and the experiment see --------------------------------------------
+    def contact(self, finger: str) -> Contact:
+        """The fingertip's contact as the twin solves it (the frame is rendered from this)."""
+        if self._contacts is None:
+            self._contacts = self._solve_contacts()
+        return self._contacts[finger]
+
+    def _solve_contacts(self) -> dict:
+        p = self.params
+        depth = hertz_depth_mm(self.fz_n, p.skin.normal_stiffness_n_per_mm15)
+        shear = self._shear_mm()
+        if self.supported or self.dropped:
+            shear = np.zeros_like(shear)
+        out = {}
+        for i, f in enumerate(FINGERS):
+            alpha, beta = p.surface_tilt_deg[f]
+            z = float(depth[i]) if self.fz_n[i] > 0 else 0.0
+            pose = ContactPose(z_mm=z, alpha_deg=float(alpha) if z > 0 else 0.0,
+                               beta_deg=float(beta) if z > 0 else 0.0,
+                               x_mm=float(shear[i, 0]), y_mm=float(shear[i, 1]))
+            out[f] = solve_contact(pose, self.contact_params)
+        return out
+
+    def _shear_mm(self) -> np.ndarray:
+        """Each contact's elastic shear: where the object's surface is against where it stuck."""
+        perp = np.stack([-self.r_mm[:, 1], self.r_mm[:, 0]], axis=1)
+        return (self.disp_mm[None, :] + self.angle_rad * perp) - self.anchors_mm
+
+    def ft_reading_n(self) -> np.ndarray:
+        """The bar's FT sensor (experiment 3): the leader's force along x', y', n', with its noise."""
+        noise = self.rng.normal(0.0, self.params.bar.ft_noise_n, 3)
+        return self.grasp_axes() @ self.leader_force_n + noise
+
+    def truth(self) -> dict:
+        """Ground truth for logs and metrics (plain floats)."""
+        c = {f: self.contact(f) for f in FINGERS}
+        return {
+            "time_s": self.time_s,
+            "hand_command_ticks": self.hand_command_ticks,
+            "hand_position_ticks": self.hand_position_ticks,
+            "fx_sum_n": float(sum(x.fx_n for x in c.values())),
+            "fy_sum_n": float(sum(x.fy_n for x in c.values())),
+            "fz_sum_n": float(sum(x.fz_n for x in c.values())),
+            **{f"{f}_fz_n": float(c[f].fz_n) for f in FINGERS},
+            **{f"{f}_fy_n": float(c[f].fy_n) for f in FINGERS},
+            "load_x_n": float(self.load_n[0]), "load_y_n": float(self.load_n[1]),
+            "load_n_n": float(self.load_n[2]),
+            "mass_kg": self.mass_kg, "rice_kg": self.rice_kg, "poured_out_kg": self.poured_out_kg,
+            "crush_force_n": (self.params.cup.crush_force_n(self.rice_kg) if self.params.obj == "cup"
+                              else float("inf")),
+            "slid_mm": self.slid_mm, "gross_slip_mm": self.gross_slip_mm, "supported": self.supported,
+            "dropped": self.dropped, "crushed": self.crushed, "tilt_deg": self.tilt_deg(),
+            "arm_position_m": [float(v) for v in self.arm.position_m],
+            "arm_rotvec": [float(v) for v in self.arm.rotation.as_rotvec()],
+            "arm_velocity": [float(v) for v in self.arm.velocity],
+            "leader_force_n": [float(v) for v in self.grasp_axes() @ self.leader_force_n],
+            "leader_waypoint": self.leader_index,
+        }
+
+
+def _limit(v: np.ndarray, max_norm: float) -> np.ndarray:
+    n = float(np.linalg.norm(v))
+    return v * (max_norm / n) if n > max_norm > 0 else v
