@@ -52,6 +52,7 @@ class LocalFarm:
         if self.log_dir:
             self.log_dir.mkdir(parents=True, exist_ok=True)
         self.ns: Optional[subprocess.Popen] = None
+        self.world: Optional[subprocess.Popen] = None
         self.nodes: dict[str, subprocess.Popen] = {}
         self.node_args: dict[str, list[str]] = {}
         self._logs: list = []
@@ -70,6 +71,17 @@ class LocalFarm:
         if wait and not wait_port(self.host, self.ns_port, proc=self.ns):
             raise RuntimeError(f"name server did not come up on {self.host}:{self.ns_port}")
         return self.ns
+
+    def start_world(self, port: int, config: Optional[str] = None, extra: Optional[list[str]] = None,
+                    wait: bool = True) -> subprocess.Popen:
+        """The simulated world's real-time service (``farm world``)."""
+        args = ["world", "--host", self.host, "--port", str(port), "--ns-host", self.host,
+                "--ns-port", str(self.ns_port), *(["--config", str(config)] if config else []), *(extra or [])]
+        self.world = self._spawn("world", args)
+        if wait and not wait_port(self.host, port, proc=self.world):
+            raise RuntimeError(f"world service did not come up on {self.host}:{port}"
+                               f" (exit code {self.world.poll()})")
+        return self.world
 
     def stop_name_server(self, sig: int = signal.SIGTERM) -> None:
         if self.ns is not None:
@@ -108,7 +120,8 @@ class LocalFarm:
 
     def close(self) -> None:
         """Stop the nodes first (so they can unregister), then the name server."""
-        for group in (list(self.nodes.values()), [self.ns] if self.ns else []):
+        for group in (list(self.nodes.values()), [self.world] if self.world else [],
+                      [self.ns] if self.ns else []):
             for p in group:
                 if p.poll() is None:
                     p.terminate()

@@ -51,7 +51,8 @@ class _Fingertip:
             self.processing = config.processing
         self.ssim = None
         if self.twin is not None:
-            self.ssim = SSIMReference(process_frame(self.twin.reference_frame(), self.processing))
+            # as a node takes it: one (noisy) frame out of contact
+            self.ssim = SSIMReference(process_frame(self.twin.reference_frame(add_noise=True), self.processing))
         self.alive = True
         self.latest: Optional[Reading] = None
         self.index = 0

@@ -33,6 +33,11 @@ WORLD_NAME = "microtac.world"
 WORLD_KIND = "microtac.world"
 
 
+# Pyro5's @expose marks only a class's own methods: mark WorldAPI's (a flag on each function;
+# in-process use is unchanged) so the service offers all of them.
+Pyro5.api.expose(WorldAPI)
+
+
 @Pyro5.api.expose
 @Pyro5.api.behavior(instance_mode="single")
 class WorldService(WorldAPI):

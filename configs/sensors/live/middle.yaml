@@ -13,8 +13,8 @@ source:
 processing:
   gray: true
   bbox: null
-  size: [240, 135]
-  interpolation: bilinear
+  size: [160, 90]         # as the shipped models (weights/<finger>/model.pt.json)
+  interpolation: area
   threshold: null
   circle_mask_radius: null
 reference: null           # taken at start from the first (out of contact) frame

@@ -1,0 +1,112 @@
+"""The control loop refuses stale readings (the hand holds, the arm stops, the event is logged) and
+resumes when they are fresh again; its threaded form paces itself on the cycle timer."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from control_pc.control.adapters import HoldStep, LeaderFollowerStep
+from control_pc.control.lockstep import LockstepFingertips, LockstepRig
+from control_pc.control.loop import Command, ControlLoop, LoopConfig
+from control_pc.controllers import LeaderFollower, load_gains
+from control_pc.farm.reading import Reading
+from control_pc.hardware.mock import MockArm, MockHand
+from control_pc.world.api import WorldAPI
+from control_pc.world.params import load_world_params
+from control_pc.world.world import World
+from microtac_farm import FINGERS
+from microtac_farm.errors import StaleReadingError
+
+
+class Ramp:
+    """Closes the hand one tick per tick and asks the arm to move (so holding and stopping show)."""
+
+    target = 0.0
+
+    def step(self, inputs):
+        self.target += 50.0
+        return Command(hand_position_ticks=self.target,
+                       arm_velocity=np.array([0.02, 0, 0, 0, 0, 0]), record={"controller": "ramp"})
+
+
+def test_stale_reading_holds_the_hand_stops_the_arm_and_is_logged(caplog):
+    api = WorldAPI(World(load_world_params()))
+    tips = LockstepFingertips(api, oracle=True, render=False)
+    rig = LockstepRig(api, tips, Ramp(), LoopConfig(max_reading_age_s=0.05))
+    rig.run(0.5)
+    assert api.world.hand_command_ticks > 1000 and api.world.arm.velocity[0] > 0
+    tips.kill("ring")  # its node died mid-grasp
+    with caplog.at_level("WARNING"):
+        records = rig.run(0.5)
+    held = api.world.hand_command_ticks
+    stale = [r for r in records if r.stale]
+    assert len(stale) >= 25  # refused from the fourth tick on (50 ms limit at 60 Hz)
+    assert all(r.sent_hand_ticks is None and r.command is None for r in stale)
+    assert "ring" in stale[-1].stale
+    assert api.world.arm.velocity[0] == pytest.approx(0.0, abs=1e-9)  # stopped
+    assert api.world.hand_command_ticks == held  # no command reached the hand
+    assert len(rig.loop.stale_events) == 1 and "ring" in rig.loop.stale_events[0][1]
+    assert any("holding the hand" in m for m in caplog.messages)
+    tips.revive("ring")
+    rig.run(0.2)
+    assert api.world.hand_command_ticks > held  # control resumed
+
+
+def test_leader_follower_step_turns_a_push_into_base_frame_velocity():
+    api = WorldAPI(World(load_world_params(overrides={"obj": "bar"})))
+    tips = LockstepFingertips(api, oracle=True, render=False)
+    api.command_hand(7400)
+    api.advance(1.0)
+    api.remove_support()
+    api.advance(0.5)
+    rig = LockstepRig(api, tips, LeaderFollowerStep(LeaderFollower(load_gains().leader_follower)))
+    rig.run(0.2)  # baseline captured, nothing moves
+    assert np.linalg.norm(api.world.arm.velocity) < 1e-6
+    w = api.world
+    push = 3.0 * w.grasp_axes()[1]  # 3 N along y' (down, with the hand upright)
+    w._step_leader = lambda h: setattr(w, "leader_force_n", push)  # noqa: SLF001 - a steady push
+    records = rig.run(0.5)
+    v = np.asarray(records[-1].command.record["v_base_m_s"])
+    assert v[2] < -0.01  # the arm follows the push down (y' is the base frame's -z when upright)
+    assert abs(v[0]) < 0.2 * abs(v[2]) and abs(v[1]) < 0.2 * abs(v[2])
+
+
+class FakeFarm:
+    def __init__(self):
+        self.now = time.monotonic
+
+    def latest(self, finger, max_age_s=None):
+        t = self.now()
+        return Reading(finger, 1, t, t, 0.0, 1.0, {"fx_n": 0.0, "fy_n": 0.0, "fz_n": 0.0})
+
+
+def test_threaded_loop_runs_on_the_cycle_timer():
+    api = WorldAPI(World(load_world_params()))
+    seen = threading.Event()
+    loop = ControlLoop(FakeFarm(), MockHand(api), MockArm(api), HoldStep(1000), LoopConfig(rate_hz=100),
+                       on_tick=lambda r: seen.set())
+    loop.start()
+    assert seen.wait(2.0)
+    deadline = time.monotonic() + 5.0
+    while loop.timer.ticks < 20 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    loop.stop()
+    stats = loop.timer.stats()
+    assert stats["ticks"] >= 20 and "jitter_p99_ms" in stats
+    assert api.world.hand_command_ticks == 1000
+
+
+def test_lockstep_fingertips_refuse_old_readings():
+    api = WorldAPI(World(load_world_params()))
+    tips = LockstepFingertips(api, oracle=True, render=False)
+    with pytest.raises(StaleReadingError, match="no reading"):
+        tips.latest("index")
+    tips.capture(1.0)
+    assert set(FINGERS) == {f for f in FINGERS if tips.latest(f, 0.1)}
+    tips.now_s = 1.2
+    with pytest.raises(StaleReadingError, match="200 ms old"):
+        tips.latest("index", 0.1)
