@@ -76,7 +76,8 @@ class LocalFarm:
                     wait: bool = True) -> subprocess.Popen:
         """The simulated world's real-time service (``farm world``)."""
         args = ["world", "--host", self.host, "--port", str(port), "--ns-host", self.host,
-                "--ns-port", str(self.ns_port), *(["--config", str(config)] if config else []), *(extra or [])]
+                "--ns-port", str(self.ns_port), *(["--config", str(config)] if config else []),
+                *(extra or [])]
         self.world = self._spawn("world", args)
         if wait and not wait_port(self.host, port, proc=self.world):
             raise RuntimeError(f"world service did not come up on {self.host}:{port}"

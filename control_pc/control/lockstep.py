@@ -52,7 +52,8 @@ class _Fingertip:
         self.ssim = None
         if self.twin is not None:
             # as a node takes it: one (noisy) frame out of contact
-            self.ssim = SSIMReference(process_frame(self.twin.reference_frame(add_noise=True), self.processing))
+            reference = self.twin.reference_frame(add_noise=True)
+            self.ssim = SSIMReference(process_frame(reference, self.processing))
         self.alive = True
         self.latest: Optional[Reading] = None
         self.index = 0
