@@ -16,11 +16,11 @@ gentle:
   # Real microTacs need their own calibration: run the gentle grasp and read the SSIM in the log.
   contact_threshold: 0.9995      # mean SSIM >= this: no contact yet, keep closing
   set_point: 0.9975              # mean SSIM the contact law holds
-  tolerance: 0.0003              # |SSIM - set_point| under this counts as on the set point
+  tolerance: 0.0004              # |SSIM - set_point| under this counts as on the set point
   hold_ticks: 15                 # consecutive ticks on the set point: grasp established
   k_approach: 0.05               # approach step = k_approach * (closed limit - position) per tick
   max_approach_step_ticks: 8.0   # slow enough to stop on first contact (start from a pre-grasp pose)
-  k_contact_ticks: 2000.0        # contact step = k_contact_ticks * (SSIM - set_point) per tick
+  k_contact_ticks: 6000.0        # contact step = k_contact_ticks * (SSIM - set_point) per tick
   max_contact_step_ticks: 5.0
 
 # Experiment 1, static robot (Table of Control Parameters, column "Experiment 1").

@@ -557,7 +557,13 @@ def test_velocity_to_base_frame():
 
 def test_gains_file_holds_the_papers_table():
     gains = load_gains()
-    assert dataclasses.replace(gains, description="") == ControlGains()
+    defaults = ControlGains()
+    # the file holds the paper's table; the gentle grasp (no numbers in the paper) is calibrated to
+    # the simulated fingertips there, and the leader's y axis is flipped for the sensors' Fy sign
+    assert gains.force_feedback == defaults.force_feedback
+    assert gains.gravity_scaled == defaults.gravity_scaled
+    assert dataclasses.replace(gains.leader_follower, axis_signs=(1.0, 1.0, 1.0)) == defaults.leader_follower
+    assert gains.leader_follower.axis_signs == (1.0, -1.0, 1.0)
     ff, pair, lf = gains.force_feedback, gains.gravity_scaled, gains.leader_follower
     assert (ff.pid.kp, ff.pid.ki, ff.pid.kd, ff.window) == (110.0, 0.05, 0.01, 50)
     assert (pair.pid_x.kp, pair.pid_x.ki, pair.pid_x.kd) == (300.0, 1.0, 0.1)

@@ -11,8 +11,7 @@ Example:
 (110.0, 300.0, (500.0, 500.0, 1500.0))
 >>> load_gains(overrides={"force_feedback.pid.kp": 120}).force_feedback.pid.kp
 120.0
->>> import dataclasses
->>> dataclasses.replace(load_gains(), description="") == ControlGains()  # the file holds the defaults
+>>> load_gains().force_feedback == ControlGains().force_feedback  # the file holds the paper's table
 True
 """
 
@@ -140,6 +139,7 @@ class GravityScaledConfig:
     pid_y: PIDGains = field(default_factory=lambda: PIDGains(kp=110.0, ki=0.05, kd=0.01))
     window: int = 50
     output_scale: float = 1.0
+    gravity_scaling: bool = True  # false: S_x = S_y = 1 (the baseline that shows why it is there)
 
     def __post_init__(self) -> None:
         _check_window(self.window)
@@ -157,6 +157,9 @@ class LeaderFollowerConfig:
     max_speed_m_s: float = 0.25  # the velocity vector's norm is clamped to this
     axis_signs: tuple[float, float, float] = (1.0, 1.0, 1.0)  # flip an axis if the sensors read it reversed
     subtract_shear_baseline: bool = True  # also zero Fx, Fy at the start (the held object's weight)
+    # "force_modulated": the paper's k(F) = k0 |F| / F_max; "constant": k = k0 / F_max x 1 N (the same
+    # speed at 1 N) and no deadband, the baseline that shows why k(F) is there
+    gain_law: str = "force_modulated"
 
     def __post_init__(self) -> None:
         for i in range(3):
@@ -165,6 +168,8 @@ class LeaderFollowerConfig:
             if self.axis_signs[i] not in (1.0, -1.0):
                 raise ValueError(f"axis_signs[{i}] must be 1 or -1, got {self.axis_signs[i]!r}")
         _non_negative("deadband_n", self.deadband_n)
+        if self.gain_law not in ("force_modulated", "constant"):
+            raise ValueError(f"gain_law must be 'force_modulated' or 'constant', got {self.gain_law!r}")
         _positive("velocity_unit_m_s", self.velocity_unit_m_s)
         _positive("max_speed_m_s", self.max_speed_m_s)
 

@@ -86,7 +86,7 @@ class GravityScaledPair:
     def step(self, time_s: float, frame: GraspFrame, orientation: Orientation,
              position_ticks: float) -> GravityScaledOutput:
         theta_x, theta_y = gravity_angles(orientation)
-        s_x, s_y = scale(theta_x), scale(theta_y)
+        s_x, s_y = (scale(theta_x), scale(theta_y)) if self.config.gravity_scaling else (1.0, 1.0)
         rate = self.shear_rate.push(time_s, frame.fx_n, frame.fy_n)
         dt = None if self._previous_time_s is None else float(time_s) - self._previous_time_s
         self._previous_time_s = float(time_s)

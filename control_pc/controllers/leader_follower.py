@@ -102,6 +102,9 @@ def follow_velocity(force_n: tuple[float, float, float],
     c = config
     velocity = np.zeros(3)
     for i, f in enumerate(force_n):
+        if c.gain_law == "constant":  # baseline: a constant gain, equal to k(F) at 1 N
+            velocity[i] = c.axis_signs[i] * c.k0[i] * f / c.f_max_n[i] * c.velocity_unit_m_s
+            continue
         if abs(f) < c.deadband_n:
             continue
         velocity[i] = c.axis_signs[i] * c.k0[i] * abs(f) * f / c.f_max_n[i] * c.velocity_unit_m_s

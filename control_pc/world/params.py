@@ -92,7 +92,8 @@ class CupParams:
     crush_full_n: float = 9.0  # ... and the full cup
     drop_slip_mm: float = 30.0  # the cup has slid out of the fingertips
     # the cup widens towards its rim: sliding down through the grasp wedges it in (and sliding
-    # towards its rim, upside down, loosens it)
+    # towards its rim, upside down, loosens it), and the squeeze itself pushes it towards its rim
+    # (tan(taper) of the summed normal force carries part of the weight)
     taper_deg: float = 6.0
     pour_angle_full_deg: float = 35.0  # tilt at which rice starts to pour out of a full cup
     pour_angle_empty_deg: float = 100.0  # ... and of an almost empty one

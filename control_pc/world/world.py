@@ -405,7 +405,9 @@ class World:
             shear = new_shear
         forces = mindlin_force_n(shear, self.fz_n, depth, self.friction, k_t2)  # on the skins
         self.shear_force_n = forces
-        load = self.load_n[:2]
+        load = self.load_n[:2].copy()
+        if p.obj == "cup":  # squeezing a cone pushes it towards its wide end (its rim, -y')
+            load[1] -= float(self.fz_n.sum()) * np.tan(np.radians(p.cup.taper_deg))
         mass = self.mass_kg
         com = self.com_mm if p.obj == "cup" else np.zeros(2)
         rice_share = self.rice_kg / mass if mass > 0 else 0.0
