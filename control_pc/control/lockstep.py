@@ -106,6 +106,13 @@ class LockstepFingertips:
             tip.latest = Reading(f, tip.index, time_s, time_s, 0.0, ssim,
                                  None if pred is None else {k: float(v) for k, v in pred.items()})
 
+    def capture_references(self) -> None:
+        """Each fingertip takes a (noisy) frame out of contact as its reference, as a node does."""
+        for tip in self.tips.values():
+            if tip.twin is not None:
+                frame = tip.twin.reference_frame(add_noise=True)
+                tip.ssim = SSIMReference(process_frame(frame, tip.processing))
+
     def kill(self, finger: str) -> None:
         """Fault injection: the fingertip stops delivering (its node died)."""
         self.tips[finger].alive = False

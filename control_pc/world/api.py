@@ -100,9 +100,9 @@ class WorldAPI:
         with self.lock:
             self.world.remove_support()
 
-    def start_leader(self) -> None:
+    def start_leader(self, waypoints_mm: Optional[list] = None) -> None:
         with self.lock:
-            self.world.start_leader()
+            self.world.start_leader(waypoints_mm)
 
     def ft_reading(self) -> list[float]:
         with self.lock:
@@ -123,6 +123,13 @@ class WorldAPI:
     def reset(self, params: Optional[WorldParams] = None) -> None:
         with self.lock:
             self.world = World(params or self.world.params)
+
+    def reset_world(self, seed: int, obj: str = "cup") -> None:
+        """A fresh world (a new trial): same parameters, this seed and object."""
+        import dataclasses
+
+        with self.lock:
+            self.world = World(dataclasses.replace(self.world.params, seed=int(seed), obj=str(obj)))
 
     def fingers(self) -> list[str]:
         return list(FINGERS)

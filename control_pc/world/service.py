@@ -123,3 +123,23 @@ def find_world(ns_host: str, ns_port: int, timeout_s: float = 10.0) -> str:
         time.sleep(0.1)
     raise NodeUnreachableError(f"no world service registered in the name server at {ns_host}:{ns_port}"
                                f" after {timeout_s:.0f} s ({last}); is `farm world` running?")
+
+
+class WorldClient:
+    """The world service from any thread: one proxy per calling thread (Pyro5 proxies belong to the
+    thread that made them), so the control loop's thread and the experiment's can both use it."""
+
+    def __init__(self, uri: str, timeout_s: float = 1.0):
+        self.uri, self.timeout_s = uri, timeout_s
+        self._local = threading.local()
+
+    def _proxy(self) -> Pyro5.api.Proxy:
+        proxy = getattr(self._local, "proxy", None)
+        if proxy is None:
+            proxy = self._local.proxy = world_proxy(self.uri, self.timeout_s)
+        return proxy
+
+    def __getattr__(self, name: str):
+        if name.startswith("_"):
+            raise AttributeError(name)
+        return getattr(self._proxy(), name)

@@ -120,6 +120,7 @@ class World:
                             Rotation.from_euler("xyz", a.start_euler_sxyz_deg, degrees=True))
         # leader (experiment 3)
         self.leader_active = False
+        self.leader_waypoints: list = []
         self.leader_index = 0
         self.leader_origin_m = None
         self.leader_dwell_until: Optional[float] = None
@@ -178,7 +179,11 @@ class World:
     def arm_moving(self) -> bool:
         return self.arm.move_target is not None or bool(np.any(np.abs(self.arm.velocity) > 1e-6))
 
-    def start_leader(self) -> None:
+    def start_leader(self, waypoints_mm: Optional[list] = None) -> None:
+        """The leader takes the bar and guides it through ``waypoints_mm`` (base frame, from where
+        the bar is now; the parameters' path by default)."""
+        path = waypoints_mm or self.params.leader.waypoints_mm
+        self.leader_waypoints = [[float(v) for v in w] for w in path]
         self.leader_active = True
         self.leader_index = 1
         self.leader_origin_m = self.arm.position_m.copy()
@@ -307,12 +312,13 @@ class World:
         if not self.leader_active or self.leader_origin_m is None:
             self.leader_force_n = np.zeros(3)
             return
-        if self.leader_index >= len(lp.waypoints_mm):
+        if self.leader_index >= len(self.leader_waypoints):
             self.leader_force_n = np.zeros(3)  # let go
             if self.leader_released_s is None:
                 self.leader_released_s = self.time_s
             return
-        target = self.leader_origin_m + np.asarray(lp.waypoints_mm[self.leader_index], dtype=float) / 1000.0
+        waypoint = np.asarray(self.leader_waypoints[self.leader_index], dtype=float)
+        target = self.leader_origin_m + waypoint / 1000.0
         err = target - self.arm.position_m
         force = lp.stiffness_n_per_m * err - lp.damping_n_s_per_m * self.arm.velocity[:3]
         force = _limit(force, lp.max_force_n) + self.rng.normal(0.0, lp.tremor_n, 3)
@@ -492,6 +498,9 @@ class World:
             "arm_velocity": [float(v) for v in self.arm.velocity],
             "leader_force_n": [float(v) for v in self.grasp_axes() @ self.leader_force_n],
             "leader_waypoint": self.leader_index,
+            "leader_active": bool(self.leader_active),
+            "leader_released_s": self.leader_released_s,
+            "leader_reached": [[int(i), float(t)] for i, t in self.reached],
         }
 
 

@@ -50,6 +50,32 @@ def export_onnx(weights_path, out_path: Optional[os.PathLike] = None, opset: int
     return out
 
 
+def onnx_for(weights_path) -> Path:
+    """The ONNX model for a weights file: an ``.onnx`` as given; for a ``.pt`` its sibling
+    ``.onnx`` if present, else an export cached under ``~/.cache/microtac-farm/onnx/`` keyed by the
+    weights' content (the shipped fingertip models keep only the ``.pt`` in git, 20 MB being the
+    budget; the export takes a second or two once)."""
+    import hashlib
+
+    path = Path(weights_path)
+    if path.suffix == ".onnx":
+        return path
+    sibling = path.with_suffix(".onnx")
+    if sibling.is_file() and sibling.stat().st_mtime >= path.stat().st_mtime:
+        return sibling
+    if not path.is_file():
+        raise WeightsError(f"weights file {path} does not exist")
+    digest = hashlib.sha256(path.read_bytes()).hexdigest()[:16]
+    cache = Path(os.environ.get("MICROTAC_CACHE", Path.home() / ".cache" / "microtac-farm")) / "onnx"
+    out = cache / f"{path.parent.name}-{digest}.onnx"
+    if not out.is_file():
+        cache.mkdir(parents=True, exist_ok=True)
+        tmp = out.with_suffix(f".{os.getpid()}.tmp.onnx")
+        export_onnx(path, tmp)
+        os.replace(tmp, out)  # atomic: five nodes may export at once
+    return out
+
+
 class OnnxPredictor(Predictor):
     """ONNX Runtime on the CPU (or a provider list); ``threads`` sets intra-op threads."""
 

@@ -132,9 +132,9 @@ class TorchPredictor(Predictor):
 
 
 def _onnx(cfg: ModelConfig) -> Predictor:
-    from microtac_farm.model.onnx_runtime import OnnxPredictor
+    from microtac_farm.model.onnx_runtime import OnnxPredictor, onnx_for
 
-    return OnnxPredictor(cfg.weights, threads=cfg.threads)
+    return OnnxPredictor(onnx_for(cfg.weights), threads=cfg.threads)
 
 
 #: Runtime name -> factory(model_cfg).

@@ -1,0 +1,1 @@
+"""The paper's three experiments: procedures, metrics, recording, plots and ``farm run``."""

@@ -1,0 +1,104 @@
+"""What each experiment varies (the paper's procedures), from ``configs/experiments/<exp>.yaml``
+and the command line.
+
+Example::
+
+    cfg = load_experiment_config("exp1", overrides={"masses_g": [300], "trials": 1})
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Optional, Union
+
+import yaml
+
+from microtac_farm.config import build
+from microtac_farm.errors import ConfigError
+
+CONFIGS = Path(__file__).resolve().parents[2] / "configs" / "experiments"
+
+
+@dataclass(frozen=True)
+class GraspPhases:
+    """The common start of every trial: pre-grasp pose, gentle grasp, the stand taken away."""
+
+    pregrasp_ticks: float = 7050.0  # just short of the object
+    pregrasp_s: float = 0.8
+    gentle_timeout_s: float = 15.0
+    settle_s: float = 1.2  # force feedback on before the disturbance (fills its 50-sample window)
+
+
+@dataclass(frozen=True)
+class Exp1Config:
+    """Experiment 1: gentle grasp, then force feedback while rice is added (step and ramp)."""
+
+    masses_g: list = field(default_factory=lambda: [100, 200, 300])
+    inputs: list = field(default_factory=lambda: ["step", "ramp"])
+    trials: int = 5
+    step_duration_s: float = 0.5  # "added as quickly as possible"
+    ramp_duration_s: float = 8.0  # "over a period of 7-9 seconds"
+    after_s: float = 3.0  # recorded after the input ends
+    seed: int = 0
+    baselines: bool = True
+    grasp: GraspPhases = field(default_factory=GraspPhases)
+
+    def __post_init__(self) -> None:
+        bad = [i for i in self.inputs if i not in ("step", "ramp")]
+        if bad:
+            raise ValueError(f"inputs {bad}: each must be 'step' or 'ramp'")
+        if self.trials < 1 or not self.masses_g or any(m <= 0 for m in self.masses_g):
+            raise ValueError("trials must be >= 1 and masses_g positive")
+
+
+@dataclass(frozen=True)
+class Exp2Config:
+    """Experiment 2: fill, rotate gamma about the grasp frame and back while rice pours out."""
+
+    mass_g: float = 200.0
+    fill_duration_s: float = 0.5
+    gamma_deg: float = 120.0
+    rotation_speed_deg_s: float = 30.0
+    hold_s: float = 3.0  # at the end of the rotation, while it pours
+    after_s: float = 2.0
+    trials: int = 20
+    seed: int = 100
+    baselines: bool = True
+    baseline_trials: int = 5
+    grasp: GraspPhases = field(default_factory=GraspPhases)
+
+
+@dataclass(frozen=True)
+class Exp3Config:
+    """Experiment 3: the leader guides the bar origin -> x -> origin -> y -> origin -> z -> origin."""
+
+    path_mm: list = field(default_factory=lambda: [[0, 0, 0], [100, 0, 0], [0, 0, 0], [0, 100, 0],
+                                                   [0, 0, 0], [0, 0, 100], [0, 0, 0]])
+    grasp_force_n: float = 4.0  # the bar is gripped firmly (a constant grasp)
+    timeout_s: float = 90.0
+    after_release_s: float = 3.0
+    trials: int = 1
+    seed: int = 200
+    baselines: bool = True
+    grasp: GraspPhases = field(default_factory=GraspPhases)
+
+
+EXPERIMENTS = {"exp1": Exp1Config, "exp2": Exp2Config, "exp3": Exp3Config}
+
+
+def load_experiment_config(exp: str, path: Optional[Union[str, os.PathLike]] = None,
+                           overrides: Optional[dict] = None):
+    if exp not in EXPERIMENTS:
+        raise ConfigError(f"unknown experiment {exp!r}; choose one of {sorted(EXPERIMENTS)}")
+    path = Path(path) if path else CONFIGS / f"{exp}.yaml"
+    raw: dict = {}
+    if path.is_file():
+        try:
+            raw = yaml.safe_load(path.read_text()) or {}
+        except yaml.YAMLError as exc:
+            raise ConfigError(f"{path}: not valid YAML: {exc}") from exc
+    raw.pop("description", None)
+    raw.update({k: v for k, v in (overrides or {}).items() if v is not None})
+    return build(EXPERIMENTS[exp], raw, str(path))

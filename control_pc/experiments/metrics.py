@@ -1,0 +1,88 @@
+"""The experiments' metrics, as the paper defines them (pure functions of arrays).
+
+Example::
+
+    settling_time_s(t, delta_fy, end_of_input_s=3.5, band=0.05)
+    steady_state_error(t, delta_fy, settled_at_s, window_s=2.0)
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Optional
+
+import numpy as np
+
+#: the paper's numbers, for the summaries
+PAPER = {
+    "exp1": {"settling_band_n_per_s": 0.05, "settling_limit_s": 0.5, "settling_mean_s": 0.32,
+             "steady_state_error_n_per_s": 0.0023, "ramp_limit_n_per_s": 0.25, "crush_force_full_n": 9.0},
+    "exp2": {"trials": 20, "failures": 0},
+    "exp3": {"input_threshold_n": 0.2},
+}
+
+
+def settling_time_s(t: Sequence[float], error: Sequence[float], end_of_input_s: float,
+                    band: float = 0.05) -> float:
+    """Time from the end of the input until the error enters ``+-band`` for good (0 when it never
+    leaves the band after the input; inf when it is still outside at the end of the record)."""
+    t, e = np.asarray(t, float), np.asarray(error, float)
+    after = t >= end_of_input_s
+    if not np.any(after):
+        return float("inf")
+    outside = np.flatnonzero(after & (np.abs(e) > band))
+    if outside.size == 0:
+        return 0.0
+    last = outside[-1]
+    if last == len(t) - 1:
+        return float("inf")
+    return float(t[last + 1] - end_of_input_s)
+
+
+def steady_state_error(t: Sequence[float], error: Sequence[float], from_s: float,
+                       window_s: float = 2.0) -> float:
+    """Mean |error| over ``window_s`` after ``from_s`` (the paper: averaged over 2 s after settling)."""
+    t, e = np.asarray(t, float), np.asarray(error, float)
+    sel = (t >= from_s) & (t <= from_s + window_s)
+    return float(np.mean(np.abs(e[sel]))) if np.any(sel) else float("nan")
+
+
+def max_abs_between(t: Sequence[float], x: Sequence[float], start_s: float, end_s: float) -> float:
+    t, x = np.asarray(t, float), np.asarray(x, float)
+    sel = (t >= start_s) & (t <= end_s) & np.isfinite(x)
+    return float(np.max(np.abs(x[sel]))) if np.any(sel) else float("nan")
+
+
+def mean_abs_error(predicted: Sequence[float], truth: Sequence[float]) -> float:
+    p, q = np.asarray(predicted, float), np.asarray(truth, float)
+    ok = np.isfinite(p) & np.isfinite(q)
+    return float(np.mean(np.abs(p[ok] - q[ok]))) if np.any(ok) else float("nan")
+
+
+def drift_m(positions_m: np.ndarray) -> float:
+    """How far a position wandered over a stretch (max distance from where it started), in metres."""
+    p = np.asarray(positions_m, float)
+    if len(p) < 2:
+        return 0.0
+    return float(np.max(np.linalg.norm(p - p[0], axis=1)))
+
+
+def stop_time_s(t: Sequence[float], speed_m_s: Sequence[float], from_s: float, threshold_m_s: float = 1e-3
+                ) -> Optional[float]:
+    """Time from ``from_s`` (the leader lets go) until the speed stays under ``threshold_m_s``."""
+    t, v = np.asarray(t, float), np.asarray(speed_m_s, float)
+    after = t >= from_s
+    moving = np.flatnonzero(after & (v > threshold_m_s))
+    if moving.size == 0:
+        return 0.0
+    last = moving[-1]
+    if last == len(t) - 1:
+        return None
+    return float(t[last + 1] - from_s)
+
+
+def summarise(values: Sequence[float]) -> dict:
+    a = np.asarray([v for v in values if v is not None and np.isfinite(v)], float)
+    if a.size == 0:
+        return {"n": 0}
+    return {"n": int(a.size), "mean": float(a.mean()), "min": float(a.min()), "max": float(a.max())}

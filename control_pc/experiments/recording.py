@@ -1,0 +1,152 @@
+"""Every control tick of a run as one CSV row, written and flushed as it happens (a run killed
+part-way keeps every tick before it), and kept in memory for the trial's metrics.
+
+Columns: time, trial and phase; per finger the predictions, SSIM and reading age; the controller's
+SSIM mean, Delta F, u_x, u_y, theta_x, theta_y, u; the hand's command and position; the arm's pose and
+velocity; and, on the simulated rig, the world's ground truth (true summed forces, the FT reading,
+mass, rice, crush force, slip, dropped, crushed).
+"""
+
+from __future__ import annotations
+
+import csv
+import threading
+from pathlib import Path
+from typing import Optional
+
+from control_pc.control.loop import TickRecord
+from microtac_farm import FINGERS
+
+PRED_KEYS = ("fx_n", "fy_n", "fz_n", "z_mm", "alpha_deg", "beta_deg")
+CONTROL_KEYS = ("ssim_mean", "fx_sum_n", "fy_sum_n", "fz_sum_n", "delta_fx_n_per_s", "delta_fy_n_per_s",
+                "u_x", "u_y", "theta_x_deg", "theta_y_deg", "u")
+TRUTH_KEYS = ("fx_sum_n", "fy_sum_n", "fz_sum_n", "mass_kg", "rice_kg", "poured_out_kg", "crush_force_n",
+              "slid_mm", "gross_slip_mm", "dropped", "crushed", "tilt_deg", "leader_waypoint")
+
+COLUMNS = (["time_s", "trial", "phase", "controller", "stale"]
+           + [f"{f}_{k}" for f in FINGERS for k in (*PRED_KEYS, "ssim", "age_ms")]
+           + list(CONTROL_KEYS)
+           + ["hand_command_ticks", "hand_position_ticks"]
+           + [f"arm_{k}" for k in ("x_m", "y_m", "z_m", "rx", "ry", "rz")]
+           + [f"arm_v{k}" for k in ("x", "y", "z")]
+           + [f"v_cmd_{k}" for k in ("x", "y", "z")]
+           + [f"true_{k}" for k in TRUTH_KEYS]
+           + ["ft_x_n", "ft_y_n", "ft_z_n"])
+
+
+class TickLog:
+    def __init__(self, path: Path, experimenter=None):
+        self.path = Path(path)
+        self._fh = open(self.path, "w", newline="", buffering=1)  # noqa: SIM115 - closed in close()
+        self._writer = csv.DictWriter(self._fh, fieldnames=COLUMNS, extrasaction="ignore")
+        self._writer.writeheader()
+        self.experimenter = experimenter
+        self.trial = ""
+        self.phase = ""
+        self.rows: list[dict] = []
+        self._lock = threading.Lock()
+        self._last_arm_pose = None
+
+    def set_context(self, trial: str, phase: str) -> None:
+        with self._lock:
+            self.trial, self.phase = trial, phase
+
+    def start_trial(self) -> None:
+        with self._lock:
+            self.rows = []
+
+    def __call__(self, record: TickRecord) -> None:
+        row: dict = {"time_s": record.time_s, "trial": self.trial, "phase": self.phase,
+                     "stale": record.stale[:200]}
+        if record.inputs is not None:
+            for f, r in record.inputs.readings.items():
+                row[f"{f}_ssim"] = r.ssim
+                row[f"{f}_age_ms"] = r.age_s(record.time_s) * 1e3
+                for k in PRED_KEYS:
+                    row[f"{f}_{k}"] = (r.predictions or {}).get(k)
+            row["hand_position_ticks"] = record.inputs.hand_position_ticks
+            pose = record.inputs.arm_pose
+            if pose is not None:
+                for k, v in zip(("x_m", "y_m", "z_m", "rx", "ry", "rz"), pose):
+                    row[f"arm_{k}"] = float(v)
+        if record.command is not None:
+            rec = record.command.record
+            row["controller"] = rec.get("controller", "")
+            for k in CONTROL_KEYS:
+                row[k] = rec.get(k)
+            row["hand_command_ticks"] = record.command.hand_position_ticks
+            v = rec.get("v_base_m_s")
+            if v is not None:
+                row["v_cmd_x"], row["v_cmd_y"], row["v_cmd_z"] = v
+        if self.experimenter is not None and getattr(self.experimenter, "has_truth", False):
+            truth = self.experimenter.truth()
+            for k in TRUTH_KEYS:
+                row[f"true_{k}"] = truth.get(k)
+            vel = truth.get("arm_velocity")
+            if vel is not None:
+                row["arm_vx"], row["arm_vy"], row["arm_vz"] = vel[:3]
+            ft = self.experimenter.ft_reading()
+            if ft is not None:
+                row["ft_x_n"], row["ft_y_n"], row["ft_z_n"] = ft
+        with self._lock:
+            self._writer.writerow(row)
+            self.rows.append(row)
+
+    def close(self) -> None:
+        self._fh.close()
+
+
+def column(rows: list[dict], key: str, phase: Optional[str] = None) -> list:
+    return [r.get(key) for r in rows if phase is None or r.get("phase") == phase]
+
+
+class Ticks:
+    """A read ``ticks.csv``: ``t["fz_sum_n"]`` is a float array (NaN where empty), ``t.text("phase")``
+    a string array, ``t.where(trial=..., phase=(...))`` the matching rows."""
+
+    def __init__(self, rows: list[dict]):
+        self.rows = rows
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+    def __getitem__(self, key: str):
+        import numpy as np
+
+        out = np.full(len(self.rows), np.nan)
+        for i, r in enumerate(self.rows):
+            v = r.get(key)
+            if v not in (None, ""):
+                try:
+                    out[i] = float(v)
+                except ValueError:
+                    out[i] = float(v == "True")
+        return out
+
+    def text(self, key: str):
+        import numpy as np
+
+        return np.array([str(r.get(key, "")) for r in self.rows])
+
+    def trials(self) -> list[str]:
+        seen: dict = {}
+        for r in self.rows:
+            seen.setdefault(str(r.get("trial", "")), None)
+        return [t for t in seen if t]
+
+    def where(self, **match) -> Ticks:
+        def ok(r):
+            for k, v in match.items():
+                if isinstance(v, (tuple, list)):
+                    if r.get(k) not in v:
+                        return False
+                elif r.get(k) != v:
+                    return False
+            return True
+
+        return Ticks([r for r in self.rows if ok(r)])
+
+
+def read_ticks(path: Path) -> Ticks:
+    with open(path, newline="") as fh:
+        return Ticks(list(csv.DictReader(fh)))

@@ -1,0 +1,170 @@
+"""What an experiment runs on: hand, arm, control loop, the fingertips' references and the
+experimenter's hands (who adds the rice, takes the stand away, leads the bar).
+
+- ``LockstepExperimentRig``: the world, the fingertips and the loop in one process on the simulated
+  clock (tests, quick studies).
+- ``LiveExperimentRig``: a running farm (the embedded default starts it: name server, world service,
+  five sensor nodes on the twin) and the control loop in its thread at the camera rate; the world
+  (or, on the real rig, a person prompted on the console) is the experimenter.
+
+Both offer the same calls, so a procedure is written once.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from typing import Callable, Optional
+
+import Pyro5.api
+
+from control_pc.control.loop import Command, ControlLoop, LoopConfig, TickInputs, TickRecord
+from control_pc.hardware.base import Arm, Hand
+from microtac_farm import FINGERS
+
+log = logging.getLogger(__name__)
+
+
+class Idle:
+    """No commands: the hand stays where it was put (between phases)."""
+
+    def step(self, inputs: TickInputs) -> Command:
+        return Command(record={"controller": "idle"})
+
+
+class ConsoleExperimenter:
+    """The real rig's experimenter: a person, asked on the console. No ground truth."""
+
+    has_truth = False
+
+    def _ask(self, what: str) -> None:
+        input(f"\n>>> {what}, then press Enter ")
+
+    def add_rice(self, mass_kg: float, duration_s: float) -> None:
+        how = "in one go" if duration_s < 1.5 else f"steadily over {duration_s:.0f} s"
+        self._ask(f"pour {mass_kg * 1000:.0f} g of rice into the cup {how}")
+
+    def remove_support(self) -> None:
+        self._ask("take the cup's stand away (the hand holds it alone)")
+
+    def start_leader(self, waypoints_mm: Optional[list] = None) -> None:
+        self._ask("take hold of the bar and guide it origin -> x -> origin -> y -> origin -> z -> origin")
+
+    def reset(self, seed: int, obj: str) -> None:
+        self._ask(f"place a fresh {'cup' if obj == 'cup' else 'bar'} in the hand's reach")
+
+    def truth(self) -> dict:
+        return {}
+
+    def ft_reading(self):
+        return None
+
+
+class WorldExperimenter:
+    """The simulated world does what the person would (through ``WorldAPI``, local or a proxy)."""
+
+    has_truth = True
+
+    def __init__(self, api):
+        self.api = api
+
+    def add_rice(self, mass_kg: float, duration_s: float) -> None:
+        self.api.add_rice(float(mass_kg), float(duration_s))
+
+    def remove_support(self) -> None:
+        self.api.remove_support()
+
+    def start_leader(self, waypoints_mm: Optional[list] = None) -> None:
+        self.api.start_leader(waypoints_mm)
+
+    def reset(self, seed: int, obj: str) -> None:
+        self.api.reset_world(int(seed), obj)
+
+    def truth(self) -> dict:
+        return self.api.truth()
+
+    def ft_reading(self):
+        return list(self.api.ft_reading())
+
+
+class ExperimentRig:
+    hand: Hand
+    arm: Arm
+    loop: ControlLoop
+    experimenter: object
+
+    def now(self) -> float:
+        raise NotImplementedError
+
+    def wait(self, seconds: float, until: Optional[Callable[[], bool]] = None) -> bool:
+        raise NotImplementedError
+
+    def capture_references(self) -> None:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        pass
+
+
+class LockstepExperimentRig(ExperimentRig):
+    def __init__(self, rig, experimenter: WorldExperimenter):
+        self.rig = rig
+        self.hand, self.arm, self.loop = rig.hand, rig.arm, rig.loop
+        self.experimenter = experimenter
+
+    def now(self) -> float:
+        return float(self.rig.api.world.time_s)
+
+    def wait(self, seconds: float, until: Optional[Callable[[], bool]] = None) -> bool:
+        for _ in range(int(round(seconds / self.rig.dt_s))):
+            self.rig.step()
+            if until is not None and until():
+                return True
+        return until is None or until()
+
+    def capture_references(self) -> None:
+        self.rig.fingertips.capture_references()
+
+
+class LiveExperimentRig(ExperimentRig):
+    """The control loop runs in its own thread; procedures wait on the wall clock."""
+
+    def __init__(self, farm, hand: Hand, arm: Arm, experimenter, loop_config: LoopConfig,
+                 on_tick: Optional[Callable[[TickRecord], None]] = None,
+                 node_uris: Optional[dict] = None):
+        self.farm = farm
+        self.hand, self.arm = hand, arm
+        self.experimenter = experimenter
+        self.loop = ControlLoop(farm, hand, arm, Idle(), loop_config, on_tick)
+        self.node_uris = node_uris or {}
+        self.loop.start()
+
+    def now(self) -> float:
+        return time.monotonic()
+
+    def wait(self, seconds: float, until: Optional[Callable[[], bool]] = None) -> bool:
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            if self.loop.error is not None:
+                raise self.loop.error
+            if until is not None and until():
+                return True
+            time.sleep(0.005)
+        return until is None or until()
+
+    def capture_references(self) -> None:
+        """Every node takes its next frame as the no-contact reference (the hand is open)."""
+        from microtac_farm.node.daemon import name_server_proxy
+
+        uris = dict(self.node_uris)
+        if not uris:
+            with name_server_proxy(self.farm.ns_host, self.farm.ns_port) as ns:
+                for f in FINGERS:
+                    uris[f] = str(ns.lookup(f"microtac.sensor.{f}"))
+        for uri in uris.values():
+            with Pyro5.api.Proxy(uri) as node:
+                node._pyroTimeout = 2.0
+                node.capture_reference()
+
+    def close(self) -> None:
+        self.loop.stop()

@@ -1,0 +1,308 @@
+"""``farm run exp1|exp2|exp3``: build the rig, run the trials, write the run folder.
+
+Rigs:
+
+- ``embedded`` (default): everything started here as separate processes, as on the rig: a name
+  server, the world service, five sensor nodes rendering the world live with the twin and running
+  the shipped models, the farm client, the control loop at 60 Hz on the mock hand and arm.
+- ``lockstep``: the same world, fingertips (the nodes' pipeline and models, in-process) and loop
+  on the simulated clock.
+- ``--farm HOST:PORT``: an existing farm; with ``--hand`` / ``--arm`` real hardware
+  (``softhand:/dev/ttyUSB0``, ``ur5:10.0.0.2``) and a person at the console as the experimenter,
+  otherwise the world service registered in that name server.
+
+Every run writes ``outputs/<exp>/<timestamp>/``: ``config.json``, ``log.txt``, ``ticks.csv`` (every
+control tick, flushed as written), ``trials.jsonl`` (each trial's metrics as it ends), and at the
+end ``summary.json``, ``summary.md`` and the plots.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import time
+from pathlib import Path
+
+from tqdm import tqdm
+
+from control_pc.control.loop import LoopConfig
+from control_pc.controllers import load_gains
+from control_pc.experiments import procedures as proc
+from control_pc.experiments.config import load_experiment_config
+from control_pc.experiments.recording import TickLog
+from control_pc.experiments.rig import (
+    ConsoleExperimenter,
+    LiveExperimentRig,
+    LockstepExperimentRig,
+    WorldExperimenter,
+)
+from control_pc.experiments.summary import summarise_run, write_summary
+from microtac_farm import FINGERS
+from microtac_farm.errors import ConfigError, FarmError
+from microtac_farm.runs import run_folder
+
+log = logging.getLogger(__name__)
+REPO = Path(__file__).resolve().parents[2]
+
+
+def _weights_overrides(runtime: str) -> dict:
+    out = {}
+    for f in FINGERS:
+        weights = REPO / "weights" / f / "model.pt"
+        if not weights.is_file():
+            raise FarmError(f"no shipped model for '{f}' ({weights}); the experiments need the fingertips'"
+                            " force predictions")
+        out[f] = {"model": {"weights": str(weights), "runtime": runtime}}
+    return out
+
+
+class _Embedded:
+    """Name server + world + five live nodes + farm, all local; closes them all."""
+
+    def __init__(self, folder: Path, runtime: str, oracle: bool = False):
+        from control_pc.farm.client import SensorFarm
+        from control_pc.hardware.mock import MockArm, MockHand
+        from control_pc.launcher import LocalFarm, free_port
+        from control_pc.world.service import WorldClient, find_world
+
+        self.local = LocalFarm(ns_port=free_port(), log_dir=folder / "processes")
+        self.local.start_name_server()
+        self.local.start_world(free_port())
+        models = {} if oracle else _weights_overrides(runtime)
+        self.node_uris = {}
+        for f in FINGERS:
+            port = free_port()
+            overrides = {"source.renderer_args.provider_args.ns_port": self.local.ns_port}
+            if f in models:
+                overrides["model"] = models[f]["model"]
+            self.local.start_node(str(REPO / "configs" / "sensors" / "live" / f"{f}.yaml"), port=port,
+                                  finger=f, wait=False, overrides=overrides)
+            self.node_uris[f] = f"PYRO:microtac.sensor.{f}@127.0.0.1:{port}"
+        self.farm = SensorFarm("127.0.0.1", self.local.ns_port, stale_after_s=0.1).start()
+        if not self.farm.wait_for(FINGERS, timeout_s=90):
+            raise FarmError("the five sensor nodes did not all start: " + "; ".join(
+                f"{s.finger}: {s.reason}" for s in self.farm.status()))
+        self.world = WorldClient(find_world("127.0.0.1", self.local.ns_port))
+        self.hand, self.arm = MockHand(self.world), MockArm(self.world)
+
+    def close(self) -> None:
+        self.farm.close()
+        self.local.close()
+
+
+def build_rig(args, folder: Path, ticklog: TickLog):
+    loop_cfg = LoopConfig(rate_hz=args.rate_hz, max_reading_age_s=args.max_age_ms / 1000.0)
+    if args.rig == "lockstep":
+        from control_pc.control.lockstep import LockstepFingertips, LockstepRig, sensor_configs
+        from control_pc.world.api import WorldAPI
+        from control_pc.world.params import load_world_params
+        from control_pc.world.world import World
+
+        api = WorldAPI(World(load_world_params(args.world_config)))
+        live = sensor_configs(REPO / "configs" / "sensors" / "live")
+        configs = None
+        if not args.oracle:
+            configs = {f: dataclasses.replace(c, model=_model_config(f, args.runtime))
+                       for f, c in live.items()}
+        tips = LockstepFingertips(api, configs=configs, oracle=args.oracle,
+                                  processing=live["index"].processing)
+        experimenter = WorldExperimenter(api)
+        ticklog.experimenter = experimenter
+        from control_pc.experiments.rig import Idle
+
+        inner = LockstepRig(api, tips, Idle(), loop_cfg, on_tick=ticklog)
+        return LockstepExperimentRig(inner, experimenter), None
+    if args.farm is None:
+        emb = _Embedded(folder, args.runtime, oracle=args.oracle)
+        experimenter = WorldExperimenter(emb.world)
+        ticklog.experimenter = experimenter
+        rig = LiveExperimentRig(emb.farm, emb.hand, emb.arm, experimenter, loop_cfg, ticklog, emb.node_uris)
+        return rig, emb
+    # an existing farm
+    from control_pc.farm.client import SensorFarm
+
+    host, _, port = args.farm.rpartition(":")
+    farm = SensorFarm(host, int(port), stale_after_s=0.1).start()
+    if not farm.wait_for(FINGERS, timeout_s=30):
+        raise FarmError(f"the farm at {args.farm} did not deliver all five fingers within 30 s")
+    hand, arm, experimenter = _hardware(args, host, int(port))
+    ticklog.experimenter = experimenter
+    rig = LiveExperimentRig(farm, hand, arm, experimenter, loop_cfg, ticklog)
+
+    class _Farm:
+        def close(self):
+            farm.close()
+            hand.close()
+            arm.close()
+
+    return rig, _Farm()
+
+
+def _model_config(finger: str, runtime: str):
+    from microtac_farm.config import ModelConfig
+
+    return ModelConfig(weights=_weights_overrides(runtime)[finger]["model"]["weights"], runtime=runtime)
+
+
+def _hardware(args, ns_host: str, ns_port: int):
+    if args.hand is None and args.arm is None:
+        from control_pc.hardware.mock import MockArm, MockHand
+        from control_pc.world.service import WorldClient, find_world
+
+        world = WorldClient(find_world(ns_host, ns_port))
+        return MockHand(world), MockArm(world), WorldExperimenter(world)
+    if args.hand is None or args.arm is None:
+        raise ConfigError("give both --hand and --arm for the real rig (or neither for the simulated world)")
+    from control_pc.hardware.softhand import SoftHand, SoftHandConfig
+    from control_pc.hardware.ur5 import UR5Arm, UR5Config
+
+    kind, _, where = args.hand.partition(":")
+    if kind != "softhand" or not where:
+        raise ConfigError(f"--hand {args.hand!r}: expected softhand:<serial port>")
+    akind, _, ip = args.arm.partition(":")
+    if akind != "ur5" or not ip:
+        raise ConfigError(f"--arm {args.arm!r}: expected ur5:<ip>")
+    return SoftHand(SoftHandConfig(port=where)), UR5Arm(UR5Config(ip=ip)), ConsoleExperimenter()
+
+
+def _exp_overrides(args) -> dict:
+    out = {"trials": args.trials, "seed": args.seed}
+    if args.exp == "exp1":
+        out.update(masses_g=args.masses, inputs=args.inputs, step_duration_s=args.step_duration,
+                   ramp_duration_s=args.ramp_duration)
+    elif args.exp == "exp2":
+        out.update(mass_g=args.masses[0] if args.masses else None, gamma_deg=args.rotation)
+    elif args.exp == "exp3" and args.path:
+        out.update(path_mm=json.loads(args.path))
+    if args.no_baselines:
+        out["baselines"] = False
+    return out
+
+
+def run_experiment(args) -> int:
+    cfg = load_experiment_config(args.exp, args.config, _exp_overrides(args))
+    gains = load_gains(args.gains) if args.gains else load_gains()
+    folder = run_folder(args.out, args.exp)
+    handler = logging.FileHandler(folder / "log.txt")
+    handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)-7s %(name)s: %(message)s"))
+    logging.getLogger().addHandler(handler)
+    (folder / "config.json").write_text(json.dumps(
+        {"experiment": args.exp, "config": dataclasses.asdict(cfg), "gains": dataclasses.asdict(gains),
+         "rig": args.rig if args.farm is None else f"farm {args.farm}", "hand": args.hand, "arm": args.arm,
+         "oracle": args.oracle, "runtime": args.runtime, "rate_hz": args.rate_hz,
+         "max_reading_age_ms": args.max_age_ms}, indent=2, default=str))
+    print(f"{args.exp}: writing {folder}/")
+    ticklog = TickLog(folder / "ticks.csv")
+    rig = owner = None
+    results: list[dict] = []
+    t0 = time.monotonic()
+    try:
+        rig, owner = build_rig(args, folder, ticklog)
+        plan = _plan(args.exp, cfg)
+        bar = tqdm(plan, desc=args.exp, unit="trial")
+        with open(folder / "trials.jsonl", "a") as trials_out:
+            for name, run in bar:
+                bar.set_postfix_str(name)
+                result = run(rig, ticklog, cfg, gains)
+                results.append(result)
+                trials_out.write(json.dumps(result, default=_plain) + "\n")
+                trials_out.flush()
+                tqdm.write(_one_line(result))
+    finally:
+        if rig is not None:
+            rig.close()
+        if owner is not None:
+            owner.close()
+        ticklog.close()
+        logging.getLogger().removeHandler(handler)
+        handler.close()
+    summary = summarise_run(args.exp, cfg, results, wall_s=time.monotonic() - t0,
+                            loop_stats=rig.loop.timer.stats() if rig is not None else {})
+    write_summary(folder, summary)
+    from control_pc.experiments.plots import plot_run
+
+    for png in plot_run(args.exp, folder / "ticks.csv", folder):
+        print(f"  plot {png}")
+    print((folder / "summary.md").read_text())
+    print(f"wrote {folder}/ (config.json, log.txt, ticks.csv, trials.jsonl, summary.json, summary.md, plots)")
+    return 0 if summary.get("passed") else 1
+
+
+def _plain(v):
+    if hasattr(v, "item"):
+        return v.item()
+    return str(v)
+
+
+def _one_line(r: dict) -> str:
+    keys = [k for k in ("settling_time_s", "max_error_during_input_n_per_s", "max_grasp_force_true_n",
+                        "crush_force_n", "dropped", "crushed", "waypoints_reached", "passed") if k in r]
+    parts = []
+    for k in keys:
+        v = r[k]
+        parts.append(f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}")
+    return f"  {r['trial']}: " + ", ".join(parts)
+
+
+def _plan(exp: str, cfg) -> list:
+    plan = []
+    if exp == "exp1":
+        for kind in cfg.inputs:
+            for mass in cfg.masses_g:
+                for i in range(cfg.trials):
+                    def trial(rig, tl, c, g, k=kind, ms=mass, i=i):
+                        return proc.exp1_trial(rig, tl, c, g, ms, k, i)
+
+                    plan.append((f"{kind}-{mass}g-{i + 1}", trial))
+        if cfg.baselines:
+            plan.append(("constant-2N-empty", lambda rig, tl, c, g: proc.exp1_baseline_constant(
+                rig, tl, c, g, 2.0, None, 0.0, "baseline-constant-2N-empty")))
+            plan.append(("constant-hold-300g", lambda rig, tl, c, g: proc.exp1_baseline_constant(
+                rig, tl, c, g, 6.0, None, 300.0, "baseline-constant-6N-300g")))
+    elif exp == "exp2":
+        for i in range(cfg.trials):
+            plan.append((f"pour-{i + 1}", lambda rig, tl, c, g, i=i: proc.exp2_trial(rig, tl, c, g, i)))
+        if cfg.baselines:
+            for i in range(cfg.baseline_trials):
+                plan.append((f"pour-unscaled-{i + 1}",
+                             lambda rig, tl, c, g, i=i: proc.exp2_trial(rig, tl, c, g, i, scaling=False)))
+    else:
+        for i in range(cfg.trials):
+            plan.append((f"lead-{i + 1}", lambda rig, tl, c, g, i=i: proc.exp3_trial(rig, tl, c, g, i)))
+        if cfg.baselines:
+            plan.append(("lead-constant-gain",
+                         lambda rig, tl, c, g: proc.exp3_trial(rig, tl, c, g, 0, "constant")))
+    return plan
+
+
+def register(subparsers) -> None:
+    r = subparsers.add_parser("run", help="run one of the paper's experiments (exp1, exp2, exp3)")
+    r.add_argument("exp", choices=["exp1", "exp2", "exp3"])
+    r.add_argument("--rig", choices=["embedded", "lockstep"], default="embedded",
+                   help="embedded: all processes started here, real time; lockstep: in-process,"
+                        " simulated time")
+    r.add_argument("--farm", default=None, metavar="HOST:PORT",
+                   help="use the farm of this name server instead")
+    r.add_argument("--hand", default=None, help="real hand, e.g. softhand:/dev/ttyUSB0 (with --farm)")
+    r.add_argument("--arm", default=None, help="real arm, e.g. ur5:10.0.0.2 (with --farm)")
+    r.add_argument("--config", default=None,
+                   help="experiment config (default configs/experiments/<exp>.yaml)")
+    r.add_argument("--gains", default=None, help="gains file (default configs/gains.yaml)")
+    r.add_argument("--world-config", default=None, help="world parameters (lockstep)")
+    r.add_argument("--trials", type=int, default=None)
+    r.add_argument("--masses", type=float, nargs="+", default=None, help="rice, grams (exp1; exp2 the first)")
+    r.add_argument("--inputs", nargs="+", choices=["step", "ramp"], default=None, help="exp1")
+    r.add_argument("--step-duration", type=float, default=None, help="exp1: seconds for a step")
+    r.add_argument("--ramp-duration", type=float, default=None, help="exp1: seconds for a ramp (paper 7-9)")
+    r.add_argument("--rotation", type=float, default=None, help="exp2: gamma in degrees (paper 120)")
+    r.add_argument("--path", default=None, help='exp3: waypoints in mm as JSON, e.g. "[[0,0,0],[100,0,0]]"')
+    r.add_argument("--seed", type=int, default=None)
+    r.add_argument("--no-baselines", action="store_true")
+    r.add_argument("--oracle", action="store_true",
+                   help="fingertips report the world's true forces instead of their models' (debugging)")
+    r.add_argument("--runtime", choices=["torch", "onnx"], default="onnx")
+    r.add_argument("--rate-hz", type=float, default=60.0)
+    r.add_argument("--max-age-ms", type=float, default=100.0, help="older readings are refused")
+    r.add_argument("--out", default="outputs")
+    r.set_defaults(func=run_experiment)

@@ -1,0 +1,116 @@
+"""A run's summary: per-condition statistics of the trials' metrics, the baselines, and the
+paper's numbers beside ours; as JSON and as a Markdown table."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from control_pc.experiments.metrics import PAPER, summarise
+
+
+def _stat(results, key):
+    return summarise([r.get(key) for r in results if isinstance(r.get(key), (int, float))])
+
+
+def summarise_run(exp: str, cfg, results: list[dict], wall_s: float, loop_stats: dict) -> dict:
+    main = [r for r in results if not r["trial"].startswith("baseline") and r.get("gravity_scaling", True)
+            and r.get("gain_law", "force_modulated") == "force_modulated"]
+    baselines = [r for r in results if r not in main]
+    out = {"experiment": exp, "wall_s": wall_s, "trials": len(main), "paper": PAPER[exp],
+           "control_loop": loop_stats, "passed_trials": sum(1 for r in main if r.get("passed")),
+           "baselines": baselines}
+    out["passed"] = bool(main) and out["passed_trials"] == len(main)
+    if exp == "exp1":
+        groups = {}
+        for r in main:
+            groups.setdefault((r["input"], r["mass_g"]), []).append(r)
+        out["conditions"] = [{
+            "input": kind, "mass_g": mass, "trials": len(rs), "passed": sum(1 for r in rs if r["passed"]),
+            "settling_time_s": _stat(rs, "settling_time_s"),
+            "steady_state_error_n_per_s": _stat(rs, "steady_state_error_n_per_s"),
+            "max_error_during_input_n_per_s": _stat(rs, "max_error_during_input_n_per_s"),
+            "max_grasp_force_true_n": _stat(rs, "max_grasp_force_true_n"),
+            "max_grasp_force_pred_n": _stat(rs, "max_grasp_force_pred_n"),
+            "crush_force_n": _stat(rs, "crush_force_n"), "hand_rise_ticks": _stat(rs, "hand_rise_ticks"),
+            "dropped": sum(1 for r in rs if r["dropped"]), "crushed": sum(1 for r in rs if r["crushed"]),
+        } for (kind, mass), rs in sorted(groups.items())]
+    elif exp == "exp2":
+        out["dropped"] = sum(1 for r in main if r["dropped"])
+        out["crushed"] = sum(1 for r in main if r["crushed"])
+        out["fz_before_rotation_n"] = _stat(main, "fz_before_rotation_n")
+        out["fz_max_during_rotation_n"] = _stat(main, "fz_max_during_rotation_n")
+        out["poured_out_g"] = _stat(main, "poured_out_g")
+    else:
+        out["runs"] = main
+    return out
+
+
+def _fmt(stat: dict, digits: int = 2) -> str:
+    if not stat or stat.get("n", 0) == 0:
+        return "-"
+    return f"{stat['mean']:.{digits}f} ({stat['min']:.{digits}f}-{stat['max']:.{digits}f})"
+
+
+def to_markdown(s: dict) -> str:
+    exp = s["experiment"]
+    lines = [f"# {exp}: {s['passed_trials']}/{s['trials']} trials passed", ""]
+    loop = s.get("control_loop") or {}
+    if loop.get("period_p50_ms") is not None:
+        lines += [f"Control loop: period p50 {loop['period_p50_ms']:.2f} ms, p99 {loop['period_p99_ms']:.2f} ms;"
+                  f" jitter p50 {loop['jitter_p50_ms']:.2f} ms, p99 {loop['jitter_p99_ms']:.2f} ms;"
+                  f" {loop['overruns']} overruns in {loop['ticks']} ticks.", ""]
+    if exp == "exp1":
+        lines += ["| input | rice (g) | passed | settling (s) | steady-state error (N/s) | max error during input (N/s)"
+                  " | max Fz true (N) | crush force (N) | dropped | crushed |",
+                  "|---|---|---|---|---|---|---|---|---|---|"]
+        for c in s["conditions"]:
+            lines.append(f"| {c['input']} | {c['mass_g']:g} | {c['passed']}/{c['trials']} | {_fmt(c['settling_time_s'])}"
+                         f" | {_fmt(c['steady_state_error_n_per_s'], 4)} | {_fmt(c['max_error_during_input_n_per_s'], 3)}"
+                         f" | {_fmt(c['max_grasp_force_true_n'])} | {_fmt(c['crush_force_n'], 1)} | {c['dropped']}"
+                         f" | {c['crushed']} |")
+        p = s["paper"]
+        lines += ["", f"Paper: step settling within {p['settling_limit_s']} s (mean {p['settling_mean_s']} s) into"
+                  f" +-{p['settling_band_n_per_s']} N/s, steady-state error {p['steady_state_error_n_per_s']} N/s;"
+                  f" ramp error under {p['ramp_limit_n_per_s']} N/s; never above the {p['crush_force_full_n']} N"
+                  " crush force, never dropped."]
+    elif exp == "exp2":
+        lines += [f"Dropped {s['dropped']}, crushed {s['crushed']} of {s['trials']} (paper: 0 of 20).",
+                  f"Normal force before the rotation {_fmt(s['fz_before_rotation_n'])} N, highest during it"
+                  f" {_fmt(s['fz_max_during_rotation_n'])} N; rice poured out {_fmt(s['poured_out_g'], 0)} g."]
+    else:
+        for r in s["runs"]:
+            lines += [f"{r['trial']}: {r['waypoints_reached']}/{r['waypoints']} waypoints, waypoint error"
+                      f" {_fmt(r['waypoint_error_mm'], 1)} mm, drift while stationary"
+                      f" {_fmt(r['drift_while_stationary_mm'], 2)} mm, stop time after release"
+                      f" {r['stop_time_after_release_s']} s, force MAE vs FT x {r['force_mae_vs_ft_n']['x']:.3f} N,"
+                      f" y {r['force_mae_vs_ft_n']['y']:.3f} N."]
+    if s["baselines"]:
+        lines += ["", "Baselines (no force feedback / no gravity scaling / constant gain):", ""]
+        for b in s["baselines"]:
+            keys = {k: v for k, v in b.items() if k in ("grasp_force_true_n", "dropped", "crushed", "passed",
+                                                         "waypoints_reached", "drift_while_stationary_mm",
+                                                         "drift_after_release_mm", "max_grasp_force_true_n")}
+            lines.append(f"- {b['trial']}: " + ", ".join(f"{k} {_short(v)}" for k, v in keys.items()))
+    return "\n".join(lines) + "\n"
+
+
+def _short(v):
+    if isinstance(v, float):
+        return f"{v:.2f}"
+    if isinstance(v, dict) and "max" in v:
+        return f"max {v['max']:.2f}"
+    return str(v)
+
+
+def write_summary(folder: Path, summary: dict) -> None:
+    (Path(folder) / "summary.json").write_text(json.dumps(summary, indent=2, default=_plain))
+    (Path(folder) / "summary.md").write_text(to_markdown(summary))
+
+
+def _plain(v):
+    if isinstance(v, (np.floating, np.integer)):
+        return v.item()
+    return str(v)
