@@ -76,7 +76,7 @@ class Exp3Config:
 
     path_mm: list = field(default_factory=lambda: [[0, 0, 0], [100, 0, 0], [0, 0, 0], [0, 100, 0],
                                                    [0, 0, 0], [0, 0, 100], [0, 0, 0]])
-    grasp_force_n: float = 4.0  # the bar is gripped firmly (a constant grasp)
+    grasp_force_n: float = 6.0  # the bar is gripped firmly (a constant grasp)
     timeout_s: float = 90.0
     after_release_s: float = 3.0
     trials: int = 1

@@ -61,12 +61,17 @@ def grasp_to_force(rig: ExperimentRig, target_n: float, timeout_s: float = 10.0,
     reached = {}
 
     class Close:
+        command: Optional[float] = None
+
         def step(self, inputs):
             fz = sum(r.forces_n[2] for r in inputs.readings.values())
+            if self.command is None:
+                self.command = float(inputs.hand_position_ticks)
             if fz >= target_n or "ticks" in reached:
-                reached.setdefault("ticks", inputs.hand_position_ticks)
+                reached.setdefault("ticks", self.command)
                 return HoldStep(reached["ticks"]).step(inputs)
-            return HoldStep(inputs.hand_position_ticks + step_ticks).step(inputs)
+            self.command += step_ticks
+            return HoldStep(self.command).step(inputs)
 
     rig.loop.set_controller(Close())
     rig.wait(timeout_s, until=lambda: "ticks" in reached)
@@ -211,6 +216,7 @@ def exp3_trial(rig: ExperimentRig, ticklog: TickLog, cfg: Exp3Config, gains: Con
     ticklog.set_context(trial, "grip")
     hand_ticks = grasp_to_force(rig, cfg.grasp_force_n)
     rig.loop.set_controller(HoldStep(hand_ticks))
+    rig.experimenter.remove_support()  # the bar hangs in the hand: its weight is in the baseline
     rig.wait(1.0)
     lf_cfg = dataclasses.replace(gains.leader_follower, gain_law=gain_law)
     follower = LeaderFollowerStep(LeaderFollower(lf_cfg))

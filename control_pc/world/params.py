@@ -132,14 +132,15 @@ class BarParams:
 
 @dataclass(frozen=True)
 class LeaderParams:
-    """The human leader of experiment 3: pulls the bar towards each waypoint like a spring-damper,
+    """The human leader of experiment 3: pushes the bar towards each waypoint with up to
+    ``max_force_n``, easing off in proportion within ``approach_mm`` of it (and damping the motion),
     holds still there, and lets go at the end."""
 
     waypoints_mm: list = field(default_factory=lambda: [
         [0, 0, 0], [100, 0, 0], [0, 0, 0], [0, 100, 0], [0, 0, 0], [0, 0, 100], [0, 0, 0]])
-    stiffness_n_per_m: float = 60.0
-    damping_n_s_per_m: float = 12.0
-    max_force_n: float = 4.0
+    approach_mm: float = 20.0
+    damping_n_s_per_m: float = 8.0
+    max_force_n: float = 3.0
     dwell_s: float = 1.5  # time the leader holds still at a waypoint
     reach_mm: float = 8.0  # a waypoint counts as reached within this distance
     tremor_n: float = 0.03  # small random force of a human hand (1 sigma)

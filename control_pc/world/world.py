@@ -320,8 +320,10 @@ class World:
         waypoint = np.asarray(self.leader_waypoints[self.leader_index], dtype=float)
         target = self.leader_origin_m + waypoint / 1000.0
         err = target - self.arm.position_m
-        force = lp.stiffness_n_per_m * err - lp.damping_n_s_per_m * self.arm.velocity[:3]
-        force = _limit(force, lp.max_force_n) + self.rng.normal(0.0, lp.tremor_n, 3)
+        dist_mm = float(np.linalg.norm(err)) * 1000.0
+        push = lp.max_force_n * min(1.0, dist_mm / lp.approach_mm) * err / max(np.linalg.norm(err), 1e-9)
+        force = _limit(push - lp.damping_n_s_per_m * self.arm.velocity[:3], lp.max_force_n)
+        force = force + self.rng.normal(0.0, lp.tremor_n, 3)
         if np.linalg.norm(err) * 1000.0 < lp.reach_mm:
             if self.leader_dwell_until is None:
                 self.leader_dwell_until = self.time_s + lp.dwell_s

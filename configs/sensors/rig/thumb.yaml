@@ -1,0 +1,30 @@
+# Sensor node of the thumb fingertip on the real rig: its microTac's USB camera (by id, so the
+# mapping survives reboots and re-plugging; edit the id to your camera's, `ls /dev/v4l/by-id/`),
+# 1280x720 MJPG, the shipped model. The reference frame is taken at the start of each grasp
+# (the control PC calls capture_reference() with the hand open).
+finger: thumb
+description: "microTac camera (real sensor)"
+source:
+  type: camera
+  device: /dev/v4l/by-id/usb-microtac-thumb-video-index0
+  width: 1280
+  height: 720
+  fps: 60
+processing:
+  gray: true
+  bbox: null              # the camera's crop box, calibrated per sensor: [x0, y0, x1, y1]
+  size: [160, 90]         # as the shipped models (weights/thumb/model.pt.json)
+  interpolation: area
+  threshold: null
+  circle_mask_radius: null
+reference: null
+model:
+  weights: ../../../weights/thumb/model.pt
+  runtime: onnx
+node:
+  host: 10.0.0.11        # this Jetson's address on the rig's network
+  port: 9101
+  object_id: microtac.sensor.thumb
+  name_server:
+    host: 10.0.0.1
+    port: 9090

@@ -1,0 +1,80 @@
+# The farm as containers, on mock hardware: a name server, the simulated world, five sensor
+# nodes rendering the world's contacts with the microTac twin and running the shipped models,
+# and the controller running experiment 1. `docker compose -f docker/compose.yaml up` from the
+# repository root; results appear in ./outputs. For the real rig add docker/compose.rig.yaml.
+#
+# Pyro5 URIs carry the address a daemon listens on, so every service has a fixed address on the
+# farm network and listens on it (never 0.0.0.0); the name server is given explicitly everywhere.
+x-farm: &farm
+  image: microtac-farm
+  build: {context: .., dockerfile: docker/Dockerfile}
+  restart: "no"
+
+x-sensor: &sensor
+  <<: *farm
+  depends_on: [ns, world]
+
+services:
+  ns:
+    <<: *farm
+    command: ["farm", "ns", "--host", "172.28.0.2", "--port", "9090"]
+    networks: {farm: {ipv4_address: 172.28.0.2}}
+
+  world:
+    <<: *farm
+    depends_on: [ns]
+    command: ["farm", "world", "--host", "172.28.0.3", "--port", "9110",
+              "--ns-host", "172.28.0.2", "--ns-port", "9090"]
+    networks: {farm: {ipv4_address: 172.28.0.3}}
+
+  sensor-thumb:
+    <<: *sensor
+    command: ["farm", "sensor", "--config", "configs/sensors/live/thumb.yaml", "--host", "172.28.0.11",
+              "--port", "9101", "--ns-host", "172.28.0.2", "--ns-port", "9090",
+              "--set", "source.renderer_args.provider_args.ns_host=172.28.0.2",
+              "--set", "model={weights: weights/thumb/model.pt, runtime: onnx}"]
+    networks: {farm: {ipv4_address: 172.28.0.11}}
+
+  sensor-index:
+    <<: *sensor
+    command: ["farm", "sensor", "--config", "configs/sensors/live/index.yaml", "--host", "172.28.0.12",
+              "--port", "9102", "--ns-host", "172.28.0.2", "--ns-port", "9090",
+              "--set", "source.renderer_args.provider_args.ns_host=172.28.0.2",
+              "--set", "model={weights: weights/index/model.pt, runtime: onnx}"]
+    networks: {farm: {ipv4_address: 172.28.0.12}}
+
+  sensor-middle:
+    <<: *sensor
+    command: ["farm", "sensor", "--config", "configs/sensors/live/middle.yaml", "--host", "172.28.0.13",
+              "--port", "9103", "--ns-host", "172.28.0.2", "--ns-port", "9090",
+              "--set", "source.renderer_args.provider_args.ns_host=172.28.0.2",
+              "--set", "model={weights: weights/middle/model.pt, runtime: onnx}"]
+    networks: {farm: {ipv4_address: 172.28.0.13}}
+
+  sensor-ring:
+    <<: *sensor
+    command: ["farm", "sensor", "--config", "configs/sensors/live/ring.yaml", "--host", "172.28.0.14",
+              "--port", "9104", "--ns-host", "172.28.0.2", "--ns-port", "9090",
+              "--set", "source.renderer_args.provider_args.ns_host=172.28.0.2",
+              "--set", "model={weights: weights/ring/model.pt, runtime: onnx}"]
+    networks: {farm: {ipv4_address: 172.28.0.14}}
+
+  sensor-little:
+    <<: *sensor
+    command: ["farm", "sensor", "--config", "configs/sensors/live/little.yaml", "--host", "172.28.0.15",
+              "--port", "9105", "--ns-host", "172.28.0.2", "--ns-port", "9090",
+              "--set", "source.renderer_args.provider_args.ns_host=172.28.0.2",
+              "--set", "model={weights: weights/little/model.pt, runtime: onnx}"]
+    networks: {farm: {ipv4_address: 172.28.0.15}}
+
+  controller:
+    <<: *farm
+    depends_on: [ns, world, sensor-thumb, sensor-index, sensor-middle, sensor-ring, sensor-little]
+    command: ["farm", "run", "exp1", "--farm", "172.28.0.2:9090", "--out", "/outputs"]
+    volumes: ["../outputs:/outputs"]
+    networks: {farm: {ipv4_address: 172.28.0.20}}
+
+networks:
+  farm:
+    ipam:
+      config: [{subnet: 172.28.0.0/24}]

@@ -1,0 +1,96 @@
+"""The experiments' metrics, and reduced ``farm run`` runs in lock-step (oracle fingertips: the
+world's true forces, SSIM from rendered frames), their run folders, and a run killed part-way."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from control_pc.cli import main
+from control_pc.experiments import metrics as m
+from control_pc.experiments.recording import COLUMNS, read_ticks
+from tests.conftest import REPO
+
+
+def test_settling_time_and_steady_state_error_by_hand():
+    t = np.arange(0, 3.0, 0.1)
+    e = np.where(t < 1.25, 1.0, 0.01)  # the input ends at 1.0 s; the error falls inside at 1.3 s
+    assert m.settling_time_s(t, e, 1.0, 0.05) == pytest.approx(0.3)
+    assert m.steady_state_error(t, e, 1.3, 1.0) == pytest.approx(0.01)
+    assert m.settling_time_s(t, np.full_like(t, 0.01), 1.0) == 0.0  # never outside
+    assert m.settling_time_s(t, np.ones_like(t), 1.0) == float("inf")  # never settles
+    assert m.max_abs_between(t, np.sin(t), 0.0, 1.0) == pytest.approx(np.sin(1.0))
+
+
+def test_stop_time_and_drift_by_hand():
+    t = np.arange(0, 2.0, 0.5)
+    assert m.stop_time_s(t, [0.1, 0.1, 0.0, 0.0], from_s=0.5) == pytest.approx(0.5)
+    assert m.stop_time_s(t, [0.1, 0.1, 0.1, 0.1], from_s=0.5) is None
+    assert m.drift_m(np.array([[0, 0, 0], [0.003, 0.004, 0], [0.001, 0, 0]])) == pytest.approx(0.005)
+    assert m.mean_abs_error([1.0, 2.0, np.nan], [1.5, 1.0, 3.0]) == pytest.approx(0.75)
+
+
+def _run(tmp_path, *args) -> tuple[int, object]:
+    code = main(["run", *args, "--rig", "lockstep", "--oracle", "--out", str(tmp_path)])
+    exp = args[0]
+    folder = next((tmp_path / exp).iterdir())
+    return code, folder
+
+
+def test_exp1_reduced_run_writes_its_folder(tmp_path):
+    code, folder = _run(tmp_path, "exp1", "--trials", "1", "--masses", "100", "--inputs", "step",
+                        "--no-baselines")
+    for name in ("config.json", "log.txt", "ticks.csv", "trials.jsonl", "summary.json", "summary.md",
+                 "exp1_results.png"):
+        assert (folder / name).is_file(), name
+    ticks = read_ticks(folder / "ticks.csv")
+    assert list(ticks.rows[0]) == COLUMNS
+    phases = set(ticks.text("phase"))
+    assert {"pregrasp", "gentle", "hold", "input", "after"} <= phases
+    assert np.nanmax(ticks["true_rice_kg"]) == pytest.approx(0.1, abs=0.002)
+    summary = json.loads((folder / "summary.json").read_text())
+    (cond,) = summary["conditions"]
+    assert cond["mass_g"] == 100 and cond["dropped"] == 0 and cond["crushed"] == 0
+    assert summary["paper"]["settling_limit_s"] == 0.5
+    trial = json.loads((folder / "trials.jsonl").read_text().splitlines()[0])
+    assert trial["grasp_established"] and trial["max_grasp_force_true_n"] < trial["crush_force_n"]
+    assert code in (0, 1) and (code == 0) == summary["passed"]
+
+
+def test_exp3_leader_reaches_a_short_path(tmp_path):
+    code, folder = _run(tmp_path, "exp3", "--path", "[[0,0,0],[60,0,0],[0,0,0]]", "--no-baselines")
+    trial = json.loads((folder / "trials.jsonl").read_text().splitlines()[0])
+    assert trial["waypoints_reached"] == 2 and trial["leader_released"] and not trial["dropped"]
+    assert trial["force_mae_vs_ft_n"]["x"] < 0.2  # the fingertips' shear follows the FT reading
+    assert (folder / "exp3_results.png").is_file()
+
+
+def test_a_run_killed_part_way_keeps_every_tick_written(tmp_path):
+    proc = subprocess.Popen([sys.executable, "-m", "control_pc.cli", "run", "exp1", "--rig", "lockstep",
+                             "--oracle", "--trials", "1", "--masses", "100", "--no-baselines",
+                             "--out", str(tmp_path)], cwd=REPO, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 120
+        csv_path = None
+        while time.monotonic() < deadline:
+            found = list(tmp_path.glob("exp1/*/ticks.csv"))
+            if found and sum(1 for _ in open(found[0])) > 201:  # the header and 200 ticks
+                csv_path = found[0]
+                break
+            time.sleep(0.2)
+        assert csv_path is not None, "the run wrote no ticks"
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(10)
+    ticks = read_ticks(csv_path)
+    assert len(ticks) > 200
+    complete = [r for r in ticks.rows if r.get("time_s") not in (None, "")]
+    assert len(complete) >= len(ticks) - 1  # at most the last line was being written
+    assert not (csv_path.parent / "summary.json").exists()  # it was killed before the end
