@@ -26,7 +26,7 @@ from control_pc.controllers import GentleGrasp, load_gains
 from control_pc.farm.client import SensorFarm
 from control_pc.hardware.mock import MockArm, MockHand
 from control_pc.launcher import LocalFarm, free_port
-from control_pc.world.service import find_world, world_proxy
+from control_pc.world.service import WorldClient, find_world
 from microtac_farm import FINGERS
 
 REPO = Path(__file__).resolve().parents[1]
@@ -35,7 +35,8 @@ REPO = Path(__file__).resolve().parents[1]
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=20.0)
-    ap.add_argument("--model", action="store_true", help="run the shipped models on the nodes")
+    ap.add_argument("--model", action="store_true", help="run the shipped models on the nodes"
+                    " (as their configs say; without it the nodes run SSIM only)")
     args = ap.parse_args()
     ns_port, world_port = free_port(), free_port()
     ages, records = [], []
@@ -46,8 +47,8 @@ def main() -> None:
         for f in FINGERS:
             ports[f] = free_port()
             overrides = {"source.renderer_args.provider_args.ns_port": ns_port}
-            if args.model:
-                overrides["model"] = {"weights": str(REPO / "weights" / f / "model.pt")}
+            if not args.model:
+                overrides["model"] = None
             local.start_node(str(REPO / "configs/sensors/live" / f"{f}.yaml"), port=ports[f], finger=f,
                              wait=False, overrides=overrides)
         with SensorFarm("127.0.0.1", ns_port, stale_after_s=0.1) as farm:
@@ -55,7 +56,7 @@ def main() -> None:
             for f, port in ports.items():
                 with Pyro5.api.Proxy(f"PYRO:microtac.sensor.{f}@127.0.0.1:{port}") as p:
                     p.capture_reference()
-            world = world_proxy(find_world("127.0.0.1", ns_port))
+            world = WorldClient(find_world("127.0.0.1", ns_port))  # a proxy per thread
             hand, arm = MockHand(world), MockArm(world)
             hand.activate()
             hand.set_position(7050)
@@ -75,6 +76,8 @@ def main() -> None:
             loop.set_controller(HoldStep())
             time.sleep(max(0.0, args.seconds - (time.monotonic() - t0)))
             loop.stop()
+            if loop.error is not None:
+                raise SystemExit(f"the control loop stopped: {loop.error}")
             stats = loop.timer.stats()
             truth = world.truth()
     compute = np.array([c for _, c, _ in records])

@@ -20,8 +20,8 @@ def test_shipped_configs_load_and_resolve_paths_against_their_folder():
         assert cfg.source.path == str(REPO / "recordings" / finger)
         assert cfg.source.rate_hz is None  # the recorded time_s column
         assert cfg.reference == str(REPO / "recordings" / finger / "processed_images" / "image_0.png")
-        assert cfg.processing.size == (240, 135)
-        assert cfg.model is None
+        assert cfg.processing.size == (160, 90)  # the shipped models' input
+        assert cfg.model.weights == str(REPO / "weights" / finger / "model.pt")
 
 
 def test_malformed_yaml_names_file_and_line(tmp_path):

@@ -80,3 +80,60 @@ def test_rig_override_uses_host_networking_cameras_by_id_and_real_hardware():
 def test_compose_config_validates():
     for files in (["-f", str(COMPOSE)], ["-f", str(COMPOSE), "-f", str(RIG)]):
         subprocess.run(["docker-compose", *files, "config", "-q"], check=True, cwd=REPO)
+
+
+def _loopback(command: list, out_dir) -> list:
+    """A compose command for separate processes here: 172.28.0.N becomes 127.0.0.N."""
+    return [c.replace("172.28.0.", "127.0.0.") if isinstance(c, str) else c for c in command]
+
+
+@pytest.mark.skipif(not (REPO / "weights" / "index" / "model.pt").is_file(), reason="no shipped models")
+def test_compose_topology_runs_as_processes_on_distinct_loopback_addresses(tmp_path):
+    import json
+    import os
+    import sys
+
+    from control_pc.launcher import wait_port
+
+    services = load(COMPOSE)["services"]
+    env = dict(os.environ, PYTHONUNBUFFERED="1", MICROTAC_CACHE=str(tmp_path / "cache"))
+    procs, logs = [], []
+
+    def start(name):
+        command = _loopback(services[name]["command"], tmp_path)
+        fh = open(tmp_path / f"{name}.log", "wb")  # noqa: SIM115 - closed below
+        logs.append(fh)
+        procs.append(subprocess.Popen([sys.executable, "-m", "control_pc.cli", *command[1:]], cwd=REPO,
+                                      stdout=fh, stderr=subprocess.STDOUT, env=env))
+        return command
+
+    try:
+        start("ns")
+        assert wait_port("127.0.0.2", 9090, timeout_s=20, proc=procs[-1])
+        start("world")
+        for f in FINGERS:
+            start(f"sensor-{f}")
+        controller = _loopback(services["controller"]["command"], tmp_path)
+        controller = controller[:controller.index("--out")] + [
+            "--out", str(tmp_path / "outputs"), "--trials", "1", "--masses", "100", "--inputs", "step",
+            "--no-baselines"]
+        done = subprocess.run([sys.executable, "-m", "control_pc.cli", *controller[1:]], cwd=REPO, env=env,
+                              capture_output=True, text=True, timeout=240)
+        assert done.returncode in (0, 1), done.stdout[-2000:] + done.stderr[-2000:]
+    finally:
+        for p in procs[::-1]:
+            p.terminate()
+        for p in procs:
+            try:
+                p.wait(10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+        for fh in logs:
+            fh.close()
+    (folder,) = (tmp_path / "outputs" / "exp1").iterdir()
+    summary = json.loads((folder / "summary.json").read_text())
+    assert summary["trials"] == 1 and summary["conditions"][0]["dropped"] == 0
+    config = json.loads((folder / "config.json").read_text())
+    assert config["rig"] == "farm 127.0.0.2:9090"
+    log = (tmp_path / "sensor-ring.log").read_text()
+    assert "127.0.0.14" in log  # the node served on its own address

@@ -41,3 +41,45 @@ def test_shipped_model_is_at_or_below_the_labs_mae_on_real_frames(sensor):
     mae = evaluate(pred, ds).mae
     for key, lab in LAB_MAE[sensor].items():
         assert mae[key] <= lab, (key, mae[key], lab)
+
+
+# ---- the five simulated microTac fingertips ---------------------------------------------------
+from microtac_farm import FINGERS  # noqa: E402
+from microtac_farm.config import load_sensor_config  # noqa: E402
+from microtac_farm.model.onnx_runtime import onnx_for  # noqa: E402
+
+MICROTAC_TEST = REPO / "tests" / "data" / "microtac_test"  # 40 frames of each test set (160x90)
+
+
+@pytest.mark.parametrize("finger", FINGERS)
+def test_fingertip_model_is_what_the_nodes_load_by_default(finger):
+    weights = REPO / "weights" / finger / "model.pt"
+    pred = TorchPredictor(weights)
+    assert pred.metadata.finger == finger
+    assert pred.output_keys == ("z_mm", "alpha_deg", "beta_deg", "fx_n", "fy_n", "fz_n")
+    for folder in ("sensors", "sensors/live"):
+        cfg = load_sensor_config(REPO / "configs" / folder / f"{finger}.yaml")
+        assert cfg.model is not None and cfg.model.weights == str(weights.resolve())
+        diffs = pred.metadata.processing_differences(cfg.processing)
+        assert not {k: v for k, v in diffs.items() if k != "bbox" and list(v[0] or []) != list(v[1] or [])}
+
+
+@pytest.mark.parametrize("finger", FINGERS)
+def test_fingertip_onnx_export_agrees_with_pytorch(finger, tmp_path, monkeypatch):
+    monkeypatch.setenv("MICROTAC_CACHE", str(tmp_path))
+    weights = REPO / "weights" / finger / "model.pt"
+    torch_pred, onnx_pred = TorchPredictor(weights), OnnxPredictor(onnx_for(weights))
+    images = np.random.default_rng(1).integers(0, 256, (8, *torch_pred.input_shape), dtype=np.uint8)
+    assert np.abs(torch_pred.predict_batch(images) - onnx_pred.predict_batch(images)).max() < 1e-4
+    assert onnx_for(weights) == onnx_pred.weights_path  # cached: exported once
+
+
+@pytest.mark.parametrize("finger", FINGERS)
+def test_fingertip_model_predicts_its_held_out_test_frames(finger):
+    pred = TorchPredictor(REPO / "weights" / finger / "model.pt")
+    ds = load_dataset(MICROTAC_TEST / finger, "microtac", pred.metadata.processing(), progress=False)
+    scores = evaluate(pred, ds)
+    for i, key in enumerate(scores.keys):
+        truth, guess = scores.targets[:, i], scores.predictions[:, i]
+        r2 = 1 - np.sum((truth - guess) ** 2) / np.sum((truth - truth.mean()) ** 2)
+        assert r2 > 0.9, (key, r2, scores.mae[key])

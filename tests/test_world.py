@@ -179,7 +179,9 @@ def test_contacts_are_the_twins_solved_contacts():
         rebuilt = contact_from_state(api.contact_state(f), api.skin_params())
         assert rebuilt.fy_n == pytest.approx(c.fy_n) and rebuilt.fz_n == pytest.approx(c.fz_n)
     total_fy = sum(w.contact(f).fy_n for f in FINGERS)
-    assert total_fy == pytest.approx(w.load_n[1], rel=0.05)  # at rest the shear carries the weight
+    # at rest the shear carries the weight, less what the squeeze on the tapered wall carries
+    cone = w.grasp_force_n() * np.tan(np.radians(w.params.cup.taper_deg))
+    assert total_fy == pytest.approx(w.load_n[1] - cone, rel=0.05)
 
 
 def test_rice_pours_out_past_the_pour_angle_and_its_centre_of_mass_moves():

@@ -1,10 +1,9 @@
 # Sensor node of the ring fingertip.
 # It replays the microTac digital twin's committed recording of this fingertip (simulated frames,
-# not a real sensor; regenerate with `farm twin-record --out recordings`) and runs no model yet
-# (weights come in a later issue): its readings carry SSIM only, no forces. Relative paths are
-# resolved against this file's folder.
+# not a real sensor; regenerate with `farm twin-record --out recordings`)
+# and runs the shipped model of this fingertip. Relative paths are resolved against this file's folder.
 finger: ring
-description: "replaying the microTac twin's recording (simulated), no model"
+description: "replaying the microTac twin's recording (simulated), shipped model"
 source:
   type: replay
   path: ../../recordings/ring
@@ -13,12 +12,14 @@ source:
 processing:
   gray: true
   bbox: null              # the recording is already the whole frame, stored at 240x135
-  size: [240, 135]        # width, height, as the paper
-  interpolation: bilinear
+  size: [160, 90]         # as the shipped model (weights/ring/model.pt.json); the paper's is 240x135
+  interpolation: area
   threshold: null
   circle_mask_radius: null
 reference: ../../recordings/ring/processed_images/image_0.png
-model: null
+model:
+  weights: ../../weights/ring/model.pt   # standard transfer (docs/models/README.md)
+  runtime: onnx           # exported from the .pt on first use; torch gives the same to 1e-4
 node:
   host: 127.0.0.1
   port: 9104

@@ -30,7 +30,7 @@ import numpy as np
 from control_pc.farm.reading import Reading
 from control_pc.hardware.base import Arm, Hand, HardwareError
 from microtac_farm import FINGERS
-from microtac_farm.errors import FarmError, StaleReadingError
+from microtac_farm.errors import StaleReadingError
 from microtac_farm.timing import CycleTimer
 
 log = logging.getLogger(__name__)
@@ -163,9 +163,9 @@ class ControlLoop:
             while not self._halt.is_set():
                 self.timer.wait()
                 self.tick()
-        except (FarmError, OSError) as exc:
+        except Exception as exc:  # noqa: BLE001 - whatever stops the loop must stop the arm and be told
             self.error = exc
-            log.error("control loop stopped: %s", exc)
+            log.error("control loop stopped: %s: %s", type(exc).__name__, exc)
             if self.arm is not None:
                 try:
                     self.arm.stop()

@@ -181,6 +181,9 @@ def _exp_overrides(args) -> dict:
 
 
 def run_experiment(args) -> int:
+    if args.oracle and (args.rig != "lockstep" or args.farm):
+        raise ConfigError("--oracle (true forces instead of the models') needs --rig lockstep: sensor nodes"
+                          " only report what their models predict")
     cfg = load_experiment_config(args.exp, args.config, _exp_overrides(args))
     gains = load_gains(args.gains) if args.gains else load_gains()
     folder = run_folder(args.out, args.exp)
