@@ -67,9 +67,15 @@ def onnx_for(weights_path) -> Path:
         raise WeightsError(f"weights file {path} does not exist")
     digest = hashlib.sha256(path.read_bytes()).hexdigest()[:16]
     cache = Path(os.environ.get("MICROTAC_CACHE", Path.home() / ".cache" / "microtac-farm")) / "onnx"
+    try:
+        cache.mkdir(parents=True, exist_ok=True)
+    except OSError:  # no writable home (a container, CI): the temporary directory will do
+        import tempfile
+
+        cache = Path(tempfile.gettempdir()) / "microtac-farm-onnx"
+        cache.mkdir(parents=True, exist_ok=True)
     out = cache / f"{path.parent.name}-{digest}.onnx"
     if not out.is_file():
-        cache.mkdir(parents=True, exist_ok=True)
         tmp = out.with_suffix(f".{os.getpid()}.tmp.onnx")
         export_onnx(path, tmp)
         os.replace(tmp, out)  # atomic: five nodes may export at once
