@@ -85,7 +85,7 @@ class TickLog:
             vel = truth.get("arm_velocity")
             if vel is not None:
                 row["arm_vx"], row["arm_vy"], row["arm_vz"] = vel[:3]
-            ft = self.experimenter.ft_reading()
+            ft = truth.get("ft_n")  # the bar's FT reading, in the same call (one round trip a tick)
             if ft is not None:
                 row["ft_x_n"], row["ft_y_n"], row["ft_z_n"] = ft
         with self._lock:

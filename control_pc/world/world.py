@@ -499,6 +499,7 @@ class World:
             "arm_rotvec": [float(v) for v in self.arm.rotation.as_rotvec()],
             "arm_velocity": [float(v) for v in self.arm.velocity],
             "leader_force_n": [float(v) for v in self.grasp_axes() @ self.leader_force_n],
+            "ft_n": [float(v) for v in self.ft_reading_n()] if self.params.obj == "bar" else None,
             "leader_waypoint": self.leader_index,
             "leader_active": bool(self.leader_active),
             "leader_released_s": self.leader_released_s,
