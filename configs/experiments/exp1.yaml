@@ -7,6 +7,7 @@ inputs: [step, ramp]
 trials: 5
 step_duration_s: 0.5    # "added as quickly as possible"
 ramp_duration_s: 8.0    # "added gradually over a period of 7-9 seconds"
+duration_spread: 0.1    # each pour lasts its duration x (1 +- 0.1), by the trial's seed: 7.2-8.8 s ramps
 after_s: 3.0
 seed: 0
 baselines: true         # a constant ~2 N grasp on the empty cup; the grasp that holds 300 g

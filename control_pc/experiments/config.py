@@ -40,6 +40,7 @@ class Exp1Config:
     trials: int = 5
     step_duration_s: float = 0.5  # "added as quickly as possible"
     ramp_duration_s: float = 8.0  # "over a period of 7-9 seconds"
+    duration_spread: float = 0.1  # each trial's pour lasts duration x (1 +- spread), uniform, by its seed
     after_s: float = 3.0  # recorded after the input ends
     seed: int = 0
     baselines: bool = True

@@ -89,14 +89,17 @@ def _rise(rows: list) -> Optional[float]:
 def exp1_trial(rig: ExperimentRig, ticklog: TickLog, cfg: Exp1Config, gains: ControlGains, mass_g: float,
                kind: str, index: int) -> dict:
     trial = f"{kind}-{mass_g:g}g-{index + 1}"
-    rig.experimenter.reset(cfg.seed + 1000 * index + int(mass_g) + (0 if kind == "step" else 7), "cup")
+    seed = cfg.seed + 1000 * index + int(mass_g) + (0 if kind == "step" else 7)
+    rig.experimenter.reset(seed, "cup")
     ticklog.start_trial()
     grasped = establish_grasp(rig, ticklog, trial, gains, cfg.grasp)
     ticklog.set_context(trial, "hold")
     rig.experimenter.remove_support()
     rig.loop.set_controller(ForceFeedbackStep(ForceFeedback(gains.force_feedback, rig.hand.limits_ticks)))
     rig.wait(cfg.grasp.settle_s)
-    duration = cfg.step_duration_s if kind == "step" else cfg.ramp_duration_s
+    nominal = cfg.step_duration_s if kind == "step" else cfg.ramp_duration_s
+    # a person pours: no two pours take the same time (8 s +-10% is the paper's 7-9 s ramp)
+    duration = nominal * (1 + cfg.duration_spread * np.random.default_rng(seed).uniform(-1, 1))
     ticklog.set_context(trial, "input")
     t_start = rig.now()
     rig.experimenter.add_rice(mass_g / 1000.0, duration)

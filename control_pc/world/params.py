@@ -179,6 +179,10 @@ class WorldParams:
         "thumb": (0.0, 10.0), "index": (0.0, 15.0), "middle": (0.0, 0.0), "ring": (0.0, -15.0),
         "little": (0.0, -28.0)})
     force_noise_n: float = 0.0  # extra noise on the true contact forces (off: the frames carry noise)
+    # trial-to-trial variation drawn from the seed (one cup is not the next): relative spread (1 sigma)
+    # of the object's friction and mass
+    friction_spread: float = 0.05
+    mass_spread: float = 0.05
 
     def __post_init__(self) -> None:
         if self.obj not in ("cup", "bar"):

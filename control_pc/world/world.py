@@ -76,7 +76,9 @@ class World:
         self.rng = np.random.default_rng(p.seed)
         self.time_s = 0.0
         obj = p.cup if p.obj == "cup" else p.bar
-        self.friction = obj.friction
+        # this trial's object: its friction and mass vary a little from the nominal, by the seed
+        self.friction = obj.friction * float(np.clip(1 + p.friction_spread * self.rng.normal(), 0.7, 1.3))
+        self.object_mass_kg = obj.mass_kg * float(np.clip(1 + p.mass_spread * self.rng.normal(), 0.7, 1.3))
         self.law = NormalLaw(p.hand.joint_stiffness_n_per_mm, p.skin.normal_stiffness_n_per_mm15,
                              obj.wall_stiffness_n_per_mm)
         self.contact_params = ContactParams(radius_mm=p.skin.radius_mm,
@@ -192,8 +194,7 @@ class World:
     # ---- state ------------------------------------------------------------------------------
     @property
     def mass_kg(self) -> float:
-        base = self.params.cup.mass_kg if self.params.obj == "cup" else self.params.bar.mass_kg
-        return base + self.rice_kg
+        return self.object_mass_kg + self.rice_kg
 
     def grasp_axes(self) -> np.ndarray:
         """Rows x', y', n' (base frame) along which the grasp frame's forces are measured."""
