@@ -48,6 +48,10 @@ def plot_exp1(df, out: Path) -> list[Path]:
             if np.any(np.isfinite(rows["true_fz_sum_n"])):
                 axes[0, col].plot(t, rows["true_fz_sum_n"], color=c, ls=":", lw=1, label=f"{mass} g, true")
             axes[1, col].plot(t, rows["hand_position_ticks"], color=c, label=f"{mass} g")
+            shown = rows["hand_position_ticks"][(t > -1.5) & np.isfinite(rows["hand_position_ticks"])]
+            if shown.size:
+                lo, hi = axes[1, col].get_ylim() if mass != min(trials) else (np.inf, -np.inf)
+                axes[1, col].set_ylim(min(lo, shown.min() - 20), max(hi, shown.max() + 20))
             axes[2, col].plot(t, rows["delta_fy_n_per_s"], color=c, label=f"{mass} g")
         axes[0, col].axhline(9.0, color="k", ls="--", lw=0.8, label="crush force (full cup)")
         axes[0, col].set_ylabel("grasp force Fz (N)")
