@@ -173,10 +173,21 @@ def load_sensor_config(path: Union[str, os.PathLike], overrides: Optional[dict] 
     ports or the replay offset); its paths are taken as given (absolute or relative to the cwd).
     """
     path = Path(path)
+    raw = read_yaml_mapping(path, "sensor config")
+    _resolve_paths(raw, path.parent)
+    if overrides:
+        raw = merge(raw, overrides)
+    raw["config_path"] = str(path)
+    return build(SensorConfig, raw, f"sensor config {path}")
+
+
+def read_yaml_mapping(path: Union[str, os.PathLike], what: str, empty_ok: bool = False) -> dict:
+    """A YAML file's top-level mapping; ``ConfigError`` naming ``what``, the file and the line."""
+    path = Path(path)
     try:
         text = path.read_text()
     except OSError as exc:
-        raise ConfigError(f"sensor config {path}: cannot read it ({exc.strerror})") from exc
+        raise ConfigError(f"{what} {path}: cannot read it ({exc.strerror})") from exc
     try:
         raw = yaml.safe_load(text)
     except yaml.YAMLError as exc:
@@ -185,14 +196,12 @@ def load_sensor_config(path: Union[str, os.PathLike], overrides: Optional[dict] 
         if mark is not None:
             where = f" at line {mark.line + 1}, column {mark.column + 1}"
         problem = getattr(exc, "problem", None) or str(exc)
-        raise ConfigError(f"sensor config {path}: malformed YAML{where}: {problem}") from exc
+        raise ConfigError(f"{what} {path}: malformed YAML{where}: {problem}") from exc
+    if raw is None and empty_ok:
+        return {}
     if not isinstance(raw, dict):
-        raise ConfigError(f"sensor config {path}: expected a mapping at the top, got {type(raw).__name__}")
-    _resolve_paths(raw, path.parent)
-    if overrides:
-        raw = _merge(raw, overrides)
-    raw["config_path"] = str(path)
-    return build(SensorConfig, raw, f"sensor config {path}")
+        raise ConfigError(f"{what} {path}: expected a mapping at the top, got {type(raw).__name__}")
+    return raw
 
 
 def _resolve_paths(raw: dict, base: Path) -> None:
@@ -207,11 +216,12 @@ def _resolve_paths(raw: dict, base: Path) -> None:
             holder[keys[-1]] = value
 
 
-def _merge(base: dict, over: dict) -> dict:
+def merge(base: dict, over: dict) -> dict:
+    """``over`` merged into a copy of ``base``, mappings key by key (config overrides)."""
     out = dict(base)
     for key, value in over.items():
         if isinstance(value, dict) and isinstance(out.get(key), dict):
-            out[key] = _merge(out[key], value)
+            out[key] = merge(out[key], value)
         else:
             out[key] = value
     return out

@@ -18,7 +18,7 @@ import numpy as np
 
 from control_pc.control.loop import Command, TickInputs
 from control_pc.controllers import ForceFeedback, GentleGrasp, GraspFrame, GravityScaledPair, LeaderFollower
-from control_pc.controllers.gravity import gravity_angles, rotation_from_ur_pose
+from control_pc.controllers.gravity import rotation_from_ur_pose
 from control_pc.controllers.leader_follower import velocity_to_base
 
 
@@ -27,11 +27,11 @@ def grasp_frame(inputs: TickInputs) -> GraspFrame:
 
 
 def mean_ssim(inputs: TickInputs) -> float:
-    values = [r.ssim for r in inputs.readings.values()]
-    if any(v is None for v in values):
+    value = _ssim_or_none(inputs)
+    if value is None:
         missing = sorted(f for f, r in inputs.readings.items() if r.ssim is None)
         raise ValueError(f"no SSIM from {missing}: those nodes have no reference frame")
-    return float(np.mean(values))
+    return value
 
 
 def _ssim_or_none(inputs: TickInputs) -> Optional[float]:
@@ -80,13 +80,12 @@ class GravityScaledStep:
         frame = grasp_frame(inputs)
         orientation = rotation_from_ur_pose(inputs.arm_pose, self.R_wrist_from_grasp)
         out = self.controller.step(inputs.time_s, frame, orientation, inputs.hand_position_ticks)
-        theta_x, theta_y = gravity_angles(orientation)
         return Command(hand_position_ticks=out.position_ticks if out.ready else None,
                        record={"controller": "gravity_scaled", "ssim_mean": _ssim_or_none(inputs),
                                **_frame_record(frame), "delta_fx_n_per_s": out.delta_fx_n_per_s,
                                "delta_fy_n_per_s": out.delta_fy_n_per_s, "u_x": out.u_x, "u_y": out.u_y,
-                               "theta_x_deg": float(np.degrees(theta_x)),
-                               "theta_y_deg": float(np.degrees(theta_y)), "u": out.u})
+                               "theta_x_deg": float(np.degrees(out.theta_x_rad)),
+                               "theta_y_deg": float(np.degrees(out.theta_y_rad)), "u": out.u})
 
 
 class LeaderFollowerStep:

@@ -21,11 +21,9 @@ import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Optional, Union
+from typing import Optional, Union
 
-import yaml
-
-from microtac_farm.config import build
+from microtac_farm.config import build, merge, read_yaml_mapping
 from microtac_farm.errors import ConfigError
 
 DEFAULT_GAINS_PATH = Path(__file__).resolve().parents[2] / "configs" / "gains.yaml"
@@ -194,22 +192,9 @@ def load_gains(path: Union[str, os.PathLike] = DEFAULT_GAINS_PATH,
     """
     path = Path(path)
     where = f"gains config {path}"
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise ConfigError(f"{where}: cannot read it ({exc.strerror})") from exc
-    try:
-        raw = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        at = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
-        raise ConfigError(f"{where}: malformed YAML{at}: {getattr(exc, 'problem', None) or exc}") from exc
-    if raw is None:
-        raw = {}
-    if not isinstance(raw, dict):
-        raise ConfigError(f"{where}: expected a mapping at the top, got {type(raw).__name__}")
+    raw = read_yaml_mapping(path, "gains config", empty_ok=True)
     if overrides:
-        raw = _merge(raw, _expand_dotted(overrides, where))
+        raw = merge(raw, _expand_dotted(overrides, where))
         where = f"{where} (with overrides)"
     return build(ControlGains, raw, where)
 
@@ -226,17 +211,7 @@ def _expand_dotted(overrides: dict, where: str) -> dict:
             if not isinstance(holder, dict):
                 raise ConfigError(f"{where}: override '{key}' goes below a value that is not a mapping")
         if isinstance(value, dict) and isinstance(holder.get(parts[-1]), dict):
-            holder[parts[-1]] = _merge(holder[parts[-1]], value)
+            holder[parts[-1]] = merge(holder[parts[-1]], value)
         else:
             holder[parts[-1]] = value
-    return out
-
-
-def _merge(base: dict, over: dict) -> dict:
-    out: dict[str, Any] = dict(base)
-    for key, value in over.items():
-        if isinstance(value, dict) and isinstance(out.get(key), dict):
-            out[key] = _merge(out[key], value)
-        else:
-            out[key] = value
     return out

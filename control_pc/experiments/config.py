@@ -13,9 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Optional, Union
 
-import yaml
-
-from microtac_farm.config import build
+from microtac_farm.config import build, read_yaml_mapping
 from microtac_farm.errors import ConfigError
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs" / "experiments"
@@ -94,12 +92,7 @@ def load_experiment_config(exp: str, path: Optional[Union[str, os.PathLike]] = N
     if exp not in EXPERIMENTS:
         raise ConfigError(f"unknown experiment {exp!r}; choose one of {sorted(EXPERIMENTS)}")
     path = Path(path) if path else CONFIGS / f"{exp}.yaml"
-    raw: dict = {}
-    if path.is_file():
-        try:
-            raw = yaml.safe_load(path.read_text()) or {}
-        except yaml.YAMLError as exc:
-            raise ConfigError(f"{path}: not valid YAML: {exc}") from exc
+    raw = read_yaml_mapping(path, "experiment config", empty_ok=True) if path.is_file() else {}
     raw.pop("description", None)
     raw.update({k: v for k, v in (overrides or {}).items() if v is not None})
     return build(EXPERIMENTS[exp], raw, str(path))

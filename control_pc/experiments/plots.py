@@ -24,6 +24,13 @@ from control_pc.experiments.recording import read_ticks  # noqa: E402
 COLORS = {100: "tab:blue", 200: "tab:orange", 300: "tab:red"}
 
 
+def _save(fig, path: Path) -> Path:
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
 def _first_trials(df, prefix: str) -> dict:
     """The first trial of each mass for an input kind: {mass: rows}."""
     out = {}
@@ -70,11 +77,7 @@ def plot_exp1(df, out: Path) -> list[Path]:
         axes[0, col].legend(fontsize=7, ncol=2)
         axes[2, col].legend(fontsize=7)
     fig.suptitle("Experiment 1: force feedback while rice is poured into the cup")
-    fig.tight_layout()
-    path = out / "exp1_results.png"
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return [path]
+    return [_save(fig, out / "exp1_results.png")]
 
 
 def plot_exp2(df, out: Path) -> list[Path]:
@@ -110,11 +113,7 @@ def plot_exp2(df, out: Path) -> list[Path]:
         a.grid(alpha=0.3)
         a.legend(loc="upper left", fontsize=8)
     fig.suptitle(f"Experiment 2: pouring ({trial}); shaded: rotation, pour, return")
-    fig.tight_layout()
-    path = out / "exp2_results.png"
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return [path]
+    return [_save(fig, out / "exp2_results.png")]
 
 
 def plot_exp3(df, out: Path) -> list[Path]:
@@ -140,11 +139,7 @@ def plot_exp3(df, out: Path) -> list[Path]:
     for a in axes.ravel():
         a.grid(alpha=0.3)
     fig.suptitle(f"Experiment 3: leader-follower ({trial})")
-    fig.tight_layout()
-    path = out / "exp3_results.png"
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return [path]
+    return [_save(fig, out / "exp3_results.png")]
 
 
 def plot_run(exp: str, ticks_csv: Path, out: Path) -> list[Path]:

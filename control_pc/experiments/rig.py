@@ -56,9 +56,6 @@ class ConsoleExperimenter:
     def truth(self) -> dict:
         return {}
 
-    def ft_reading(self):
-        return None
-
 
 class WorldExperimenter:
     """The simulated world does what the person would (through ``WorldAPI``, local or a proxy)."""
@@ -82,9 +79,6 @@ class WorldExperimenter:
 
     def truth(self) -> dict:
         return self.api.truth()
-
-    def ft_reading(self):
-        return list(self.api.ft_reading())
 
 
 class ExperimentRig:

@@ -47,14 +47,7 @@ REPO = Path(__file__).resolve().parents[2]
 
 
 def _weights_overrides(runtime: str) -> dict:
-    out = {}
-    for f in FINGERS:
-        weights = REPO / "weights" / f / "model.pt"
-        if not weights.is_file():
-            raise FarmError(f"no shipped model for '{f}' ({weights}); the experiments need the fingertips'"
-                            " force predictions")
-        out[f] = {"model": {"weights": str(weights), "runtime": runtime}}
-    return out
+    return {f: {"model": dataclasses.asdict(_model_config(f, runtime))} for f in FINGERS}
 
 
 class _Embedded:
@@ -142,7 +135,11 @@ def build_rig(args, folder: Path, ticklog: TickLog):
 def _model_config(finger: str, runtime: str):
     from microtac_farm.config import ModelConfig
 
-    return ModelConfig(weights=_weights_overrides(runtime)[finger]["model"]["weights"], runtime=runtime)
+    weights = REPO / "weights" / finger / "model.pt"
+    if not weights.is_file():
+        raise FarmError(f"no shipped model for '{finger}' ({weights}); the experiments need the fingertips'"
+                        " force predictions")
+    return ModelConfig(weights=str(weights), runtime=runtime)
 
 
 def _hardware(args, ns_host: str, ns_port: int):

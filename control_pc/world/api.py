@@ -104,10 +104,6 @@ class WorldAPI:
         with self.lock:
             self.world.start_leader(waypoints_mm)
 
-    def ft_reading(self) -> list[float]:
-        with self.lock:
-            return _floats(self.world.ft_reading_n())
-
     def truth(self) -> dict:
         with self.lock:
             return self.world.truth()
@@ -119,10 +115,6 @@ class WorldAPI:
     def advance(self, dt_s: float) -> None:
         with self.lock:
             self.world.advance(float(dt_s))
-
-    def reset(self, params: Optional[WorldParams] = None) -> None:
-        with self.lock:
-            self.world = World(params or self.world.params)
 
     def reset_world(self, seed: int, obj: str = "cup") -> None:
         """A fresh world (a new trial): same parameters, this seed and object."""

@@ -15,14 +15,10 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Optional, Union
 
-import yaml
-
 from microtac_farm import FINGERS
-from microtac_farm.config import build
-from microtac_farm.errors import ConfigError
+from microtac_farm.config import build, merge, read_yaml_mapping
 
 
 def _per_finger(values: dict, what: str) -> dict:
@@ -178,7 +174,6 @@ class WorldParams:
     contact_xy_mm: dict = field(default_factory=lambda: {
         "thumb": (0.0, 10.0), "index": (0.0, 15.0), "middle": (0.0, 0.0), "ring": (0.0, -15.0),
         "little": (0.0, -28.0)})
-    force_noise_n: float = 0.0  # extra noise on the true contact forces (off: the frames carry noise)
     # trial-to-trial variation drawn from the seed (one cup is not the next): relative spread (1 sigma)
     # of the object's friction and mass
     friction_spread: float = 0.05
@@ -194,22 +189,6 @@ class WorldParams:
 def load_world_params(path: Optional[Union[str, os.PathLike]] = None,
                       overrides: Optional[dict] = None) -> WorldParams:
     """``configs/world.yaml`` (or the defaults) with ``overrides`` merged over it."""
-    raw: dict = {}
-    where = "world defaults"
-    if path is not None:
-        where = str(path)
-        try:
-            raw = yaml.safe_load(Path(path).read_text()) or {}
-        except OSError as exc:
-            raise ConfigError(f"cannot read world config {path}: {exc}") from exc
-        except yaml.YAMLError as exc:
-            raise ConfigError(f"{path}: not valid YAML: {exc}") from exc
-    raw = _merge(raw, overrides or {})
-    return build(WorldParams, raw, where)
-
-
-def _merge(base: dict, over: dict) -> dict:
-    out = dict(base)
-    for k, v in over.items():
-        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
-    return out
+    raw = read_yaml_mapping(path, "world config", empty_ok=True) if path is not None else {}
+    where = f"world config {path}" if path is not None else "world defaults"
+    return build(WorldParams, merge(raw, overrides or {}), where)
