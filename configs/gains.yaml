@@ -32,9 +32,14 @@ force_feedback:
     derivative_tau_s: 0.0        # not in the paper: derivative low-pass (0 = unfiltered)
     output_limits: null          # not in the paper: [low, high] in ticks/s
     integral_limit: null         # not in the paper: bound on |K_I * integral|
-  window: 50                     # dFy = (Fy[i] - Fy[i-50]) / (t[i] - t[i-50])
+  # Tuned, not the paper's (docs/experiments.md): the paper's text gives both "one time step" and
+  # "50 samples" for the difference; 50 samples (0.83 s at 60 Hz) cannot settle a step within its
+  # own 0.5 s criterion, 12 samples (0.2 s) can without differentiating the frames' noise into
+  # the settling band. output_scale maps the PID output to SoftHand ticks/s (the paper's hand
+  # units are not given): 2 meets the ramp criterion at 300 g without crushing the cup.
+  window: 12                     # dFy = (Fy[i] - Fy[i-12]) / (t[i] - t[i-12])
   x_weight: 0.0                  # dFx is taken as 0 with the hand upright
-  output_scale: 1.0              # ticks/s per unit of PID output
+  output_scale: 2.0              # ticks/s per unit of PID output
 
 # Experiment 2, moving robot (column "Experiment 2").
 gravity_scaled:

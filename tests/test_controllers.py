@@ -559,13 +559,15 @@ def test_gains_file_holds_the_papers_table():
     gains = load_gains()
     defaults = ControlGains()
     # the file holds the paper's table; the gentle grasp (no numbers in the paper) is calibrated to
-    # the simulated fingertips there, and the leader's y axis is flipped for the sensors' Fy sign
-    assert gains.force_feedback == defaults.force_feedback
+    # the simulated fingertips there, the leader's y axis is flipped for the sensors' Fy sign, and
+    # exp1's shear-rate window and output scale are tuned to the paper's criteria (docs/experiments.md)
+    assert dataclasses.replace(gains.force_feedback, window=50, output_scale=1.0) == defaults.force_feedback
+    assert (gains.force_feedback.window, gains.force_feedback.output_scale) == (12, 2.0)
     assert gains.gravity_scaled == defaults.gravity_scaled
     assert dataclasses.replace(gains.leader_follower, axis_signs=(1.0, 1.0, 1.0)) == defaults.leader_follower
     assert gains.leader_follower.axis_signs == (1.0, -1.0, 1.0)
     ff, pair, lf = gains.force_feedback, gains.gravity_scaled, gains.leader_follower
-    assert (ff.pid.kp, ff.pid.ki, ff.pid.kd, ff.window) == (110.0, 0.05, 0.01, 50)
+    assert (ff.pid.kp, ff.pid.ki, ff.pid.kd) == (110.0, 0.05, 0.01)
     assert (pair.pid_x.kp, pair.pid_x.ki, pair.pid_x.kd) == (300.0, 1.0, 0.1)
     assert (pair.pid_y.kp, pair.pid_y.ki, pair.pid_y.kd) == (110.0, 0.05, 0.01)
     assert lf.k0 == (500.0, 500.0, 1500.0) and lf.f_max_n == (20.0, 20.0, 60.0) and lf.deadband_n == 0.2

@@ -82,18 +82,20 @@ def test_constant_grasp_of_about_2_n_deforms_the_empty_cup_but_not_a_full_one():
     assert not full.crushed  # the rice holds the wall out
 
 
-def _holds(mass_kg: float, hand_ticks: float) -> bool:
+def _holds(mass_kg: float, hand_ticks: float, max_slip_mm: float = 2.0) -> bool:
+    """The cup stays in the grasp and slides less than ``max_slip_mm`` (a loose grasp lets a tapered
+    cup slide down until it wedges in; the paper's grasps hold it "without slippage")."""
     w = World(WorldParams())
     w.add_rice(mass_kg, duration_s=0.2)
     w.command_hand(hand_ticks)
     w.advance(1.5)
     w.remove_support()
     w.advance(3.0)
-    return not w.dropped
+    return not w.dropped and w.slid_mm < max_slip_mm
 
 
 def test_holding_300_g_needs_a_grasp_that_would_crush_the_empty_cup():
-    lo, hi = 7200.0, 7700.0  # bisect for the lightest grasp (hand position) that holds 300 g
+    lo, hi = 7200.0, 7700.0  # bisect for the lightest grasp (hand position) that holds 300 g still
     assert not _holds(0.3, lo) and _holds(0.3, hi)
     while hi - lo > 10:
         mid = 0.5 * (lo + hi)
@@ -179,8 +181,8 @@ def test_contacts_are_the_twins_solved_contacts():
         rebuilt = contact_from_state(api.contact_state(f), api.skin_params())
         assert rebuilt.fy_n == pytest.approx(c.fy_n) and rebuilt.fz_n == pytest.approx(c.fz_n)
     total_fy = sum(w.contact(f).fy_n for f in FINGERS)
-    # at rest the shear carries the weight, less what the squeeze on the tapered wall carries
-    cone = w.grasp_force_n() * np.tan(np.radians(w.params.cup.taper_deg))
+    # at rest the shear carries the weight, less what the squeeze on the wedge carries
+    cone = w.grasp_force_n() * np.tan(np.radians(w.params.cup.wedge_angle_deg))
     assert total_fy == pytest.approx(w.load_n[1] - cone, rel=0.05)
 
 

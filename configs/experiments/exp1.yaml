@@ -5,7 +5,7 @@ description: "exp1: gentle grasp, then force feedback while rice is added"
 masses_g: [100, 200, 300]
 inputs: [step, ramp]
 trials: 5
-step_duration_s: 0.5    # "added as quickly as possible"
+step_duration_s: 0.8    # "added as quickly as possible": 300 g of rice poured from a beaker
 ramp_duration_s: 8.0    # "added gradually over a period of 7-9 seconds"
 duration_spread: 0.1    # each pour lasts its duration x (1 +- 0.1), by the trial's seed: 7.2-8.8 s ramps
 after_s: 3.0

@@ -1,6 +1,8 @@
 """Typed gains and parameters of the controllers, with the paper's Appendix C as defaults.
 
-``configs/gains.yaml`` holds the same numbers with comments naming the paper's table; the loader
+``configs/gains.yaml`` holds the same PID and leader-follower numbers with comments naming the
+paper's table, and the shear-rate window and output scale tuned to the paper's criteria on the
+simulated rig (the defaults here are the paper's 50 samples and 1 tick/s per unit); the loader
 rejects unknown keys and non-numeric values with a ``ConfigError`` that names the file and the key.
 
 Example:
@@ -11,8 +13,10 @@ Example:
 (110.0, 300.0, (500.0, 500.0, 1500.0))
 >>> load_gains(overrides={"force_feedback.pid.kp": 120}).force_feedback.pid.kp
 120.0
->>> load_gains().force_feedback == ControlGains().force_feedback  # the file holds the paper's table
+>>> load_gains().force_feedback.pid == ControlGains().force_feedback.pid  # the paper's PID gains
 True
+>>> load_gains().force_feedback.window, ControlGains().force_feedback.window  # tuned, the paper's
+(12, 50)
 """
 
 from __future__ import annotations

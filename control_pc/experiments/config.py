@@ -36,7 +36,7 @@ class Exp1Config:
     masses_g: list = field(default_factory=lambda: [100, 200, 300])
     inputs: list = field(default_factory=lambda: ["step", "ramp"])
     trials: int = 5
-    step_duration_s: float = 0.5  # "added as quickly as possible"
+    step_duration_s: float = 0.8  # "added as quickly as possible" (300 g poured from a beaker)
     ramp_duration_s: float = 8.0  # "over a period of 7-9 seconds"
     duration_spread: float = 0.1  # each trial's pour lasts duration x (1 +- spread), uniform, by its seed
     after_s: float = 3.0  # recorded after the input ends

@@ -88,15 +88,21 @@ class CupParams:
     crush_full_n: float = 9.0  # ... and the full cup
     drop_slip_mm: float = 30.0  # the cup has slid out of the fingertips
     # the cup widens towards its rim: sliding down through the grasp wedges it in (and sliding
-    # towards its rim, upside down, loosens it), and the squeeze itself pushes it towards its rim
-    # (tan(taper) of the summed normal force carries part of the weight)
+    # towards its rim, upside down, loosens it): the wall's own taper
     taper_deg: float = 6.0
+    # and the squeeze pushes it towards its rim: tan(wedge) of the summed normal force carries part
+    # of the weight. The wedge the fingertips press on is steeper than the wall: each fingertip
+    # sits in the dent it presses into the paper, whose lower lip takes load (docs/world.md)
+    wedge_angle_deg: float = 12.0
     pour_angle_full_deg: float = 35.0  # tilt at which rice starts to pour out of a full cup
     pour_angle_empty_deg: float = 100.0  # ... and of an almost empty one
     pour_rate_kg_per_s_per_deg: float = 0.004
     com_offset_full_mm: float = 25.0  # how far the rice's centre of mass moves towards the lip
     slosh_time_s: float = 0.25  # lag of the rice's centre of mass behind the cup's tilt
     impact_speed_m_s: float = 0.8  # speed of rice landing in the cup (its momentum loads the cup)
+    # a poured stream builds up and thins out over this long at each end (half-cosines; at most half
+    # the pour, so a pour "as quickly as possible" is one smooth rise and fall)
+    pour_edge_s: float = 0.5
 
     def crush_force_n(self, rice_kg: float) -> float:
         fill = min(max(rice_kg / self.capacity_kg, 0.0), 1.0)
@@ -157,7 +163,7 @@ class ArmParams:
 @dataclass(frozen=True)
 class WorldParams:
     seed: int = 0
-    step_s: float = 0.0005  # the world's integration step (sub-steps of each advance)
+    step_s: float = 0.001  # the integration step (sub-steps of each advance); exp1 at 0.5 ms agrees to 1%
     gravity_m_s2: float = 9.81
     obj: str = "cup"  # cup | bar
     hand: HandParams = field(default_factory=HandParams)

@@ -24,6 +24,8 @@ Example::
 
 from __future__ import annotations
 
+import math
+
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Optional
@@ -48,14 +50,27 @@ _Y_SENSE = np.array([0.0, -1.0, 0.0])
 
 @dataclass
 class RiceInput:
+    """One pour: ``mass_kg`` over ``duration_s`` from ``start_s``. A person's stream builds up and
+    tails off: the flow rises and falls along half-cosines over ``edge_s`` at each end (at most half
+    the pour, so a quick pour is a raised cosine) and is level in between; it integrates to the mass."""
+
     start_s: float
     duration_s: float
     mass_kg: float
+    edge_s: float = 0.0
 
     def rate_kg_per_s(self, t: float) -> float:
-        if self.duration_s <= 0:
+        d = self.duration_s
+        if d <= 0 or not self.start_s <= t < self.start_s + d:
             return 0.0
-        return self.mass_kg / self.duration_s if self.start_s <= t < self.start_s + self.duration_s else 0.0
+        e = min(max(self.edge_s, 0.0), d / 2.0)
+        level = self.mass_kg / (d - e)  # the two half-cosine edges carry e * level between them
+        x = t - self.start_s
+        if e > 0 and x < e:
+            return level * 0.5 * (1.0 - math.cos(math.pi * x / e))
+        if e > 0 and x > d - e:
+            return level * 0.5 * (1.0 - math.cos(math.pi * (d - x) / e))
+        return level
 
 
 @dataclass
@@ -150,7 +165,8 @@ class World:
         if mass_kg < 0:
             raise ValueError(f"rice mass must be >= 0, got {mass_kg}")
         start = self.time_s if start_s is None else start_s
-        self.rice_inputs.append(RiceInput(start, max(duration_s, 1e-3), mass_kg))
+        self.rice_inputs.append(RiceInput(start, max(duration_s, 1e-3), mass_kg,
+                                          self.params.cup.pour_edge_s))
 
     def command_arm_velocity(self, velocity: Sequence[float], acceleration: float = 0.5,
                              time_s: float = 0.0) -> None:
@@ -416,7 +432,7 @@ class World:
         self.shear_force_n = forces
         load = self.load_n[:2].copy()
         if p.obj == "cup":  # squeezing a cone pushes it towards its wide end (its rim, -y')
-            load[1] -= float(self.fz_n.sum()) * np.tan(np.radians(p.cup.taper_deg))
+            load[1] -= float(self.fz_n.sum()) * np.tan(np.radians(p.cup.wedge_angle_deg))
         mass = self.mass_kg
         com = self.com_mm if p.obj == "cup" else np.zeros(2)
         rice_share = self.rice_kg / mass if mass > 0 else 0.0
