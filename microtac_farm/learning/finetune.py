@@ -1,0 +1,89 @@
+"""Fine-tune each sensor's shipped model on data from its working range, keeping what it knew.
+
+The paper's standard transfer ends with each sensor's model fine-tuned on that sensor's data; this
+continues it with a second set from the range the grasps use (``control_pc.experiments.grasp_data``)
+mixed with as many of the sensor's original tap-and-shear samples, so the model stays good over
+the paper's whole range. The label scaling is the model's own (the microtac preset's fixed
+ranges), so the result drops in where the old weights were.
+
+    python -m microtac_farm.learning.finetune --weights weights --grasp datasets_grasp \\
+        --base datasets --epochs 5 --out weights
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from microtac_farm import FINGERS
+from microtac_farm.learning.datasets import concat, load_dataset, split
+from microtac_farm.learning.evaluate import evaluate
+from microtac_farm.learning.training import TrainConfig, train
+from microtac_farm.model.cnn import PoseForceCNN
+from microtac_farm.model.predictor import TorchPredictor
+from microtac_farm.model.weights import load_weights, save_weights
+
+
+def finetune_sensor(weights: Path, grasp: Path, base_train: Path, base_val: Path, out: Path,
+                    cfg: TrainConfig, seed: int = 0) -> dict:
+    meta, state = load_weights(weights)
+    params = meta.processing()
+    g = load_dataset(grasp, "microtac", params, progress=True, collection_ranges=False)
+    g_train, g_val = split(g, 0.85, seed)
+    b_train = load_dataset(base_train, "microtac", params, progress=True, collection_ranges=False)
+    b_val = load_dataset(base_val, "microtac", params, progress=True, collection_ranges=False)
+    rng = np.random.default_rng(seed)
+    keep = rng.permutation(len(b_train))[: len(g_train)]
+    train_ds = concat([g_train, b_train.subset(keep)])
+    val_ds = concat([g_val, b_val])
+    if train_ds.labels != tuple(meta.labels):
+        raise ValueError(f"{weights}: the model's labels {meta.labels} differ from the data's"
+                         f" {train_ds.labels}")
+    model = PoseForceCNN(meta.architecture)
+    model.load_state_dict(state)
+
+    def mae(path: Path) -> dict:
+        pred = TorchPredictor(path)
+        return {"grasp": evaluate(pred, g_val).mae, "base": evaluate(pred, b_val).mae}
+
+    before = mae(weights)
+    result = train(model, train_ds, val_ds, cfg, progress=True, label=f"finetune {meta.finger}")
+    training = dict(meta.training or {})
+    training["stages"] = list(training.get("stages", [])) + [f"grasp range ({grasp})"]
+    training["finetune"] = {"config": cfg.to_dict(), "grasp_data": str(grasp), "grasp_samples": len(g_train),
+                            "base_samples": len(keep), "seconds": result.seconds,
+                            "best_epoch": result.best_epoch, "history": result.history}
+    save_weights(out, result.best_state, dataclasses.replace(meta, training=training))
+    return {"sensor": meta.finger, "seconds": result.seconds, "before": before, "after": mae(out)}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--weights", type=Path, default=Path("weights"), help="folder with <finger>/model.pt")
+    ap.add_argument("--grasp", type=Path, required=True, help="grasp-range data, <finger>/ in the lab layout")
+    ap.add_argument("--base", type=Path, required=True, help="tap-and-shear datasets, <finger>/train and val")
+    ap.add_argument("--out", type=Path, default=Path("weights"))
+    ap.add_argument("--sensors", default=",".join(FINGERS))
+    ap.add_argument("--epochs", type=int, default=5)
+    ap.add_argument("--lr", type=float, default=3e-4)
+    ap.add_argument("--threads", type=int, default=2)
+    args = ap.parse_args(argv)
+    cfg = TrainConfig(epochs=args.epochs, lr=args.lr, threads=args.threads, early_stop_patience=3)
+    report = []
+    t0 = time.perf_counter()
+    for f in [s for s in args.sensors.split(",") if s]:
+        r = finetune_sensor(args.weights / f / "model.pt", args.grasp / f, args.base / f / "train",
+                            args.base / f / "val", args.out / f / "model.pt", cfg)
+        report.append(r)
+        print(json.dumps(r, default=float))
+    print(f"fine-tuned {len(report)} sensors in {(time.perf_counter() - t0) / 60:.1f} min")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
