@@ -57,8 +57,22 @@ gravity_scaled:
     derivative_tau_s: 0.0
     output_limits: null
     integral_limit: null
-  window: 50
-  output_scale: 1.0
+  # Not the paper's: PID_y is experiment 1's controller (the same gains on the same y-shear), so it
+  # takes experiment 1's tuned window and output scale; the window is one for both axes (the same
+  # fingertips, the same noise). PID_x's scale makes K_Px x output_scale_x = K_Py x output_scale
+  # = 220 ticks per newton: both axes are felt by the same fingertips through the same contact law,
+  # so a newton of the cup's weight buys the same grip whichever axis carries it. The paper's
+  # K_Px = 2.7 K_Py raises the normal force through the rotation by another 1-1.3 N here, into the
+  # crush force of the cup as it starts to empty (at output scale 2 for both, 600 ticks per newton,
+  # the full cup is crushed in the rotation before any rice is out).
+  window: 12                     # dF = (F[i] - F[i-12]) / (t[i] - t[i-12]), x and y
+  output_scale: 2.0              # ticks/s per unit of PID_y output (experiment 1's)
+  output_scale_x: 0.7333         # ticks/s per unit of PID_x output: 2.0 x 110 / 300
+  # Not in the paper: the hand never opens past the gentle grasp the pair started from (the
+  # lightest grasp that holds the empty cup). A fill-rotate-pour cycle does not give back exactly
+  # the grip it took, and a slipping grasp reads "loosen"; without it the hand walks open past
+  # contact as the last rice pours out (at about 104 deg, 20 g left) and drops the cup.
+  floor_at_start: true
 
 # Experiment 3, leader-follower (column "Experiment 3"): v = k0 |F| F / F_max.
 leader_follower:

@@ -473,6 +473,40 @@ def test_pair_record_at_the_pour_angle():
     assert last.u == pytest.approx(last.pid_x_ticks_per_s + last.pid_y_ticks_per_s)
 
 
+def test_pair_output_scales_apply_to_their_own_pid():
+    side = rotate_about_grasp_z(upright_rotation(), -90 * DEG)  # S_x = 1, S_y = 0: only PID_x acts
+    base = _run_pair(GravityScaledPair(), side, _fy_load, lambda t: 0.0)[-1].position_ticks - 8000.0
+    config = dataclasses.replace(GravityScaledPair().config, output_scale=2.0, output_scale_x=0.5)
+    scaled = _run_pair(GravityScaledPair(config), side, _fy_load, lambda t: 0.0)[-1].position_ticks - 8000.0
+    assert base > 500.0 and scaled == pytest.approx(0.5 * base)  # PID_x's scale, not PID_y's
+    up = _run_pair(GravityScaledPair(), upright_rotation(), lambda t: 0.0, _fy_load)[-1].position_ticks
+    up_scaled = _run_pair(GravityScaledPair(config), upright_rotation(), lambda t: 0.0, _fy_load)
+    assert up_scaled[-1].position_ticks - 8000.0 == pytest.approx(2.0 * (up - 8000.0))  # PID_y's scale
+
+
+def _unloading(t):
+    return _ramp_then_hold(t, start=1.2, duration=1.0, added_n=-2.0)  # the load goes (rice poured out)
+
+
+def test_pair_floor_at_start_never_opens_past_the_gentle_grasp():
+    side = rotate_about_grasp_z(upright_rotation(), -90 * DEG)
+    free = _run_pair(GravityScaledPair(), side, _unloading, lambda t: 0.0)
+    assert free[-1].position_ticks < 7500.0  # the paper's pair opens by K_Px per newton unloaded
+    config = dataclasses.replace(GravityScaledPair().config, floor_at_start=True)
+    pair = GravityScaledPair(config)
+    floored = _run_pair(pair, side, _unloading, lambda t: 0.0)
+    assert pair.floor_ticks == 8000.0  # where it started: the seed on its first full window
+    assert min(o.position_ticks for o in floored) == 8000.0
+    # it still closes for a load, and gives back what it took down to the floor, not past it
+    there_and_back = _run_pair(GravityScaledPair(config), side,
+                               lambda t: _fy_load(t) + _ramp_then_hold(t, 2.4, 1.0, -3.0), lambda t: 0.0,
+                               n=300)
+    assert max(o.position_ticks for o in there_and_back) > 8400.0  # about 300 ticks per newton
+    assert there_and_back[-1].position_ticks == 8000.0
+    pair.reset()
+    assert pair.floor_ticks is None
+
+
 # -- leader-follower (experiment 3) ------------------------------------------------------------------
 
 
@@ -563,7 +597,15 @@ def test_gains_file_holds_the_papers_table():
     # exp1's shear-rate window and output scale are tuned to the paper's criteria (docs/experiments.md)
     assert dataclasses.replace(gains.force_feedback, window=50, output_scale=1.0) == defaults.force_feedback
     assert (gains.force_feedback.window, gains.force_feedback.output_scale) == (12, 2.0)
-    assert gains.gravity_scaled == defaults.gravity_scaled
+    # exp2's pair: PID_y takes exp1's window and output scale, PID_x the scale that gives it PID_y's
+    # ticks per newton, and the hand does not open past the gentle grasp (configs/gains.yaml says why)
+    assert dataclasses.replace(gains.gravity_scaled, window=50, output_scale=1.0, output_scale_x=1.0,
+                               floor_at_start=False) == defaults.gravity_scaled
+    pair_tuned = gains.gravity_scaled
+    assert (pair_tuned.window, pair_tuned.output_scale) == (12, 2.0)
+    assert pair_tuned.pid_x.kp * pair_tuned.output_scale_x == pytest.approx(
+        pair_tuned.pid_y.kp * pair_tuned.output_scale, rel=1e-3)
+    assert pair_tuned.floor_at_start and not defaults.gravity_scaled.floor_at_start
     assert dataclasses.replace(gains.leader_follower, axis_signs=(1.0, 1.0, 1.0)) == defaults.leader_follower
     assert gains.leader_follower.axis_signs == (1.0, -1.0, 1.0)
     ff, pair, lf = gains.force_feedback, gains.gravity_scaled, gains.leader_follower

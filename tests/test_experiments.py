@@ -63,6 +63,29 @@ def test_exp1_reduced_run_writes_its_folder(tmp_path):
     assert code in (0, 1) and (code == 0) == summary["passed"]
 
 
+def test_exp2_one_pour_neither_drops_nor_crushes_the_cup(tmp_path):
+    code, folder = _run(tmp_path, "exp2", "--trials", "1", "--no-baselines")
+    trial = json.loads((folder / "trials.jsonl").read_text().splitlines()[0])
+    assert trial["grasp_established"] and not trial["dropped"] and not trial["crushed"] and trial["passed"]
+    assert trial["poured_out_g"] == pytest.approx(100.0, abs=0.5)  # all of the rice is out
+    # the paper: the normal force rises through the rotation, and the grasp slackens again with
+    # the cup empty, below the empty cup's crush force and not below the gentle grasp's force
+    assert trial["fz_max_during_rotation_n"] > trial["fz_before_rotation_n"] + 0.1
+    assert 0.8 * trial["fz_start_n"] < trial["fz_final_n"] < 1.8
+    ticks = read_ticks(folder / "ticks.csv")
+    phase, tilt, rice = ticks.text("phase"), ticks["true_tilt_deg"], ticks["true_rice_kg"]
+    assert {"fill", "rotate", "pour", "return", "after"} <= set(phase)
+    # the rice runs out as the cup tilts past its pour angle (an avalanche, a quarter second), so
+    # the cup is all but empty by the time it is at 120 deg; the hand never opened past the gentle grasp
+    at_120 = np.flatnonzero(tilt > 119.0)[0]
+    assert rice[at_120] < 0.005
+    hold = np.isin(phase, ["fill", "rotate", "pour", "return", "after"])
+    command = ticks["hand_command_ticks"][hold]
+    command = command[np.isfinite(command)]
+    assert command.min() >= command[0] - 1e-6
+    assert (code == 0) == json.loads((folder / "summary.json").read_text())["passed"]
+
+
 def test_exp3_leader_reaches_a_short_path(tmp_path):
     code, folder = _run(tmp_path, "exp3", "--path", "[[0,0,0],[60,0,0],[0,0,0]]", "--no-baselines")
     trial = json.loads((folder / "trials.jsonl").read_text().splitlines()[0])

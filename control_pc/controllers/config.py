@@ -135,17 +135,26 @@ class ForceFeedbackConfig:
 
 @dataclass(frozen=True)
 class GravityScaledConfig:
-    """Experiment 2 (moving robot): two PIDs on the gravity-scaled shear rates (Appendix C)."""
+    """Experiment 2 (moving robot): two PIDs on the gravity-scaled shear rates (Appendix C).
+
+    The defaults are the paper's: one 50-sample window, both PID outputs in ticks/s as they are, and
+    no floor; ``configs/gains.yaml`` holds the values used on the simulated rig.
+    """
 
     pid_x: PIDGains = field(default_factory=lambda: PIDGains(kp=300.0, ki=1.0, kd=0.1))
     pid_y: PIDGains = field(default_factory=lambda: PIDGains(kp=110.0, ki=0.05, kd=0.01))
-    window: int = 50
-    output_scale: float = 1.0
+    window: int = 50  # backward difference over this many samples (both axes: the same fingertips)
+    output_scale: float = 1.0  # position rate in ticks/s per unit of PID_y output
+    output_scale_x: float = 1.0  # ... and per unit of PID_x output
+    # true: the command never opens past the position the pair started from (the gentle grasp, the
+    # lightest grasp that holds the empty object); false: only the hand's limits bound it (the paper)
+    floor_at_start: bool = False
     gravity_scaling: bool = True  # false: S_x = S_y = 1 (the baseline that shows why it is there)
 
     def __post_init__(self) -> None:
         _check_window(self.window)
         _positive("output_scale", self.output_scale)
+        _positive("output_scale_x", self.output_scale_x)
 
 
 @dataclass(frozen=True)

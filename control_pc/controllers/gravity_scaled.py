@@ -10,7 +10,19 @@ Each tick, as in the paper's algorithm "Dynamic Grasp Stabilization":
   with the hand upside down (``theta_y > 90 deg``, ``S_y < 0``) the y input is inverted, because the
   load then pulls along +y and *lowers* Fy;
 - ``u = PID_x(u_x) + PID_y(u_y)`` (ticks/s, Appendix C gains), applied incrementally to the hand
-  position exactly like ``ForceFeedback`` (see that module for why the output is a rate).
+  position like ``ForceFeedback`` (see that module for why the output is a rate):
+  ``position += (output_scale_x * PID_x + output_scale * PID_y) * dt`` (both 1 in the paper's
+  reading; ``configs/gains.yaml`` gives PID_y experiment 1's tuned scale, the same controller, and
+  PID_x the scale that gives it as many ticks per newton as PID_y).
+- With ``floor_at_start`` the command never opens past the position the pair started from: the
+  gentle grasp (Algorithm 2's ``establishGrasp()``), the lightest grasp that holds the empty
+  object. The pair adds grip for a disturbance and gives it back as the disturbance goes, but a
+  fill-rotate-pour cycle does not give back exactly what it took: the S-weighted rates are not the
+  change of one quantity (``u_x`` and ``u_y`` weigh the same weight differently at each tilt), and
+  once the grasp slips the shear it feels is the friction, which falls as the hand opens, so the
+  rate keeps saying "loosen". Without a floor that drift walks the hand open past contact as the
+  last of the load goes and drops the object; no disturbance makes the object lighter than it was
+  when it was grasped.
 
 Upright this reduces to the y controller (``S_x = 0``), on its side to the x controller (``S_y = 0``).
 Nothing happens until the window is full; the angles are reported from the first tick.
@@ -57,7 +69,7 @@ class GravityScaledOutput:
     u_y: Optional[float]  # S_y dFy, N/s: PID_y's input
     pid_x_ticks_per_s: float  # PID_x's output
     pid_y_ticks_per_s: float  # PID_y's output
-    u: float  # pid_x + pid_y: position rate in ticks/s (before output_scale)
+    u: float  # pid_x + pid_y (before the output scales)
 
 
 class GravityScaledPair:
@@ -81,6 +93,7 @@ class GravityScaledPair:
         self.pid_y.reset()
         self.shear_rate.reset()
         self.command_ticks: Optional[float] = None
+        self.floor_ticks: Optional[float] = None  # the position the pair started from (floor_at_start)
         self._previous_time_s: Optional[float] = None
 
     def step(self, time_s: float, frame: GraspFrame, orientation: Orientation,
@@ -99,7 +112,12 @@ class GravityScaledPair:
         out_x = self.pid_x.step(u_x, dt)
         out_y = self.pid_y.step(u_y, dt)
         u = out_x + out_y
-        self.command_ticks = integrate_position(self.command_ticks, u, dt, self.config.output_scale,
-                                       self.position_limits_ticks)
+        low, high = self.position_limits_ticks
+        if self.config.floor_at_start:
+            if self.floor_ticks is None:  # the first full window: the seed is where the pair starts
+                self.floor_ticks = self.command_ticks
+            low = max(low, self.floor_ticks)
+        rate_ticks = self.config.output_scale_x * out_x + self.config.output_scale * out_y
+        self.command_ticks = integrate_position(self.command_ticks, rate_ticks, dt, 1.0, (low, high))
         return GravityScaledOutput(float(time_s), self.command_ticks, True, theta_x, theta_y, s_x, s_y,
                                    delta_fx, delta_fy, u_x, u_y, out_x, out_y, u)

@@ -57,7 +57,8 @@ class Exp2Config:
     """Experiment 2: fill, rotate gamma about the grasp frame and back while rice pours out."""
 
     mass_g: float = 200.0
-    fill_duration_s: float = 0.5
+    fill_duration_s: float = 0.8  # "poured into the cup like in experiment 1": its step
+    fill_spread: float = 0.1  # each trial's fill lasts fill_duration_s x (1 +- spread), by its seed
     gamma_deg: float = 120.0
     rotation_speed_deg_s: float = 30.0
     hold_s: float = 3.0  # at the end of the rotation, while it pours

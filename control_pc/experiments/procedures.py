@@ -166,7 +166,8 @@ def exp2_trial(rig: ExperimentRig, ticklog: TickLog, cfg: Exp2Config, gains: Con
     import dataclasses
 
     trial = f"{'pour' if scaling else 'pour-unscaled'}-{index + 1}"
-    rig.experimenter.reset(cfg.seed + index + (0 if scaling else 500), "cup")
+    seed = cfg.seed + index + (0 if scaling else 500)
+    rig.experimenter.reset(seed, "cup")
     ticklog.start_trial()
     grasped = establish_grasp(rig, ticklog, trial, gains, cfg.grasp)
     ticklog.set_context(trial, "fill")
@@ -174,8 +175,10 @@ def exp2_trial(rig: ExperimentRig, ticklog: TickLog, cfg: Exp2Config, gains: Con
     pair_cfg = dataclasses.replace(gains.gravity_scaled, gravity_scaling=scaling)
     rig.loop.set_controller(GravityScaledStep(GravityScaledPair(pair_cfg, rig.hand.limits_ticks)))
     rig.wait(cfg.grasp.settle_s)
-    rig.experimenter.add_rice(cfg.mass_g / 1000.0, cfg.fill_duration_s)
-    rig.wait(cfg.fill_duration_s + 2.0)
+    # poured in as in experiment 1, and no two pours take the same time
+    fill_s = cfg.fill_duration_s * (1 + cfg.fill_spread * np.random.default_rng(seed).uniform(-1, 1))
+    rig.experimenter.add_rice(cfg.mass_g / 1000.0, fill_s)
+    rig.wait(fill_s + 2.0)
     start = rig.arm.tcp_pose()
     upright = Rotation.from_rotvec(start[3:6])
     poured = upright * Rotation.from_euler("z", -cfg.gamma_deg, degrees=True)  # about the grasp z
@@ -193,11 +196,13 @@ def exp2_trial(rig: ExperimentRig, ticklog: TickLog, cfg: Exp2Config, gains: Con
     rows = ticklog.rows
     fz_true = _f(rows, "true_fz_sum_n")
     rot = [r for r in rows if r["phase"] in ("rotate", "pour")]
-    out = {"trial": trial, "gravity_scaling": scaling, "grasp_established": grasped,
+    out = {"trial": trial, "gravity_scaling": scaling, "grasp_established": grasped, "fill_s": fill_s,
            "dropped": _truth_flag(rows, "true_dropped"), "crushed": _truth_flag(rows, "true_crushed"),
            "max_grasp_force_true_n": float(np.nanmax(fz_true)),
+           "fz_start_n": float(_f([r for r in rows if r["phase"] == "fill"], "true_fz_sum_n")[0]),
            "fz_before_rotation_n": float(_f([r for r in rows if r["phase"] == "fill"], "true_fz_sum_n")[-1]),
            "fz_max_during_rotation_n": float(np.nanmax(_f(rot, "true_fz_sum_n"))) if rot else None,
+           "fz_final_n": float(fz_true[-1]),
            "poured_out_g": 1000.0 * float(np.nanmax(_f(rows, "true_poured_out_kg"))),
            "slid_mm": float(np.nanmax(_f(rows, "true_slid_mm")))}
     out["passed"] = bool(grasped and not out["dropped"] and not out["crushed"])

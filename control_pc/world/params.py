@@ -96,7 +96,11 @@ class CupParams:
     wedge_angle_deg: float = 12.0
     pour_angle_full_deg: float = 35.0  # tilt at which rice starts to pour out of a full cup
     pour_angle_empty_deg: float = 100.0  # ... and of an almost empty one
-    pour_rate_kg_per_s_per_deg: float = 0.004
+    # past the pour angle, the rice the tilted cup can no longer hold (the fill whose pour angle is
+    # the tilt, less the fill) runs out over this long: a granular avalanche over the rim, grains
+    # flowing across a 70 mm cup at a few tenths of a metre per second, the same flow that moves the
+    # centre of mass (slosh_time_s). (0.25 s is 18 g/s per degree past the pour angle.)
+    pour_time_s: float = 0.25
     com_offset_full_mm: float = 25.0  # how far the rice's centre of mass moves towards the lip
     slosh_time_s: float = 0.25  # lag of the rice's centre of mass behind the cup's tilt
     impact_speed_m_s: float = 0.8  # speed of rice landing in the cup (its momentum loads the cup)
@@ -112,13 +116,25 @@ class CupParams:
         fill = min(max(rice_kg / self.capacity_kg, 0.0), 1.0)
         return self.pour_angle_empty_deg + (self.pour_angle_full_deg - self.pour_angle_empty_deg) * fill
 
+    def excess_rice_kg(self, rice_kg: float, tilt_deg: float) -> float:
+        """The rice beyond what the cup holds at ``tilt_deg`` (0 below the pour angle): the pour angle
+        falls linearly with the fill, so the cup holds the fill whose pour angle is the tilt."""
+        over = tilt_deg - self.pour_angle_deg(rice_kg)
+        if over <= 0 or rice_kg <= 0:
+            return 0.0
+        deg_per_kg = (self.pour_angle_empty_deg - self.pour_angle_full_deg) / self.capacity_kg
+        return min(over / deg_per_kg, rice_kg)
+
     def __post_init__(self) -> None:
         for name in ("mass_kg", "capacity_kg", "friction", "wall_stiffness_n_per_mm",
-                     "relax_stiffness_n_per_mm", "relax_time_s", "crush_empty_n", "crush_full_n"):
+                     "relax_stiffness_n_per_mm", "relax_time_s", "crush_empty_n", "crush_full_n",
+                     "pour_time_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"cup.{name} must be positive, got {getattr(self, name)}")
         if self.crush_full_n < self.crush_empty_n:
             raise ValueError("cup.crush_full_n must be at least cup.crush_empty_n")
+        if not self.pour_angle_empty_deg > self.pour_angle_full_deg:
+            raise ValueError("cup.pour_angle_empty_deg must exceed cup.pour_angle_full_deg")
 
 
 @dataclass(frozen=True)

@@ -25,7 +25,6 @@ Example::
 from __future__ import annotations
 
 import math
-
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Optional
@@ -256,10 +255,9 @@ class World:
         added = min(rate * h, room)
         self.rice_kg += added
         self._inflow_kg_per_s = added / h
-        tilt = self.tilt_deg()
-        over = tilt - cup.pour_angle_deg(self.rice_kg)
-        if over > 0 and self.rice_kg > 0 and not self.dropped:
-            out = min(cup.pour_rate_kg_per_s_per_deg * over * h, self.rice_kg)
+        excess = cup.excess_rice_kg(self.rice_kg, self.tilt_deg())
+        if excess > 0 and not self.dropped:  # what the tilted cup cannot hold runs out over pour_time_s
+            out = min(excess * min(h / cup.pour_time_s, 1.0), self.rice_kg)
             self.rice_kg -= out
             self.poured_out_kg += out
         # the rice's centre of mass runs to the low side of the grasp plane, lagging the tilt
