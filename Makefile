@@ -1,6 +1,8 @@
 # Two commands do everything on a fresh machine:
-#   make demo   -> set up .venv, then run the embedded default (name server + five sensor nodes + client)
+#   make run    -> set up .venv, then run experiment 1 on the embedded default (name server, world
+#                  service, five sensor nodes, controller; mock hardware): `farm run exp1`
 #   make test   -> set up .venv, then run the test suite
+# (make demo: the farm alone, five nodes replaying recordings, with its live status)
 PYTHON ?= python3
 VENV   ?= .venv
 PY     := $(VENV)/bin/python
@@ -8,8 +10,9 @@ PY     := $(VENV)/bin/python
 # installs a CUDA build into .venv first (see README) or sets TORCH_SPEC, e.g. TORCH_SPEC=torch.
 TORCH_SPEC ?= torch==2.13.0
 DEMO_ARGS ?= --duration 20
+RUN_ARGS ?=
 
-.PHONY: setup demo test test-slow bench lint clean
+.PHONY: setup run demo test test-slow bench lint clean
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -20,6 +23,9 @@ $(VENV)/.installed: pyproject.toml
 	touch $@
 
 setup: $(VENV)/.installed
+
+run: setup
+	$(VENV)/bin/farm run exp1 $(RUN_ARGS)
 
 demo: setup
 	$(VENV)/bin/farm demo $(DEMO_ARGS)

@@ -5,6 +5,7 @@ import json
 
 import numpy as np
 import pytest
+from conftest import REPO
 
 from control_pc.experiments.grasp_data import collect
 from microtac_farm import FINGERS
@@ -12,8 +13,6 @@ from microtac_farm.learning.datasets import load_dataset
 from microtac_farm.learning.finetune import finetune_sensor
 from microtac_farm.learning.training import TrainConfig
 from microtac_farm.model.weights import load_weights
-
-from conftest import REPO
 
 
 @pytest.fixture(scope="module")
