@@ -67,7 +67,7 @@ def test_exp2_one_pour_neither_drops_nor_crushes_the_cup(tmp_path):
     code, folder = _run(tmp_path, "exp2", "--trials", "1", "--no-baselines")
     trial = json.loads((folder / "trials.jsonl").read_text().splitlines()[0])
     assert trial["grasp_established"] and not trial["dropped"] and not trial["crushed"] and trial["passed"]
-    assert trial["poured_out_g"] == pytest.approx(100.0, abs=0.5)  # all of the rice is out
+    assert trial["poured_out_g"] == pytest.approx(200.0, abs=0.5)  # all of the rice is out
     # the paper: the normal force rises through the rotation, and the grasp slackens again with
     # the cup empty, below the empty cup's crush force and not below the gentle grasp's force
     assert trial["fz_max_during_rotation_n"] > trial["fz_before_rotation_n"] + 0.1
