@@ -15,12 +15,10 @@ the lab layout (``processed_images/image_N.png``, ``targets.csv``, ``collect_par
 from __future__ import annotations
 
 import argparse
-import csv
 import dataclasses
 import json
 from pathlib import Path
 
-import cv2
 import numpy as np
 from tqdm import tqdm
 
@@ -35,28 +33,25 @@ from control_pc.world.api import WorldAPI
 from control_pc.world.params import load_world_params
 from control_pc.world.world import World
 from microtac_farm import FINGERS
-from microtac_farm.config import ProcessingConfig
-from microtac_farm.processing import process_frame
-
-COLUMNS = ("sensor_image", "pose_z", "pose_Rx", "pose_Ry", "fx_n", "fy_n", "fz_n")
-STORE = ProcessingConfig(size=(240, 135), gray=True)  # as the tap-and-shear datasets store frames
+from microtac_farm.collection.interfaces import ArmPose, FrameStamp
+from microtac_farm.collection.protocol import Sample
+from microtac_farm.collection.writer import CollectionWriter
 
 
 class _Saver(TickLog):
-    """The tick log, also saving every ``every``-th tick's frames while the cup is held."""
+    """The tick log, also saving every ``every``-th tick's frames while the cup is held, through the
+    collection writer (the lab layout, the node's 240x135 processing, the true forces as labels)."""
 
-    def __init__(self, path: Path, out: Path, api: WorldAPI, tips: LockstepFingertips, every: int):
+    def __init__(self, path: Path, out: Path, api: WorldAPI, tips: LockstepFingertips, every: int,
+                 params: dict):
         super().__init__(path)
-        self.out, self.api, self.tips, self.every = out, api, tips, every
-        self.count = {f: 0 for f in FINGERS}
-        self.writers = {}
-        for f in FINGERS:
-            (out / f / "processed_images").mkdir(parents=True, exist_ok=True)
-            fh = open(out / f / "targets.csv", "w", newline="")
-            w = csv.writer(fh)
-            w.writerow(COLUMNS)
-            self.writers[f] = (fh, w)
+        self.api, self.tips, self.every = api, tips, every
+        self.writers = {f: CollectionWriter(out / f, {**params, "sensor": f}) for f in FINGERS}
         self._tick = 0
+
+    @property
+    def count(self) -> dict:
+        return {f: w.next_index - 1 for f, w in self.writers.items()}
 
     def __call__(self, record) -> None:
         super().__call__(record)
@@ -64,22 +59,20 @@ class _Saver(TickLog):
         world = self.api.world
         if self._tick % self.every or world.supported or world.dropped or self.phase in ("", "pregrasp"):
             return
-        for f in FINGERS:
+        for f, writer in self.writers.items():
             contact = world.contact(f)
             if contact.fz_n <= 0:
                 continue
-            frame = self.tips.tips[f].twin.render_contact(contact, add_noise=True)
-            self.count[f] += 1
-            name = f"image_{self.count[f]}.png"
-            cv2.imwrite(str(self.out / f / "processed_images" / name), process_frame(frame, STORE))
-            fh, w = self.writers[f]
-            w.writerow([name, contact.pose.z_mm, contact.pose.alpha_deg, contact.pose.beta_deg,
-                        contact.fx_n, contact.fy_n, contact.fz_n])
+            p = contact.pose
+            forces = np.array([contact.fx_n, contact.fy_n, contact.fz_n])
+            writer.append(Sample(writer.next_index, ArmPose(p.z_mm, p.alpha_deg, p.beta_deg, p.x_mm, p.y_mm),
+                                 forces, self.tips.tips[f].twin.render_contact(contact, add_noise=True),
+                                 FrameStamp(self._tick, world.time_s), world.time_s, forces))
 
     def close(self) -> None:
         super().close()
-        for fh, _ in self.writers.values():
-            fh.close()
+        for w in self.writers.values():
+            w.close()
 
 
 def collect(out: Path, trials: int, seed: int = 50_000, every: int = 4) -> dict:
@@ -89,7 +82,9 @@ def collect(out: Path, trials: int, seed: int = 50_000, every: int = 4) -> dict:
     api = WorldAPI(World(load_world_params()))
     live = sensor_configs(REPO / "configs" / "sensors" / "live")
     tips = LockstepFingertips(api, oracle=True, processing=live["index"].processing)
-    saver = _Saver(out / "ticks.csv", out, api, tips, every)
+    params = {"source": "grasp frames (control_pc.experiments.grasp_data)", "trials": trials,
+              "seed": seed, "every_ticks": every}
+    saver = _Saver(out / "ticks.csv", out, api, tips, every, params)
     experimenter = WorldExperimenter(api)
     saver.experimenter = experimenter
     rig = LockstepExperimentRig(LockstepRig(api, tips, Idle(), LoopConfig(), on_tick=saver), experimenter)
@@ -104,11 +99,6 @@ def collect(out: Path, trials: int, seed: int = 50_000, every: int = 4) -> dict:
     finally:
         rig.close()
         saver.close()
-    for f in FINGERS:
-        (out / f / "collect_params.json").write_text(json.dumps(
-            {"sensor": f, "source": "grasp frames (control_pc.experiments.grasp_data)", "trials": trials,
-             "seed": seed, "every_ticks": every, "n": saver.count[f],
-             "processing": {"size": list(STORE.size), "gray": True}}, indent=2))
     return dict(saver.count)
 
 
