@@ -36,6 +36,14 @@ def test_stop_time_and_drift_by_hand():
     assert m.mean_abs_error([1.0, 2.0, np.nan], [1.5, 1.0, 3.0]) == pytest.approx(0.75)
 
 
+def test_slope_is_the_least_squares_rate_and_ignores_gaps():
+    t = np.linspace(0.0, 1.0, 61)
+    x = 2.0 - 0.3 * t + 0.01 * np.sin(40 * t)
+    x[5] = np.nan
+    assert m.slope_per_s(t, x) == pytest.approx(-0.3, abs=0.01)
+    assert np.isnan(m.slope_per_s([0.0, 0.1], [1.0, 2.0]))  # under three samples
+
+
 def _run(tmp_path, *args) -> tuple[int, object]:
     code = main(["run", *args, "--rig", "lockstep", "--oracle", "--out", str(tmp_path)])
     exp = args[0]
@@ -91,6 +99,12 @@ def test_exp3_leader_reaches_a_short_path(tmp_path):
     trial = json.loads((folder / "trials.jsonl").read_text().splitlines()[0])
     assert trial["waypoints_reached"] == 2 and trial["leader_released"] and not trial["dropped"]
     assert trial["force_mae_vs_ft_n"]["x"] < 0.2  # the fingertips' shear follows the FT reading
+    # the baseline is taken once the grip has settled, so the resting grip is not read as a push:
+    # no drift while the leader rests, and the arm stops when the leader lets go
+    assert trial["grip_settled_s"] is not None
+    assert trial["drift_while_stationary_mm"]["max"] < 2.0
+    assert trial["stop_time_after_release_s"] is not None and trial["stop_time_after_release_s"] < 0.5
+    assert trial["drift_after_release_mm"] < 1.0
     assert (folder / "exp3_results.png").is_file()
 
 

@@ -3,6 +3,12 @@
 description: "exp3: leader-follower along x, y and z"
 path_mm: [[0, 0, 0], [100, 0, 0], [0, 0, 0], [0, 100, 0], [0, 0, 0], [0, 0, 100], [0, 0, 0]]
 grasp_force_n: 6.0      # a firm constant grasp of the bar (not a cup: it cannot be crushed)
+# the follower's baseline is taken once the grip has settled (summed normal force changing by under
+# 0.05 N/s over 1 s): the hand's servo winds back the droop of a new grip for seconds, and a baseline
+# taken before that reads the rest of the tightening (about 0.3 N) as a push, a creep of 2-3 mm/s
+settle_rate_n_per_s: 0.05
+settle_window_s: 1.0
+settle_timeout_s: 8.0
 timeout_s: 90
 trials: 1
 seed: 200

@@ -77,6 +77,13 @@ class Exp3Config:
     path_mm: list = field(default_factory=lambda: [[0, 0, 0], [100, 0, 0], [0, 0, 0], [0, 100, 0],
                                                    [0, 0, 0], [0, 0, 100], [0, 0, 0]])
     grasp_force_n: float = 6.0  # the bar is gripped firmly (a constant grasp)
+    # before the follower takes its baseline, the grip must have settled: the summed normal force
+    # changing by under settle_rate_n_per_s over the last settle_window_s (the hand's servo keeps
+    # winning back the droop of a new grip for seconds, and a baseline taken while it does leaves a
+    # resting offset that the law reads as a push)
+    settle_rate_n_per_s: float = 0.05
+    settle_window_s: float = 1.0
+    settle_timeout_s: float = 8.0
     timeout_s: float = 90.0
     after_release_s: float = 3.0
     trials: int = 1

@@ -9,7 +9,12 @@ true forces (the oracle) and saves each fingertip's frame with its contact's pos
 the lab layout (``processed_images/image_N.png``, ``targets.csv``, ``collect_params.json``) that
 ``farm train`` and ``microtac_farm.learning.finetune`` read. Seeds are apart from the experiments'.
 
-    python -m control_pc.experiments.grasp_data --out datasets_grasp --trials 12
+``--control models`` closes the loop on the shipped models' predictions instead (the labels are
+still the world's): the grasps then visit the states the models' own control drives them into,
+such as the hand closing fast on a light grip while the pour starts, where a model whose shear
+error follows the normal force feeds that error back into the grip.
+
+    python -m control_pc.experiments.grasp_data --out datasets_grasp --trials 12 [--control models]
 """
 
 from __future__ import annotations
@@ -75,15 +80,24 @@ class _Saver(TickLog):
             w.close()
 
 
-def collect(out: Path, trials: int, seed: int = 50_000, every: int = 4) -> dict:
+def collect(out: Path, trials: int, seed: int = 50_000, every: int = 4, control: str = "oracle") -> dict:
+    """``control``: "oracle" (the loop acts on the true forces) or "models" (on the shipped models)."""
+    if control not in ("oracle", "models"):
+        raise ValueError(f"control must be 'oracle' or 'models', got {control!r}")
     out.mkdir(parents=True, exist_ok=True)
     gains = load_gains()
     cfg = load_experiment_config("exp1", None, {"after_s": 2.0})
     api = WorldAPI(World(load_world_params()))
     live = sensor_configs(REPO / "configs" / "sensors" / "live")
-    tips = LockstepFingertips(api, oracle=True, processing=live["index"].processing)
+    configs = None
+    if control == "models":
+        from control_pc.experiments.runner import _model_config
+
+        configs = {f: dataclasses.replace(c, model=_model_config(f, "torch")) for f, c in live.items()}
+    tips = LockstepFingertips(api, configs=configs, oracle=control == "oracle",
+                              processing=live["index"].processing)
     params = {"source": "grasp frames (control_pc.experiments.grasp_data)", "trials": trials,
-              "seed": seed, "every_ticks": every}
+              "seed": seed, "every_ticks": every, "control": control}
     saver = _Saver(out / "ticks.csv", out, api, tips, every, params)
     experimenter = WorldExperimenter(api)
     saver.experimenter = experimenter
@@ -108,8 +122,10 @@ def main(argv=None) -> int:
     ap.add_argument("--trials", type=int, default=12)
     ap.add_argument("--seed", type=int, default=50_000)
     ap.add_argument("--every", type=int, default=4, help="save every n-th control tick")
+    ap.add_argument("--control", choices=("oracle", "models"), default="oracle",
+                    help="what the loop acts on: the true forces or the shipped models' predictions")
     args = ap.parse_args(argv)
-    counts = collect(args.out, args.trials, args.seed, args.every)
+    counts = collect(args.out, args.trials, args.seed, args.every, args.control)
     print(json.dumps(counts))
     return 0
 

@@ -81,6 +81,15 @@ def stop_time_s(t: Sequence[float], speed_m_s: Sequence[float], from_s: float, t
     return float(t[last + 1] - from_s)
 
 
+def slope_per_s(t: Sequence[float], x: Sequence[float]) -> float:
+    """Least-squares slope of ``x`` against ``t`` (units of x per second); nan under 3 finite samples."""
+    t, x = np.asarray(t, float), np.asarray(x, float)
+    ok = np.isfinite(t) & np.isfinite(x)
+    if np.count_nonzero(ok) < 3 or np.ptp(t[ok]) <= 0:
+        return float("nan")
+    return float(np.polyfit(t[ok], x[ok], 1)[0])
+
+
 def summarise(values: Sequence[float]) -> dict:
     a = np.asarray([v for v in values if v is not None and np.isfinite(v)], float)
     if a.size == 0:

@@ -78,6 +78,26 @@ def grasp_to_force(rig: ExperimentRig, target_n: float, timeout_s: float = 10.0,
     return float(reached.get("ticks", rig.hand.position_ticks()))
 
 
+def wait_until_steady(rig: ExperimentRig, ticklog: TickLog, key: str, rate_per_s: float, window_s: float,
+                      timeout_s: float) -> Optional[float]:
+    """Wait (at least ``window_s``) until the logged ``key`` has changed by under ``rate_per_s`` (least
+    squares over the last ``window_s``); return the seconds waited, or None at ``timeout_s``."""
+    start = rig.now()
+
+    def steady() -> bool:
+        if rig.now() - start < window_s:
+            return False
+        rows = ticklog.rows
+        if not rows:
+            return False
+        t_end = float(rows[-1]["time_s"])
+        recent = [r for r in rows[-600:] if float(r["time_s"]) >= t_end - window_s]
+        rate = m.slope_per_s(_f(recent, "time_s"), _f(recent, key))
+        return bool(np.isfinite(rate) and abs(rate) < rate_per_s)
+
+    return rig.now() - start if rig.wait(timeout_s, until=steady) else None
+
+
 def _rise(rows: list) -> Optional[float]:
     """How far the hand closed under force feedback (from the start of the hold phase)."""
     held = _f([r for r in rows if r["phase"] in ("hold", "input", "after")], "hand_command_ticks")
@@ -225,7 +245,11 @@ def exp3_trial(rig: ExperimentRig, ticklog: TickLog, cfg: Exp3Config, gains: Con
     hand_ticks = grasp_to_force(rig, cfg.grasp_force_n)
     rig.loop.set_controller(HoldStep(hand_ticks))
     rig.experimenter.remove_support()  # the bar hangs in the hand: its weight is in the baseline
-    rig.wait(1.0)
+    settled_s = wait_until_steady(rig, ticklog, "fz_sum_n", cfg.settle_rate_n_per_s, cfg.settle_window_s,
+                                  cfg.settle_timeout_s)
+    if settled_s is None:
+        log.warning("%s: the grip had not settled (|dFz/dt| >= %.2f N/s) after %.0f s; the baseline may"
+                    " carry an offset", trial, cfg.settle_rate_n_per_s, cfg.settle_timeout_s)
     lf_cfg = dataclasses.replace(gains.leader_follower, gain_law=gain_law)
     follower = LeaderFollowerStep(LeaderFollower(lf_cfg))
 
@@ -268,7 +292,7 @@ def exp3_trial(rig: ExperimentRig, ticklog: TickLog, cfg: Exp3Config, gains: Con
     pred = {k: _f(lead, f"{k}_sum_n") for k in ("fx", "fy", "fz")}
     ft = {k: _f(lead, f"ft_{k}_n") for k in ("x", "y", "z")}
     base = {k: np.nanmedian(v[:10]) for k, v in pred.items()}
-    out = {"trial": trial, "gain_law": gain_law,
+    out = {"trial": trial, "gain_law": gain_law, "grip_settled_s": settled_s,
            "waypoints_reached": len(reached), "waypoints": len(cfg.path_mm) - 1,
            "leader_released": released is not None,
            "waypoint_error_mm": m.summarise(errors_mm),
