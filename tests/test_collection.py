@@ -211,3 +211,30 @@ def test_farm_collect_cli_end_to_end(tmp_path):
     refused = subprocess.run(cmd[:-2] + ["8", "--no-progress"], cwd=REPO, capture_output=True, text=True,
                              timeout=60)
     assert refused.returncode == 2 and "refusing to resume" in refused.stderr and str(out) in refused.stderr
+
+
+def test_farm_datasets_samples_a_narrower_working_range(tmp_path):
+    out = tmp_path / "light"
+    cmd = [sys.executable, "-m", "control_pc.cli", "datasets", "--out", str(out), "--sensors", "index",
+           "--train", "8", "--val", "2", "--test", "2", "--workers", "1", "--no-progress",
+           "--ranges", '{"z_mm": [0.1, 0.6], "x_mm": [-0.3, 0.3]}']
+    done = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    params = json.loads((out / "index" / "trainval" / "collect_params.json").read_text())
+    assert params["ranges"]["z_mm"] == [0.1, 0.6] and params["ranges"]["y_mm"] == [-2.0, 2.0]
+    rows = list(csv.DictReader(open(out / "index" / "trainval" / "targets.csv")))
+    z = np.array([float(r["pose_z"]) for r in rows])
+    x = np.array([float(r["shear_x"]) for r in rows])
+    assert len(rows) == 10 and z.min() >= 0.1 and z.max() <= 0.6 and np.abs(x).max() <= 0.3
+
+
+@pytest.mark.parametrize("ranges, message", [('{"depth": [0, 1]}', "unknown key"),
+                                             ('{"z_mm": [1.0, 0.5]}', "low <= high"),
+                                             ('{"z_mm": 1.0}', "z_mm must be [low, high]"),
+                                             ("[0.1, 1]", "JSON object")])
+def test_farm_datasets_refuses_bad_ranges_by_name(tmp_path, ranges, message):
+    cmd = [sys.executable, "-m", "control_pc.cli", "datasets", "--out", str(tmp_path / "x"),
+           "--ranges", ranges]
+    done = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2 and message in done.stderr and "--ranges" in done.stderr
+    assert not (tmp_path / "x").exists()

@@ -6,6 +6,7 @@ Examples::
     farm collect --sensor index --n 3000 --out data/index --split-seed 0   # + train/ and val/
     farm datasets --out data/farm --workers 2                              # 5 x (2400 + 600 + 600)
     farm datasets --out /tmp/ds --sensors thumb,index --train 16 --val 4 --test 5
+    farm datasets --out data/light --ranges '{"z_mm": [0.1, 1.8], "x_mm": [-0.8, 0.8]}'  # a narrower range
 """
 
 from __future__ import annotations
@@ -67,12 +68,40 @@ def cmd_collect(args) -> int:
     return 0
 
 
+def _ranges(text: str):
+    """``--ranges`` JSON: {"z_mm": [lo, hi], ...}; keys left out keep the paper's ranges."""
+    import dataclasses
+
+    from microtac_farm.collection.protocol import DEFAULT_RANGES, POSE_KEYS
+    from microtac_farm.errors import ConfigError
+
+    try:
+        raw = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise argparse.ArgumentTypeError(f"not JSON ({exc.msg} at character {exc.pos})") from exc
+    if not isinstance(raw, dict):
+        raise argparse.ArgumentTypeError("must be a JSON object, e.g. '{\"z_mm\": [0.1, 1.8]}'")
+    unknown = sorted(set(raw) - set(POSE_KEYS))
+    if unknown:
+        raise argparse.ArgumentTypeError(f"unknown key(s) {unknown}; choose from {list(POSE_KEYS)}")
+    values = {}
+    for k, v in raw.items():
+        if not (isinstance(v, list) and len(v) == 2 and all(isinstance(x, (int, float)) for x in v)):
+            raise argparse.ArgumentTypeError(f"{k} must be [low, high], got {v!r}")
+        values[k] = (float(v[0]), float(v[1]))
+    try:
+        return dataclasses.replace(DEFAULT_RANGES, **values)
+    except ConfigError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from exc
+
+
 def cmd_datasets(args) -> int:
     from microtac_farm.collection.datasets import build_datasets, summary_text
+    from microtac_farm.collection.protocol import DEFAULT_RANGES
 
     summary = build_datasets(args.out, args.sensors, n_train=args.train, n_val=args.val, n_test=args.test,
                              seed=args.seed, split_seed=args.split_seed, workers=args.workers,
-                             show_progress=not args.no_progress)
+                             show_progress=not args.no_progress, ranges=args.ranges or DEFAULT_RANGES)
     print(summary_text(summary))
     if args.json:
         print(json.dumps(summary, indent=2))
@@ -111,6 +140,9 @@ def register(subparsers) -> None:
     d.add_argument("--workers", type=int, default=2, help="processes (default 2)")
     d.add_argument("--seed", type=int, default=0, help="train/val pose seed; test uses seed + 1000")
     d.add_argument("--split-seed", type=int, default=0, help="seed of the train/val split (default 0)")
+    d.add_argument("--ranges", type=_ranges, default=None, metavar="JSON",
+                   help='pose ranges to sample, e.g. \'{"z_mm": [0.1, 1.8], "y_mm": [-0.8, 0.8]}\' '
+                        "(mm, deg; keys left out keep the paper's ranges)")
     d.add_argument("--json", action="store_true", help="also print the summary JSON")
     d.add_argument("--no-progress", action="store_true", help="no progress bar")
     d.set_defaults(func=cmd_datasets)

@@ -150,13 +150,14 @@ def split_collection(src: Union[str, os.PathLike], train_dir: Union[str, os.Path
 
 
 def collect_split(out: Union[str, os.PathLike], sensor: str, n: int, seed: int, split_seed: int,
-                  val_fraction: float = 0.2, progress: Optional[Callable[[int, int], None]] = None) -> dict:
+                  val_fraction: float = 0.2, progress: Optional[Callable[[int, int], None]] = None,
+                  ranges: PoseRanges = DEFAULT_RANGES) -> dict:
     """Collect into ``out/trainval`` and split it into ``out/train`` and ``out/val``."""
     out = Path(out)
     if (out / PARAMS_FILE).exists():
         raise CollectionError(f"{out} holds an unsplit collection: resume it without --split-seed, "
                               "or choose a new --out folder")
-    summary = run_collection(out / "trainval", sensor, n, seed, progress=progress)
+    summary = run_collection(out / "trainval", sensor, n, seed, ranges=ranges, progress=progress)
     summary["split"] = split_collection(out / "trainval", out / "train", out / "val", val_fraction,
                                         split_seed, n)
     return summary
@@ -173,7 +174,8 @@ def _init_worker(q: mp.Queue) -> None:
     cv2.setNumThreads(1)
 
 
-def _job(kind: str, out: str, sensor: str, n: int, seed: int, split_seed: int, val_fraction: float) -> dict:
+def _job(kind: str, out: str, sensor: str, n: int, seed: int, split_seed: int, val_fraction: float,
+         ranges: PoseRanges = DEFAULT_RANGES) -> dict:
     key, last = f"{sensor}/{kind}", [0]
 
     def report(done: int, _total: int) -> None:
@@ -182,28 +184,32 @@ def _job(kind: str, out: str, sensor: str, n: int, seed: int, split_seed: int, v
         last[0] = done
 
     if kind == "trainval":
-        result = collect_split(out, sensor, n, seed, split_seed, val_fraction, report)
+        result = collect_split(out, sensor, n, seed, split_seed, val_fraction, report, ranges)
     else:
-        result = run_collection(out, sensor, n, seed, progress=report)
+        result = run_collection(out, sensor, n, seed, ranges=ranges, progress=report)
     return {**result, "job": key}
 
 
 def build_datasets(out: Union[str, os.PathLike], sensors: Sequence[str], n_train: int = 2400,
                    n_val: int = 600, n_test: int = 600, seed: int = 0, split_seed: int = 0,
-                   workers: int = 2, show_progress: bool = True) -> dict:
-    """Every sensor's train/val/test datasets under ``out``, in ``workers`` processes; resumable."""
+                   workers: int = 2, show_progress: bool = True, ranges: PoseRanges = DEFAULT_RANGES) -> dict:
+    """Every sensor's train/val/test datasets under ``out``, in ``workers`` processes; resumable.
+
+    ``ranges``: the poses sampled (the paper's by default; a narrower set, e.g. the grasps'
+    working range, for fine-tuning)."""
     from tqdm import tqdm
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     n_tv = n_train + n_val
     val_fraction = n_val / n_tv if n_tv else 0.0
-    jobs = [("trainval", str(out / s), s, n_tv, seed, split_seed, val_fraction) for s in sensors]
-    jobs += [("test", str(out / s / "test"), s, n_test, seed + TEST_SEED_OFFSET, 0, 0.0) for s in sensors]
+    jobs = [("trainval", str(out / s), s, n_tv, seed, split_seed, val_fraction, ranges) for s in sensors]
+    jobs += [("test", str(out / s / "test"), s, n_test, seed + TEST_SEED_OFFSET, 0, 0.0, ranges)
+             for s in sensors]
     jobs.sort(key=lambda j: -j[3])  # longest first balances the workers
-    for kind, folder, sensor, n, job_seed, _, _ in jobs:  # refuse a mismatched folder before starting
+    for kind, folder, sensor, n, job_seed, *_ in jobs:  # refuse a mismatched folder before starting
         collection = Path(folder) / "trainval" if kind == "trainval" else Path(folder)
-        check_resumable(collection, collection_params(sensor, job_seed, n, rig_description(sensor)))
+        check_resumable(collection, collection_params(sensor, job_seed, n, rig_description(sensor), ranges))
     start = time.perf_counter()
     ctx = mp.get_context("spawn")
     q = ctx.Queue()
@@ -222,6 +228,7 @@ def build_datasets(out: Union[str, os.PathLike], sensors: Sequence[str], n_train
     wall = time.perf_counter() - start
     collected = sum(r["collected"] for r in results)
     summary = {"out": str(out), "sensors": list(sensors), "train": n_train, "val": n_val, "test": n_test,
+               "ranges": dataclasses.asdict(ranges),
                "seed": seed, "split_seed": split_seed, "workers": workers, "wall_s": round(wall, 2),
                "samples_collected": collected,
                "wall_s_per_sample": round(wall / collected, 5) if collected else None,

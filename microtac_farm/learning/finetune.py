@@ -29,12 +29,18 @@ from microtac_farm.model.predictor import TorchPredictor
 from microtac_farm.model.weights import load_weights, save_weights
 
 
-def finetune_sensor(weights: Path, grasp: Path, base_train: Path, base_val: Path, out: Path,
+def finetune_sensor(weights: Path, grasp, base_train: Path, base_val: Path, out: Path,
                     cfg: TrainConfig, seed: int = 0) -> dict:
+    """``grasp``: one folder of working-range data, or several (each split 85/15, then joined)."""
     meta, state = load_weights(weights)
     params = meta.processing()
-    g = load_dataset(grasp, "microtac", params, progress=True, collection_ranges=False)
-    g_train, g_val = split(g, 0.85, seed)
+    folders = [Path(grasp)] if isinstance(grasp, (str, Path)) else [Path(g) for g in grasp]
+    if not folders:
+        raise ValueError("finetune needs at least one folder of working-range data")
+    parts = [split(load_dataset(g, "microtac", params, progress=True, collection_ranges=False), 0.85, seed)
+             for g in folders]
+    g_train = parts[0][0] if len(parts) == 1 else concat([p[0] for p in parts])
+    g_val = parts[0][1] if len(parts) == 1 else concat([p[1] for p in parts])
     b_train = load_dataset(base_train, "microtac", params, progress=True, collection_ranges=False)
     b_val = load_dataset(base_val, "microtac", params, progress=True, collection_ranges=False)
     rng = np.random.default_rng(seed)
@@ -54,8 +60,10 @@ def finetune_sensor(weights: Path, grasp: Path, base_train: Path, base_val: Path
     before = mae(weights)
     result = train(model, train_ds, val_ds, cfg, progress=True, label=f"finetune {meta.finger}")
     training = dict(meta.training or {})
-    training["stages"] = list(training.get("stages", [])) + [f"grasp range ({grasp})"]
-    training["finetune"] = {"config": cfg.to_dict(), "grasp_data": str(grasp), "grasp_samples": len(g_train),
+    names = ", ".join(str(g) for g in folders)
+    training["stages"] = list(training.get("stages", [])) + [f"grasp range ({names})"]
+    training["finetune"] = {"config": cfg.to_dict(), "grasp_data": [str(g) for g in folders],
+                            "grasp_samples": len(g_train),
                             "base_samples": len(keep), "seconds": result.seconds,
                             "best_epoch": result.best_epoch, "history": result.history}
     save_weights(out, result.best_state, dataclasses.replace(meta, training=training))
@@ -65,7 +73,8 @@ def finetune_sensor(weights: Path, grasp: Path, base_train: Path, base_val: Path
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--weights", type=Path, default=Path("weights"), help="folder with <finger>/model.pt")
-    ap.add_argument("--grasp", type=Path, required=True, help="grasp-range data, <finger>/ in the lab layout")
+    ap.add_argument("--grasp", type=Path, required=True, nargs="+",
+                    help="working-range data, each folder holding <finger>/ in the lab layout")
     ap.add_argument("--base", type=Path, required=True, help="tap-and-shear datasets, <finger>/train and val")
     ap.add_argument("--out", type=Path, default=Path("weights"))
     ap.add_argument("--sensors", default=",".join(FINGERS))
@@ -77,8 +86,8 @@ def main(argv=None) -> int:
     report = []
     t0 = time.perf_counter()
     for f in [s for s in args.sensors.split(",") if s]:
-        r = finetune_sensor(args.weights / f / "model.pt", args.grasp / f, args.base / f / "train",
-                            args.base / f / "val", args.out / f / "model.pt", cfg)
+        r = finetune_sensor(args.weights / f / "model.pt", [g / f for g in args.grasp],
+                            args.base / f / "train", args.base / f / "val", args.out / f / "model.pt", cfg)
         report.append(r)
         print(json.dumps(r, default=float))
     print(f"fine-tuned {len(report)} sensors in {(time.perf_counter() - t0) / 60:.1f} min")
