@@ -110,3 +110,24 @@ def test_lockstep_fingertips_refuse_old_readings():
     tips.now_s = 1.2
     with pytest.raises(StaleReadingError, match="200 ms old"):
         tips.latest("index", 0.1)
+
+
+def test_lockstep_latency_delivers_each_reading_ticks_after_its_frame():
+    api = WorldAPI(World(load_world_params()))
+    seen = []
+
+    class Watch:
+        def step(self, inputs):
+            seen.append((inputs.time_s, {f: r.capture_time_s for f, r in inputs.readings.items()}))
+            return Command(hand_position_ticks=7000.0, record={"controller": "watch"})
+
+    tips = LockstepFingertips(api, oracle=True, render=False, latency_ticks=2)
+    rig = LockstepRig(api, tips, Watch())
+    records = rig.run(0.2)
+    assert records[0].stale and records[1].stale  # nothing has arrived yet on the first two ticks
+    dt = rig.dt_s
+    for now, captured in seen:
+        assert set(captured) == set(FINGERS)
+        assert all(now - t == pytest.approx(2 * dt) for t in captured.values())
+    with pytest.raises(ValueError, match="latency_ticks"):
+        LockstepFingertips(api, oracle=True, render=False, latency_ticks=-1)

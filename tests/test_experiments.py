@@ -108,6 +108,11 @@ def test_exp3_leader_reaches_a_short_path(tmp_path):
     assert (folder / "exp3_results.png").is_file()
 
 
+def test_latency_is_a_lockstep_option_only(tmp_path, caplog):
+    assert main(["run", "exp1", "--latency-ms", "16.7", "--out", str(tmp_path)]) == 2  # embedded
+    assert "--latency-ms" in caplog.text and not any(tmp_path.iterdir())
+
+
 def test_a_run_killed_part_way_keeps_every_tick_written(tmp_path):
     proc = subprocess.Popen([sys.executable, "-m", "control_pc.cli", "run", "exp1", "--rig", "lockstep",
                              "--oracle", "--trials", "1", "--masses", "100", "--no-baselines",

@@ -19,6 +19,7 @@ Example::
 
 from __future__ import annotations
 
+from collections import deque
 from pathlib import Path
 from typing import Callable, Optional
 
@@ -56,6 +57,7 @@ class _Fingertip:
             self.ssim = SSIMReference(process_frame(reference, self.processing))
         self.alive = True
         self.latest: Optional[Reading] = None
+        self.pending: deque = deque()  # readings captured but not yet delivered (latency_ticks)
         self.index = 0
 
 
@@ -75,9 +77,16 @@ class LockstepFingertips:
     """The farm's ``latest(finger, max_age_s)`` for in-process fingertips on the simulated clock."""
 
     def __init__(self, api: WorldAPI, configs: Optional[dict] = None, oracle: bool = False,
-                 render: bool = True, seed: int = 0, processing: Optional[ProcessingConfig] = None):
+                 render: bool = True, seed: int = 0, processing: Optional[ProcessingConfig] = None,
+                 latency_ticks: int = 0):
+        """``latency_ticks``: a reading reaches the loop that many ticks after its frame was taken
+        (0: at once, the ideal; 1: one camera frame, as a node's capture, processing and reply take
+        on a loaded machine, about 16 ms at p50 in the embedded default)."""
         if not oracle and configs is None:
             configs = sensor_configs()
+        if int(latency_ticks) != latency_ticks or latency_ticks < 0:
+            raise ValueError(f"latency_ticks must be a whole number >= 0, got {latency_ticks!r}")
+        self.latency_ticks = int(latency_ticks)
         self.api, self.oracle = api, oracle
         self.render = render  # False: skip rendering (no SSIM); with a model that needs frames, keep it
         self.tips = {f: _Fingertip(f, (configs or {}).get(f), seed, render, oracle, processing)
@@ -103,8 +112,10 @@ class LockstepFingertips:
             else:
                 pred = tip.sensor.predict(processed)
             tip.index += 1
-            tip.latest = Reading(f, tip.index, time_s, time_s, 0.0, ssim,
-                                 None if pred is None else {k: float(v) for k, v in pred.items()})
+            tip.pending.append(Reading(f, tip.index, time_s, time_s, 0.0, ssim,
+                                       None if pred is None else {k: float(v) for k, v in pred.items()}))
+            while len(tip.pending) > self.latency_ticks:
+                tip.latest = tip.pending.popleft()
 
     def capture_references(self) -> None:
         """Each fingertip takes a (noisy) frame out of contact as its reference, as a node does."""

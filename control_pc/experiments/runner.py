@@ -99,7 +99,8 @@ def build_rig(args, folder: Path, ticklog: TickLog):
             configs = {f: dataclasses.replace(c, model=_model_config(f, args.runtime))
                        for f, c in live.items()}
         tips = LockstepFingertips(api, configs=configs, oracle=args.oracle,
-                                  processing=live["index"].processing)
+                                  processing=live["index"].processing,
+                                  latency_ticks=latency_ticks(args.latency_ms, args.rate_hz))
         experimenter = WorldExperimenter(api)
         ticklog.experimenter = experimenter
         from control_pc.experiments.rig import Idle
@@ -130,6 +131,13 @@ def build_rig(args, folder: Path, ticklog: TickLog):
             arm.close()
 
     return rig, _Farm()
+
+
+def latency_ticks(latency_ms: float, rate_hz: float) -> int:
+    """``--latency-ms`` as whole control ticks (the lock-step rig delivers readings on ticks)."""
+    if latency_ms < 0:
+        raise FarmError(f"--latency-ms must be >= 0, got {latency_ms:g}")
+    return int(round(latency_ms / 1000.0 * rate_hz))
 
 
 def _model_config(finger: str, runtime: str):
@@ -181,6 +189,9 @@ def run_experiment(args) -> int:
     if args.oracle and (args.rig != "lockstep" or args.farm):
         raise ConfigError("--oracle (true forces instead of the models') needs --rig lockstep: sensor nodes"
                           " only report what their models predict")
+    if args.latency_ms and (args.rig != "lockstep" or args.farm):
+        raise ConfigError("--latency-ms delays the lock-step rig's readings; a live farm has its own latency"
+                          " (each reading's age is in the tick log)")
     cfg = load_experiment_config(args.exp, args.config, _exp_overrides(args))
     gains = load_gains(args.gains) if args.gains else load_gains()
     folder = run_folder(args.out, args.exp)
@@ -191,7 +202,9 @@ def run_experiment(args) -> int:
         {"experiment": args.exp, "config": dataclasses.asdict(cfg), "gains": dataclasses.asdict(gains),
          "rig": args.rig if args.farm is None else f"farm {args.farm}", "hand": args.hand, "arm": args.arm,
          "oracle": args.oracle, "runtime": args.runtime, "rate_hz": args.rate_hz,
-         "max_reading_age_ms": args.max_age_ms}, indent=2, default=str))
+         "max_reading_age_ms": args.max_age_ms,
+         "lockstep_latency_ticks": (latency_ticks(args.latency_ms, args.rate_hz)
+                                    if args.rig == "lockstep" else None)}, indent=2, default=str))
     print(f"{args.exp}: writing {folder}/")
     ticklog = TickLog(folder / "ticks.csv")
     rig = owner = None
@@ -304,5 +317,8 @@ def register(subparsers) -> None:
     r.add_argument("--runtime", choices=["torch", "onnx"], default="onnx")
     r.add_argument("--rate-hz", type=float, default=60.0)
     r.add_argument("--max-age-ms", type=float, default=100.0, help="older readings are refused")
+    r.add_argument("--latency-ms", type=float, default=0.0,
+                   help="lockstep: readings reach the loop this late, in whole ticks (default 0, the"
+                        " ideal; 16.7 = one frame, the embedded default's p50)")
     r.add_argument("--out", default="outputs")
     r.set_defaults(func=run_experiment)
