@@ -48,3 +48,15 @@ def test_finetune_keeps_the_models_labels_and_records_the_stage(grasp_frames, tm
     assert meta.training["stages"][-1].startswith("grasp range")
     assert set(result["after"]["grasp"]) == {"z_mm", "alpha_deg", "beta_deg", "fx_n", "fy_n", "fz_n"}
     assert all(np.isfinite(v) for v in result["after"]["base"].values())
+
+
+def test_grasp_frames_under_the_models_own_control(tmp_path):
+    counts = collect(tmp_path, trials=1, seed=11, every=30, control="models")
+    params = json.loads((tmp_path / "index" / "collect_params.json").read_text())
+    assert params["control"] == "models" and counts["thumb"] > 5
+    ticks = list(csv.DictReader(open(tmp_path / "ticks.csv")))
+    held = [r for r in ticks if r["phase"] == "after" and r["fy_sum_n"] and r["true_fy_sum_n"]]
+    # the loop acted on the models' predictions, not on the true forces the frames are labelled with
+    assert held and any(abs(float(r["fy_sum_n"]) - float(r["true_fy_sum_n"])) > 1e-3 for r in held)
+    with pytest.raises(ValueError, match="control"):
+        collect(tmp_path / "bad", trials=1, control="truth")
