@@ -91,9 +91,9 @@ def collect(out: Path, trials: int, seed: int = 50_000, every: int = 4, control:
     live = sensor_configs(REPO / "configs" / "sensors" / "live")
     configs = None
     if control == "models":
-        from control_pc.experiments.runner import _model_config
+        from control_pc.experiments.runner import with_shipped_models
 
-        configs = {f: dataclasses.replace(c, model=_model_config(f, "torch")) for f, c in live.items()}
+        configs = with_shipped_models(live, "torch")
     tips = LockstepFingertips(api, configs=configs, oracle=control == "oracle",
                               processing=live["index"].processing)
     params = {"source": "grasp frames (control_pc.experiments.grasp_data)", "trials": trials,

@@ -94,10 +94,7 @@ def build_rig(args, folder: Path, ticklog: TickLog):
 
         api = WorldAPI(World(load_world_params(args.world_config)))
         live = sensor_configs(REPO / "configs" / "sensors" / "live")
-        configs = None
-        if not args.oracle:
-            configs = {f: dataclasses.replace(c, model=_model_config(f, args.runtime))
-                       for f, c in live.items()}
+        configs = None if args.oracle else with_shipped_models(live, args.runtime)
         tips = LockstepFingertips(api, configs=configs, oracle=args.oracle,
                                   processing=live["index"].processing,
                                   latency_ticks=latency_ticks(args.latency_ms, args.rate_hz))
@@ -138,6 +135,11 @@ def latency_ticks(latency_ms: float, rate_hz: float) -> int:
     if latency_ms < 0:
         raise FarmError(f"--latency-ms must be >= 0, got {latency_ms:g}")
     return int(round(latency_ms / 1000.0 * rate_hz))
+
+
+def with_shipped_models(configs: dict, runtime: str) -> dict:
+    """Each fingertip's sensor config with its shipped model (``weights/<finger>/model.pt``)."""
+    return {f: dataclasses.replace(c, model=_model_config(f, runtime)) for f, c in configs.items()}
 
 
 def _model_config(finger: str, runtime: str):

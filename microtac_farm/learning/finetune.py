@@ -39,8 +39,7 @@ def finetune_sensor(weights: Path, grasp, base_train: Path, base_val: Path, out:
         raise ValueError("finetune needs at least one folder of working-range data")
     parts = [split(load_dataset(g, "microtac", params, progress=True, collection_ranges=False), 0.85, seed)
              for g in folders]
-    g_train = parts[0][0] if len(parts) == 1 else concat([p[0] for p in parts])
-    g_val = parts[0][1] if len(parts) == 1 else concat([p[1] for p in parts])
+    g_train, g_val = concat([p[0] for p in parts]), concat([p[1] for p in parts])
     b_train = load_dataset(base_train, "microtac", params, progress=True, collection_ranges=False)
     b_val = load_dataset(base_val, "microtac", params, progress=True, collection_ranges=False)
     rng = np.random.default_rng(seed)
