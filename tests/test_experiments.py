@@ -15,6 +15,7 @@ import pytest
 from control_pc.cli import main
 from control_pc.experiments import metrics as m
 from control_pc.experiments.recording import COLUMNS, read_ticks
+from microtac_farm import FINGERS
 from tests.conftest import REPO
 
 
@@ -62,6 +63,15 @@ def test_exp1_reduced_run_writes_its_folder(tmp_path):
     phases = set(ticks.text("phase"))
     assert {"pregrasp", "gentle", "hold", "input", "after"} <= phases
     assert np.nanmax(ticks["true_rice_kg"]) == pytest.approx(0.1, abs=0.002)
+    # each fingertip's true forces are logged beside its reading; they add up to the summed truth,
+    # and the oracle fingertips read exactly them
+    held = np.isfinite(ticks["true_fz_sum_n"]) & (ticks["true_fz_sum_n"] > 0.1)
+    assert held.sum() > 100
+    for axis in ("fy", "fz"):
+        total = sum(ticks[f"true_{f}_{axis}_n"] for f in FINGERS)
+        assert np.allclose(total[held], ticks[f"true_{axis}_sum_n"][held], atol=1e-9)
+    for f in FINGERS:
+        assert np.allclose(ticks[f"{f}_fz_n"][held], ticks[f"true_{f}_fz_n"][held], atol=1e-9)
     summary = json.loads((folder / "summary.json").read_text())
     (cond,) = summary["conditions"]
     assert cond["mass_g"] == 100 and cond["dropped"] == 0 and cond["crushed"] == 0
