@@ -70,8 +70,16 @@ def test_exp1_reduced_run_writes_its_folder(tmp_path):
     for axis in ("fy", "fz"):
         total = sum(ticks[f"true_{f}_{axis}_n"] for f in FINGERS)
         assert np.allclose(total[held], ticks[f"true_{axis}_sum_n"][held], atol=1e-9)
+    # by default the lock-step rig delivers each reading one tick after its frame (the least a rig
+    # can do): the oracle's reading on a tick is the truth of the tick before, 16.7 ms old
+    config = json.loads((folder / "config.json").read_text())
+    assert config["lockstep_latency_ticks"] == 1
+    trial_rows = np.asarray(ticks.text("trial")) == "step-100g-1"
+    rows = np.flatnonzero(trial_rows & held)
+    rows = rows[rows - 1 >= 0]
     for f in FINGERS:
-        assert np.allclose(ticks[f"{f}_fz_n"][held], ticks[f"true_{f}_fz_n"][held], atol=1e-9)
+        assert np.allclose(ticks[f"{f}_fz_n"][rows], ticks[f"true_{f}_fz_n"][rows - 1], atol=1e-9)
+        assert np.allclose(ticks[f"{f}_age_ms"][rows], 1000 / 60, atol=1e-6)
     summary = json.loads((folder / "summary.json").read_text())
     (cond,) = summary["conditions"]
     assert cond["mass_g"] == 100 and cond["dropped"] == 0 and cond["crushed"] == 0

@@ -1,8 +1,8 @@
 """Typed gains and parameters of the controllers, with the paper's Appendix C as defaults.
 
 ``configs/gains.yaml`` holds the same PID and leader-follower numbers with comments naming the
-paper's table, and the shear-rate window and output scale tuned to the paper's criteria on the
-simulated rig (the defaults here are the paper's 50 samples and 1 tick/s per unit); the loader
+paper's table, and the shear-rate window, output scale and K_D tuned to the paper's criteria on the
+simulated rig (the defaults here are the paper's 50 samples, 1 tick/s per unit and K_D 0.01); the loader
 rejects unknown keys and non-numeric values with a ``ConfigError`` that names the file and the key.
 
 Example:
@@ -13,10 +13,10 @@ Example:
 (110.0, 300.0, (500.0, 500.0, 1500.0))
 >>> load_gains(overrides={"force_feedback.pid.kp": 120}).force_feedback.pid.kp
 120.0
->>> load_gains().force_feedback.pid == ControlGains().force_feedback.pid  # the paper's PID gains
+>>> load_gains().force_feedback.pid.kp == ControlGains().force_feedback.pid.kp  # the paper's K_P
 True
 >>> load_gains().force_feedback.window, ControlGains().force_feedback.window  # tuned, the paper's
-(12, 50)
+(14, 50)
 """
 
 from __future__ import annotations

@@ -23,6 +23,7 @@ import json
 import logging
 import time
 from pathlib import Path
+from typing import Optional
 
 from tqdm import tqdm
 
@@ -130,8 +131,13 @@ def build_rig(args, folder: Path, ticklog: TickLog):
     return rig, _Farm()
 
 
-def latency_ticks(latency_ms: float, rate_hz: float) -> int:
-    """``--latency-ms`` as whole control ticks (the lock-step rig delivers readings on ticks)."""
+def latency_ticks(latency_ms: Optional[float], rate_hz: float) -> int:
+    """``--latency-ms`` as whole control ticks (the lock-step rig delivers readings on ticks).
+
+    Unset, one tick: a frame is taken, processed, and read at the loop's next tick at the soonest,
+    as on the rig and the embedded default (whose readings are 18 ms old at p50). 0 is the ideal."""
+    if latency_ms is None:
+        return 1
     if latency_ms < 0:
         raise FarmError(f"--latency-ms must be >= 0, got {latency_ms:g}")
     return int(round(latency_ms / 1000.0 * rate_hz))
@@ -319,8 +325,8 @@ def register(subparsers) -> None:
     r.add_argument("--runtime", choices=["torch", "onnx"], default="onnx")
     r.add_argument("--rate-hz", type=float, default=60.0)
     r.add_argument("--max-age-ms", type=float, default=100.0, help="older readings are refused")
-    r.add_argument("--latency-ms", type=float, default=0.0,
-                   help="lockstep: readings reach the loop this late, in whole ticks (default 0, the"
-                        " ideal; 16.7 = one frame, the embedded default's p50)")
+    r.add_argument("--latency-ms", type=float, default=None,
+                   help="lockstep: readings reach the loop this late, in whole ticks (default one"
+                        " frame, 16.7 ms at 60 Hz, about the embedded default's p50; 0 = the ideal)")
     r.add_argument("--out", default="outputs")
     r.set_defaults(func=run_experiment)
