@@ -129,5 +129,18 @@ def test_lockstep_latency_delivers_each_reading_ticks_after_its_frame():
     for now, captured in seen:
         assert set(captured) == set(FINGERS)
         assert all(now - t == pytest.approx(2 * dt) for t in captured.values())
+    # a node that dies loses the frames it had not sent: once revived, the loop sees the last
+    # reading it had delivered (until that is too old) and then frames taken after the revival,
+    # never the two that were in flight when it died
+    tips.kill("ring")
+    killed_at = api.world.time_s
+    rig.run(0.05)  # dead for three ticks: its last frames would still be young enough to act on
+    tips.revive("ring")
+    revived_at = api.world.time_s
+    seen.clear()
+    rig.run(0.1)
+    ring = [captured["ring"] for _, captured in seen if "ring" in captured]
+    in_flight = [c for c in ring if killed_at - 2 * dt + 1e-9 < c <= killed_at + 1e-9]
+    assert ring and not in_flight and max(ring) > revived_at
     with pytest.raises(ValueError, match="latency_ticks"):
         LockstepFingertips(api, oracle=True, render=False, latency_ticks=-1)

@@ -125,8 +125,10 @@ class LockstepFingertips:
                 tip.ssim = SSIMReference(process_frame(frame, tip.processing))
 
     def kill(self, finger: str) -> None:
-        """Fault injection: the fingertip stops delivering (its node died)."""
+        """Fault injection: the fingertip stops delivering (its node died, and the frames it had taken
+        but not yet sent die with it)."""
         self.tips[finger].alive = False
+        self.tips[finger].pending.clear()
 
     def revive(self, finger: str) -> None:
         self.tips[finger].alive = True
