@@ -13,6 +13,7 @@ from control_pc.control.adapters import HoldStep, LeaderFollowerStep
 from control_pc.control.lockstep import LockstepFingertips, LockstepRig
 from control_pc.control.loop import Command, ControlLoop, LoopConfig
 from control_pc.controllers import LeaderFollower, load_gains
+from control_pc.experiments.rig import Idle
 from control_pc.farm.reading import Reading
 from control_pc.hardware.mock import MockArm, MockHand
 from control_pc.world.api import WorldAPI
@@ -98,6 +99,46 @@ def test_threaded_loop_runs_on_the_cycle_timer():
     stats = loop.timer.stats()
     assert stats["ticks"] >= 20 and "jitter_p99_ms" in stats
     assert api.world.hand_command_ticks == 1000
+
+
+def test_no_command_of_a_replaced_controller_reaches_the_hand_after_set_controller():
+    """A trial swaps the controller and then replaces the world: the old controller's last command
+    must not land on the new world's hand (it would close it on the fresh cup)."""
+    api = WorldAPI(World(load_world_params()))
+    sent: list[tuple[str, float]] = []
+    in_step, release = threading.Event(), threading.Event()
+
+    class RecordingHand(MockHand):
+        def set_position(self, ticks):
+            time.sleep(0.02)  # a round trip to the hand (a loaded machine, a serial write)
+            sent.append(("hand", float(ticks)))
+            return super().set_position(ticks)
+
+    class Slow:
+        def step(self, inputs):
+            in_step.set()
+            release.wait(2.0)  # the tick is mid-way when the procedure swaps the controller
+            return Command(hand_position_ticks=9000.0, record={"controller": "slow"})
+
+    loop = ControlLoop(FakeFarm(), RecordingHand(api), MockArm(api), Slow(), LoopConfig(rate_hz=100))
+    loop.start()
+    try:
+        assert in_step.wait(2.0)
+        def swap():
+            loop.set_controller(Idle())
+            sent.append(("swapped", 0.0))
+
+        swapper = threading.Thread(target=swap)
+        swapper.start()
+        time.sleep(0.05)
+        release.set()
+        swapper.join(2.0)
+        time.sleep(0.05)
+    finally:
+        loop.stop()
+    assert ("swapped", 0.0) in sent
+    after = sent[sent.index(("swapped", 0.0)) + 1:]
+    assert ("hand", 9000.0) in sent and ("hand", 9000.0) not in after
 
 
 def test_lockstep_fingertips_refuse_old_readings():

@@ -104,6 +104,7 @@ class ControlLoop:
         self._lock = threading.Lock()
 
     def set_controller(self, controller: Controller) -> None:
+        """From the next tick on, ``controller`` runs; a tick under way finishes first, commands and all."""
         with self._lock:
             self.controller = controller
             self.done.clear()
@@ -143,14 +144,16 @@ class ControlLoop:
                 self._was_stale = False
             pose = self.arm.tcp_pose() if self.arm is not None else None
             inputs = TickInputs(now_s, readings, self.hand.position_ticks(), pose)
+            # the lock spans the step and its commands: once set_controller returns, no command of
+            # the controller it replaced is still on its way to the hand or the arm
             with self._lock:
                 command = self.controller.step(inputs)
-            if command.hand_position_ticks is not None:
-                sent = self.hand.set_position(command.hand_position_ticks)
-            if command.arm_velocity is not None and self.arm is not None:
-                self.arm.speed_l(command.arm_velocity, self.config.arm_acceleration)
-            if command.done:
-                self.done.set()
+                if command.hand_position_ticks is not None:
+                    sent = self.hand.set_position(command.hand_position_ticks)
+                if command.arm_velocity is not None and self.arm is not None:
+                    self.arm.speed_l(command.arm_velocity, self.config.arm_acceleration)
+                if command.done:
+                    self.done.set()
         self.ticks += 1
         record = TickRecord(now_s, stale, inputs, command, sent, (time.perf_counter() - t0) * 1e3)
         if self.on_tick is not None:

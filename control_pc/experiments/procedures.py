@@ -37,6 +37,14 @@ def _truth_flag(rows: list, key: str) -> Optional[bool]:
     return bool(values[-1]) if values else None
 
 
+def fresh_world(rig: ExperimentRig, seed: int, obj: str) -> None:
+    """Stop commanding the hand, then a fresh world (cup or bar) for the next trial. The last trial's
+    controller would otherwise close the hand of the new world, which starts open, on the new, empty
+    cup before the pre-grasp opens it again, and crush it (the live rig's loop runs on in between)."""
+    rig.loop.set_controller(Idle())
+    rig.experimenter.reset(seed, obj)
+
+
 def establish_grasp(rig: ExperimentRig, ticklog: TickLog, trial: str, gains: ControlGains,
                     phases: GraspPhases) -> bool:
     """Pre-grasp pose, fingertip references out of contact, then the gentle grasp (Algorithm 1)."""
@@ -110,7 +118,7 @@ def exp1_trial(rig: ExperimentRig, ticklog: TickLog, cfg: Exp1Config, gains: Con
                kind: str, index: int) -> dict:
     trial = f"{kind}-{mass_g:g}g-{index + 1}"
     seed = cfg.seed + 1000 * index + int(mass_g) + (0 if kind == "step" else 7)
-    rig.experimenter.reset(seed, "cup")
+    fresh_world(rig, seed, "cup")
     ticklog.start_trial()
     grasped = establish_grasp(rig, ticklog, trial, gains, cfg.grasp)
     ticklog.set_context(trial, "hold")
@@ -160,7 +168,7 @@ def exp1_baseline_constant(rig: ExperimentRig, ticklog: TickLog, cfg: Exp1Config
                            name: str) -> dict:
     """A constant grasp (no force feedback): at ``target_n`` of summed predicted normal force, or at
     a fixed hand position; then the stand goes and ``mass_g`` of rice is added as a step."""
-    rig.experimenter.reset(cfg.seed + 999, "cup")
+    fresh_world(rig, cfg.seed + 999, "cup")
     ticklog.start_trial()
     establish_grasp(rig, ticklog, name, gains, cfg.grasp)
     ticklog.set_context(name, "constant")
@@ -187,7 +195,7 @@ def exp2_trial(rig: ExperimentRig, ticklog: TickLog, cfg: Exp2Config, gains: Con
 
     trial = f"{'pour' if scaling else 'pour-unscaled'}-{index + 1}"
     seed = cfg.seed + index + (0 if scaling else 500)
-    rig.experimenter.reset(seed, "cup")
+    fresh_world(rig, seed, "cup")
     ticklog.start_trial()
     grasped = establish_grasp(rig, ticklog, trial, gains, cfg.grasp)
     ticklog.set_context(trial, "fill")
@@ -238,7 +246,7 @@ def exp3_trial(rig: ExperimentRig, ticklog: TickLog, cfg: Exp3Config, gains: Con
     import dataclasses
 
     trial = f"{'lead' if gain_law == 'force_modulated' else 'lead-constant-gain'}-{index + 1}"
-    rig.experimenter.reset(cfg.seed + index, "bar")
+    fresh_world(rig, cfg.seed + index, "bar")
     ticklog.start_trial()
     establish_grasp(rig, ticklog, trial, gains, cfg.grasp)
     ticklog.set_context(trial, "grip")
