@@ -63,8 +63,7 @@ def test_exp1_reduced_run_writes_its_folder(tmp_path):
     phases = set(ticks.text("phase"))
     assert {"pregrasp", "gentle", "hold", "input", "after"} <= phases
     assert np.nanmax(ticks["true_rice_kg"]) == pytest.approx(0.1, abs=0.002)
-    # each fingertip's true forces are logged beside its reading; they add up to the summed truth,
-    # and the oracle fingertips read exactly them
+    # each fingertip's true forces are logged beside its reading and add up to the summed truth
     held = np.isfinite(ticks["true_fz_sum_n"]) & (ticks["true_fz_sum_n"] > 0.1)
     assert held.sum() > 100
     for axis in ("fy", "fz"):
