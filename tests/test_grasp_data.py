@@ -7,12 +7,15 @@ import numpy as np
 import pytest
 from conftest import REPO
 
-from control_pc.experiments.grasp_data import collect
+from control_pc.experiments.grasp_data import collect, collect_slice, state_box
+from control_pc.world.params import load_world_params
+from control_pc.world.world import World
 from microtac_farm import FINGERS
 from microtac_farm.learning.datasets import load_dataset
 from microtac_farm.learning.finetune import finetune_sensor
 from microtac_farm.learning.training import TrainConfig
 from microtac_farm.model.weights import load_weights
+from microtac_farm.twin import ContactPose, solve_contact
 
 
 @pytest.fixture(scope="module")
@@ -60,3 +63,36 @@ def test_grasp_frames_under_the_models_own_control(tmp_path):
     assert held and any(abs(float(r["fy_sum_n"]) - float(r["true_fy_sum_n"])) > 1e-3 for r in held)
     with pytest.raises(ValueError, match="control"):
         collect(tmp_path / "bad", trials=1, control="truth")
+
+
+def test_slice_frames_span_the_grasp_states_with_shear_independent_of_depth(grasp_frames, tmp_path):
+    states, _ = grasp_frames
+    counts = collect_slice(tmp_path, 60, states, seed=3)
+    assert counts == {f: 60 for f in FINGERS}
+    world = World(load_world_params())
+    for f in FINGERS:
+        grasp = list(csv.DictReader(open(states / f / "targets.csv")))
+        gz = np.array([float(r["pose_z"]) for r in grasp])
+        gy = np.array([float(r["shear_y"]) for r in grasp])
+        rows = list(csv.DictReader(open(tmp_path / f / "targets.csv")))
+        assert len(rows) == 60 == len(list((tmp_path / f / "processed_images").glob("image_*.png")))
+        z = np.array([float(r["pose_z"]) for r in rows])
+        y = np.array([float(r["shear_y"]) for r in rows])
+        # the box the grasps spanned, and a margin; the fingertip's mount tilt; no x-shear
+        box = state_box(states, f)
+        assert box["z_mm"][0] <= gz.min() and gz.max() <= box["z_mm"][1]
+        assert box["y_mm"][0] <= gy.min() and gy.max() <= box["y_mm"][1]
+        assert np.all((z >= box["z_mm"][0]) & (z <= box["z_mm"][1]))
+        assert np.all((y >= box["y_mm"][0]) & (y <= box["y_mm"][1]))
+        tilt = world.params.surface_tilt_deg[f]
+        assert {float(r["pose_Rx"]) for r in rows} == {tilt[0]} and {float(r["pose_Ry"]) for r in rows} == {tilt[1]}
+        assert {float(r["shear_x"]) for r in rows} == {0.0}
+        assert abs(np.corrcoef(z, y)[0, 1]) < 0.4  # drawn independently (the grasps' are correlated)
+        # labelled by the contact law the world solves
+        for r in rows[:5]:
+            c = solve_contact(ContactPose(float(r["pose_z"]), tilt[0], tilt[1], 0.0, float(r["shear_y"])),
+                              world.contact_params)
+            assert float(r["fy_n"]) == pytest.approx(c.fy_n, abs=1e-5)
+            assert float(r["fz_n"]) == pytest.approx(c.fz_n, abs=1e-5)
+    with pytest.raises(FileNotFoundError, match="no grasp frames for thumb"):
+        state_box(tmp_path / "nowhere", "thumb")

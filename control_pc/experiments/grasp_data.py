@@ -14,7 +14,14 @@ still the world's): the grasps then visit the states the models' own control dri
 such as the hand closing fast on a light grip while the pour starts, where a model whose shear
 error follows the normal force feeds that error back into the grip.
 
+``--slice N --states DIR`` renders N frames a fingertip densely over the states the grasps in DIR
+visited instead of running grasps: each fingertip's depth and y-shear drawn uniformly and
+independently over the box its grasp frames span (with a margin), at its mount's fixed tilt, with no
+x-shear, labelled by the twin's contact law. In a held grasp the shear follows the grip, so the
+grasp frames teach a model part of that correlation; the slice keeps their range and not it.
+
     python -m control_pc.experiments.grasp_data --out datasets_grasp --trials 12 [--control models]
+    python -m control_pc.experiments.grasp_data --out datasets_slice --slice 3000 --states datasets_grasp
 """
 
 from __future__ import annotations
@@ -41,6 +48,7 @@ from microtac_farm import FINGERS
 from microtac_farm.collection.interfaces import ArmPose, FrameStamp
 from microtac_farm.collection.protocol import Sample
 from microtac_farm.collection.writer import CollectionWriter
+from microtac_farm.twin import ContactPose, TwinSensor, make_sensor_params, solve_contact
 
 
 class _Saver(TickLog):
@@ -116,16 +124,86 @@ def collect(out: Path, trials: int, seed: int = 50_000, every: int = 4, control:
     return dict(saver.count)
 
 
+def state_box(states: Path, finger: str, margin: float = 0.1) -> dict:
+    """The box of depth and y-shear (mm) that ``finger``'s grasp frames in ``states`` span, widened by
+    ``margin`` of its size on each side (the depth kept above 0), with the fingertip's tilt (deg)."""
+    path = Path(states) / finger / "targets.csv"
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: no grasp frames for {finger} (make them with grasp_data --out)")
+    data = np.genfromtxt(path, delimiter=",", names=True, dtype=None, encoding="utf-8")
+    if data.size == 0:
+        raise ValueError(f"{path}: no grasp frames for {finger}")
+    box = {}
+    for key, col in (("z_mm", "pose_z"), ("y_mm", "shear_y")):
+        v = np.atleast_1d(data[col]).astype(float)
+        lo, hi = float(v.min()), float(v.max())
+        pad = margin * (hi - lo)
+        low = lo - pad
+        if key == "z_mm" and low <= 0:
+            low = lo / 2  # every frame in contact
+        box[key] = (low, hi + pad)
+    box["alpha_deg"] = float(np.median(np.atleast_1d(data["pose_Rx"])))
+    box["beta_deg"] = float(np.median(np.atleast_1d(data["pose_Ry"])))
+    return box
+
+
+def collect_slice(out: Path, n: int, states: Path, seed: int = 70_000) -> dict:
+    """Render ``n`` frames a fingertip over the box of its grasp states (``state_box``): depth and
+    y-shear uniform and independent, the mount's tilt, no x-shear; the labels are the twin's contact
+    law (the same law and parameters the world solves), the frame the fingertip's twin with noise."""
+    if n < 1:
+        raise ValueError(f"--slice needs at least one frame a fingertip, got {n}")
+    out.mkdir(parents=True, exist_ok=True)
+    world = World(load_world_params())
+    boxes = {f: state_box(states, f) for f in FINGERS}
+    counts = {}
+    with tqdm(total=n * len(FINGERS), desc="slice frames", unit="frame") as bar:
+        for k, f in enumerate(FINGERS):
+            box = boxes[f]
+            params = {"source": "grasp-state slice (control_pc.experiments.grasp_data --slice)",
+                      "states": str(states), "box": box, "n": n, "seed": seed, "sensor": f}
+            writer = CollectionWriter(out / f, params)
+            twin = TwinSensor(make_sensor_params(f, 0))
+            rng = np.random.default_rng(seed + k)
+            try:
+                while writer.next_index <= n:
+                    pose = ContactPose(z_mm=float(rng.uniform(*box["z_mm"])), alpha_deg=box["alpha_deg"],
+                                       beta_deg=box["beta_deg"], x_mm=0.0,
+                                       y_mm=float(rng.uniform(*box["y_mm"])))
+                    contact = solve_contact(pose, world.contact_params)
+                    forces = np.array([contact.fx_n, contact.fy_n, contact.fz_n])
+                    i = writer.next_index
+                    writer.append(Sample(i, ArmPose(pose.z_mm, pose.alpha_deg, pose.beta_deg, pose.x_mm,
+                                                    pose.y_mm), forces,
+                                         twin.render_contact(contact, add_noise=True),
+                                         FrameStamp(i, 0.0), 0.0, forces, contact.slipping))
+                    bar.update()
+            finally:
+                writer.close()
+            counts[f] = writer.next_index - 1
+    return counts
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", required=True, type=Path)
     ap.add_argument("--trials", type=int, default=12)
-    ap.add_argument("--seed", type=int, default=50_000)
+    ap.add_argument("--seed", type=int, default=None, help="default 50000 (grasps), 70000 (--slice)")
     ap.add_argument("--every", type=int, default=4, help="save every n-th control tick")
     ap.add_argument("--control", choices=("oracle", "models"), default="oracle",
                     help="what the loop acts on: the true forces or the shipped models' predictions")
+    ap.add_argument("--slice", type=int, default=None, metavar="N",
+                    help="instead of grasps, render N frames a fingertip over the grasp states of --states")
+    ap.add_argument("--states", type=Path, default=None,
+                    help="with --slice: grasp frames (a grasp_data --out folder) whose states to span")
     args = ap.parse_args(argv)
-    counts = collect(args.out, args.trials, args.seed, args.every, args.control)
+    if args.slice is not None:
+        if args.states is None:
+            ap.error("--slice needs --states (a folder of grasp frames)")
+        counts = collect_slice(args.out, args.slice, args.states, 70_000 if args.seed is None else args.seed)
+    else:
+        counts = collect(args.out, args.trials, 50_000 if args.seed is None else args.seed, args.every,
+                         args.control)
     print(json.dumps(counts))
     return 0
 
