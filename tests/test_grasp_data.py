@@ -44,11 +44,13 @@ def test_finetune_keeps_the_models_labels_and_records_the_stage(grasp_frames, tm
     out, _ = grasp_frames
     base = REPO / "tests" / "data" / "microtac_test" / "index"
     result = finetune_sensor(REPO / "weights" / "index" / "model.pt", out / "index", base, base,
-                             tmp_path / "model.pt", TrainConfig(epochs=1, threads=1, early_stop_patience=1))
+                             tmp_path / "model.pt", TrainConfig(epochs=1, threads=1, early_stop_patience=1,
+                                                                augment_shift_px=0))
     old_meta, _ = load_weights(REPO / "weights" / "index" / "model.pt")
     meta, state = load_weights(tmp_path / "model.pt")
     assert meta.labels == old_meta.labels and meta.architecture == old_meta.architecture
     assert meta.training["stages"][-1].startswith("grasp range")
+    assert meta.training["finetune"]["config"]["augment_shift_px"] == 0  # recorded with the weights
     assert set(result["after"]["grasp"]) == {"z_mm", "alpha_deg", "beta_deg", "fx_n", "fy_n", "fz_n"}
     assert all(np.isfinite(v) for v in result["after"]["base"].values())
 
@@ -85,7 +87,8 @@ def test_slice_frames_span_the_grasp_states_with_shear_independent_of_depth(gras
         assert np.all((z >= box["z_mm"][0]) & (z <= box["z_mm"][1]))
         assert np.all((y >= box["y_mm"][0]) & (y <= box["y_mm"][1]))
         tilt = world.params.surface_tilt_deg[f]
-        assert {float(r["pose_Rx"]) for r in rows} == {tilt[0]} and {float(r["pose_Ry"]) for r in rows} == {tilt[1]}
+        assert {float(r["pose_Rx"]) for r in rows} == {tilt[0]}
+        assert {float(r["pose_Ry"]) for r in rows} == {tilt[1]}
         assert {float(r["shear_x"]) for r in rows} == {0.0}
         assert abs(np.corrcoef(z, y)[0, 1]) < 0.4  # drawn independently (the grasps' are correlated)
         # labelled by the contact law the world solves

@@ -80,8 +80,12 @@ def main(argv=None) -> int:
     ap.add_argument("--epochs", type=int, default=5)
     ap.add_argument("--lr", type=float, default=3e-4)
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--augment-shift-px", type=int, default=TrainConfig.augment_shift_px,
+                    help="random image shift in training (px; default %(default)s). A shift moves every"
+                         " marker as a uniform shear would, so 0 keeps the sub-pixel shear of a light grasp")
     args = ap.parse_args(argv)
-    cfg = TrainConfig(epochs=args.epochs, lr=args.lr, threads=args.threads, early_stop_patience=3)
+    cfg = TrainConfig(epochs=args.epochs, lr=args.lr, threads=args.threads, early_stop_patience=3,
+                      augment_shift_px=args.augment_shift_px)
     report = []
     t0 = time.perf_counter()
     for f in [s for s in args.sensors.split(",") if s]:
