@@ -126,7 +126,7 @@ def collect(out: Path, trials: int, seed: int = 50_000, every: int = 4, control:
 
 def state_box(states: Path, finger: str, margin: float = 0.1) -> dict:
     """The box of depth and y-shear (mm) that ``finger``'s grasp frames in ``states`` span, widened by
-    ``margin`` of its size on each side (the depth kept above 0), with the fingertip's tilt (deg)."""
+    ``margin`` of its size on each side (the depth kept above 0)."""
     path = Path(states) / finger / "targets.csv"
     if not path.exists():
         raise FileNotFoundError(f"{path}: no grasp frames for {finger} (make them with grasp_data --out)")
@@ -142,8 +142,6 @@ def state_box(states: Path, finger: str, margin: float = 0.1) -> dict:
         if key == "z_mm" and low <= 0:
             low = lo / 2  # every frame in contact
         box[key] = (low, hi + pad)
-    box["alpha_deg"] = float(np.median(np.atleast_1d(data["pose_Rx"])))
-    box["beta_deg"] = float(np.median(np.atleast_1d(data["pose_Ry"])))
     return box
 
 
@@ -160,16 +158,17 @@ def collect_slice(out: Path, n: int, states: Path, seed: int = 70_000) -> dict:
     with tqdm(total=n * len(FINGERS), desc="slice frames", unit="frame") as bar:
         for k, f in enumerate(FINGERS):
             box = boxes[f]
+            alpha, beta = (float(a) for a in world.params.surface_tilt_deg[f])  # the mount's tilt
             params = {"source": "grasp-state slice (control_pc.experiments.grasp_data --slice)",
-                      "states": str(states), "box": box, "n": n, "seed": seed, "sensor": f}
+                      "states": str(states), "box": {**box, "alpha_deg": alpha, "beta_deg": beta},
+                      "n": n, "seed": seed, "sensor": f}
             writer = CollectionWriter(out / f, params)
             twin = TwinSensor(make_sensor_params(f, 0))
             rng = np.random.default_rng(seed + k)
             try:
                 while writer.next_index <= n:
-                    pose = ContactPose(z_mm=float(rng.uniform(*box["z_mm"])), alpha_deg=box["alpha_deg"],
-                                       beta_deg=box["beta_deg"], x_mm=0.0,
-                                       y_mm=float(rng.uniform(*box["y_mm"])))
+                    pose = ContactPose(z_mm=float(rng.uniform(*box["z_mm"])), alpha_deg=alpha, beta_deg=beta,
+                                       x_mm=0.0, y_mm=float(rng.uniform(*box["y_mm"])))
                     contact = solve_contact(pose, world.contact_params)
                     forces = np.array([contact.fx_n, contact.fy_n, contact.fz_n])
                     i = writer.next_index
