@@ -104,10 +104,12 @@ def test_exp2_one_pour_neither_drops_nor_crushes_the_cup(tmp_path):
     # the cup is all but empty by the time it is at 120 deg; the hand never opened past the gentle grasp
     at_120 = np.flatnonzero(tilt > 119.0)[0]
     assert rice[at_120] < 0.005
+    # the pair's floor is the hand's (encoder) position on its first full window, which can sit a
+    # fraction of a tick under the gentle grasp's last command: that is where the pair starts
     hold = np.isin(phase, ["fill", "rotate", "pour", "return", "after"])
-    command = ticks["hand_command_ticks"][hold]
-    command = command[np.isfinite(command)]
-    assert command.min() >= command[0] - 1e-6
+    ready = hold & np.isfinite(ticks["delta_fy_n_per_s"])
+    command = ticks["hand_command_ticks"][ready]
+    assert command.min() >= ticks["hand_position_ticks"][ready][0] - 1e-6
     assert (code == 0) == json.loads((folder / "summary.json").read_text())["passed"]
 
 

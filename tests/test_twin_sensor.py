@@ -81,3 +81,17 @@ def test_a_model_fitted_on_one_sensor_is_worse_on_another(twins):
 
     own, other = mae(xt, yt), mae(xb, yb)
     assert np.all(other > 1.5 * own), (own, other)
+
+
+def test_camera_noise_never_repeats_from_frame_to_frame_and_is_reproducible():
+    # A camera whose noise came back every few frames would let a shear rate taken over a multiple
+    # of that period difference the noise away, and flatter every controller tuned on it.
+    twin, again = TwinSensor(make_sensor_params("thumb")), TwinSensor(make_sensor_params("thumb"))
+    clean = twin.reference_frame()
+    frames = [twin.reference_frame(add_noise=True) for _ in range(25)]
+    assert all(np.array_equal(f, again.reference_frame(add_noise=True)) for f in frames)  # the seed's stream
+    noise = [f.astype(np.int16) - clean for f in frames]
+    assert all(1.5 < float(np.std(n)) < 2.5 for n in noise)  # sd 2 grey levels, a little clipped
+    for lag in range(1, 25):
+        for i in range(25 - lag):
+            assert not np.array_equal(noise[i], noise[i + lag]), (i, lag)

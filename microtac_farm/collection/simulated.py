@@ -41,6 +41,7 @@ from microtac_farm.collection.interfaces import (
     TactileCamera,
 )
 from microtac_farm.twin import ContactPose, TwinSensor, make_sensor_params, solve_contact
+from microtac_farm.twin.sensor import CameraNoise
 
 _GOLDEN = 0.6180339887498949
 
@@ -206,10 +207,7 @@ class SimulatedCamera(TactileCamera):
         self._rig, self.params = rig, params
         self.rate_hz, self.latency_s = params.rate_hz, params.latency_s
         self._clock = _DeviceClock(rig.clock, params.clock_offset_s, params.rate_error_ppm)
-        rng = np.random.default_rng([seed, 7])
-        shape = rig.twin.background.shape
-        self._noise = [rng.normal(0, params.noise_std, shape).astype(np.int16)
-                       for _ in range(max(1, params.noise_frames))] if params.noise_std > 0 else []
+        self._noise = CameraNoise(rig.twin.background.shape, params.noise_std, [seed, 7], params.noise_frames)
         self._rng = np.random.default_rng(0)
         self.renders = 0
         self._running = False
@@ -255,8 +253,7 @@ class SimulatedCamera(TactileCamera):
         image = self._rig.twin.render_contact(contact, add_noise=False)
         self.renders += 1
         if self._noise:
-            image = cv2.add(image.astype(np.int16), self._noise[frame.index % len(self._noise)],
-                            dtype=cv2.CV_8U)
+            image = cv2.add(image.astype(np.int16), self._noise.at(frame.index), dtype=cv2.CV_8U)
         return image
 
 

@@ -32,6 +32,46 @@ _SHIFT = 4  # cv2 drawing with 1/16 px precision: sub-pixel marker motion surviv
 _ONE = 1 << _SHIFT
 
 
+class CameraNoise:
+    """A camera's per-frame noise: white, ``std`` grey levels, never the same twice.
+
+    Drawing a new field for every frame costs more than rendering the frame, so ``fields`` fields
+    are drawn once, ``margin_px`` larger than the image, and each frame takes a window of one at a
+    random offset. (Cycling whole fields in turn repeats the noise every ``fields`` frames, and a
+    shear rate taken over a multiple of that many frames then differences it away exactly: a
+    controller tuned on such a camera sees less noise than any real one gives it.)
+
+    ``next()`` walks the seed's own stream; ``at(index)`` is the noise of frame ``index`` whatever
+    order the frames are read in. Both are deterministic under ``seed``.
+    """
+
+    def __init__(self, shape: tuple[int, int], std: float, seed, fields: int = 8,
+                 margin_px: int = 64) -> None:
+        self.shape, self.margin_px = (int(shape[0]), int(shape[1])), int(margin_px)
+        self._seed = list(np.atleast_1d(seed).astype(np.int64))
+        rng = np.random.default_rng(self._seed)
+        h, w = self.shape
+        self._fields = [rng.normal(0, std, (h + self.margin_px, w + self.margin_px)).astype(np.int16)
+                        for _ in range(max(1, int(fields)))] if std > 0 else []
+        self._stream = np.random.default_rng(self._seed + [1])
+
+    def __bool__(self) -> bool:
+        return bool(self._fields)
+
+    def next(self) -> np.ndarray:
+        return self._window(self._stream)
+
+    def at(self, index: int) -> np.ndarray:
+        index = int(index)  # frames before a stream's start have negative indices
+        return self._window(np.random.default_rng(self._seed + [2, int(index < 0), abs(index)]))
+
+    def _window(self, rng: np.random.Generator) -> np.ndarray:
+        h, w = self.shape
+        field = self._fields[int(rng.integers(len(self._fields)))]
+        dy, dx = (int(v) for v in rng.integers(0, self.margin_px + 1, size=2))
+        return field[dy:dy + h, dx:dx + w]  # a view: int16, the frame's shape
+
+
 class TwinSensor:
     def __init__(self, params: Optional[SensorParams] = None, noise_frames: int = 8,
                  noise_std: float = 2.0):
@@ -54,10 +94,8 @@ class TwinSensor:
         self._marker_radius = (d.marker_radius_mm * self.params.marker_scale
                                * self.params.marker_size_jitter)
         self.background = self._background()
-        rng = np.random.default_rng([self.params.seed, zlib.crc32(self.params.name.encode())])
-        self._noise = [rng.normal(0, noise_std, self.background.shape).astype(np.int16)
-                       for _ in range(max(1, noise_frames))] if noise_std > 0 else []
-        self._noise_i = 0
+        self._noise = CameraNoise(self.background.shape, noise_std,
+                                  [self.params.seed, zlib.crc32(self.params.name.encode())], noise_frames)
         self.reference_markers_px = self.project(self.marker_positions(None))[0]
 
     # -- geometry and camera -------------------------------------------------------------------
@@ -117,9 +155,7 @@ class TwinSensor:
         for (x, y), r, level in zip(c_fixed, r_fixed, levels):
             cv2.circle(img, (int(x), int(y)), int(r), int(level), -1, cv2.LINE_AA, _SHIFT)
         if add_noise and self._noise:
-            noise = self._noise[self._noise_i % len(self._noise)]
-            self._noise_i += 1
-            img = cv2.add(img.astype(np.int16), noise, dtype=cv2.CV_8U)
+            img = cv2.add(img.astype(np.int16), self._noise.next(), dtype=cv2.CV_8U)
         return img
 
     def observe(self, pose: ContactPose, add_noise: bool = True) -> tuple[np.ndarray, Contact]:
