@@ -185,3 +185,27 @@ def test_lockstep_latency_delivers_each_reading_ticks_after_its_frame():
     assert ring and not in_flight and max(ring) > revived_at
     with pytest.raises(ValueError, match="latency_ticks"):
         LockstepFingertips(api, oracle=True, render=False, latency_ticks=-1)
+
+
+def test_lockstep_oracle_noise_is_white_noise_of_the_given_sd_on_the_true_forces():
+    api = WorldAPI(World(load_world_params()))
+    api.world.command_hand(7300.0)  # a grip on the cup: nonzero forces to add the noise to
+    api.world.advance(1.0)
+    exact = LockstepFingertips(api, oracle=True, render=False)
+    noisy = LockstepFingertips(api, oracle=True, render=False, oracle_noise_n=0.002)
+    errors = []
+    for _ in range(400):  # the world stands still: the truth is the same on every capture
+        exact.capture(api.world.time_s)
+        noisy.capture(api.world.time_s)
+        truth, reading = exact.latest("index").predictions, noisy.latest("index").predictions
+        errors.append([reading[k] - truth[k] for k in ("fx_n", "fy_n", "fz_n")])
+        assert reading["z_mm"] == truth["z_mm"]  # only the forces are noisy
+    errors = np.array(errors)
+    assert truth["fz_n"] > 0.05
+    assert np.all(np.abs(errors.mean(axis=0)) < 0.0004)  # unbiased
+    assert np.allclose(errors.std(axis=0), 0.002, rtol=0.15)  # of the sd asked for
+    assert abs(np.corrcoef(errors[1:, 1], errors[:-1, 1])[0, 1]) < 0.15  # white: frame to frame
+    with pytest.raises(ValueError, match="needs oracle"):
+        LockstepFingertips(api, oracle=False, configs={}, render=False, oracle_noise_n=0.001)
+    with pytest.raises(ValueError, match="oracle_noise_n"):
+        LockstepFingertips(api, oracle=True, render=False, oracle_noise_n=-0.001)

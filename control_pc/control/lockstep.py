@@ -23,6 +23,8 @@ from collections import deque
 from pathlib import Path
 from typing import Callable, Optional
 
+import numpy as np
+
 from control_pc.control.loop import Controller, ControlLoop, LoopConfig, TickRecord
 from control_pc.farm.reading import Reading
 from control_pc.hardware.mock import MockArm, MockHand
@@ -78,14 +80,24 @@ class LockstepFingertips:
 
     def __init__(self, api: WorldAPI, configs: Optional[dict] = None, oracle: bool = False,
                  render: bool = True, seed: int = 0, processing: Optional[ProcessingConfig] = None,
-                 latency_ticks: int = 0):
+                 latency_ticks: int = 0, oracle_noise_n: float = 0.0):
         """``latency_ticks``: a reading reaches the loop that many ticks after its frame was taken
         (0: at once, the ideal; 1: one camera frame, as a node's capture, processing and reply take
-        on a loaded machine, about 16 ms at p50 in the embedded default)."""
+        on a loaded machine, about 16 ms at p50 in the embedded default).
+
+        ``oracle_noise_n`` (with ``oracle``): white noise of this sd (N) on each true force of each
+        fingertip, independent from frame to frame: a sensor as accurate as the world but this noisy,
+        to ask how quiet a fingertip must be for the controller (the models' is 0.5-1.2 mN in Fy)."""
         if not oracle and configs is None:
             configs = sensor_configs()
         if int(latency_ticks) != latency_ticks or latency_ticks < 0:
             raise ValueError(f"latency_ticks must be a whole number >= 0, got {latency_ticks!r}")
+        if not (oracle_noise_n >= 0.0 and np.isfinite(oracle_noise_n)):
+            raise ValueError(f"oracle_noise_n must be >= 0 N, got {oracle_noise_n!r}")
+        if oracle_noise_n > 0 and not oracle:
+            raise ValueError("oracle_noise_n is noise on the true forces: it needs oracle=True")
+        self.oracle_noise_n = float(oracle_noise_n)
+        self._noise_rng = np.random.default_rng([int(seed), 11])
         self.latency_ticks = int(latency_ticks)
         self.api, self.oracle = api, oracle
         self.render = render  # False: skip rendering (no SSIM); with a model that needs frames, keep it
@@ -109,6 +121,10 @@ class LockstepFingertips:
                 pred = {"z_mm": contact.pose.z_mm, "alpha_deg": contact.pose.alpha_deg,
                         "beta_deg": contact.pose.beta_deg, "fx_n": contact.fx_n, "fy_n": contact.fy_n,
                         "fz_n": contact.fz_n} if self.oracle else None
+                if pred is not None and self.oracle_noise_n > 0:
+                    for key, noise in zip(("fx_n", "fy_n", "fz_n"),
+                                          self._noise_rng.normal(0.0, self.oracle_noise_n, 3)):
+                        pred[key] += float(noise)
             else:
                 pred = tip.sensor.predict(processed)
             tip.index += 1

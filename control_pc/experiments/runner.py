@@ -98,7 +98,8 @@ def build_rig(args, folder: Path, ticklog: TickLog):
         configs = None if args.oracle else with_shipped_models(live, args.runtime)
         tips = LockstepFingertips(api, configs=configs, oracle=args.oracle,
                                   processing=live["index"].processing,
-                                  latency_ticks=latency_ticks(args.latency_ms, args.rate_hz))
+                                  latency_ticks=latency_ticks(args.latency_ms, args.rate_hz),
+                                  oracle_noise_n=args.oracle_noise_mn / 1000.0)
         experimenter = WorldExperimenter(api)
         ticklog.experimenter = experimenter
         from control_pc.experiments.rig import Idle
@@ -197,6 +198,10 @@ def run_experiment(args) -> int:
     if args.oracle and (args.rig != "lockstep" or args.farm):
         raise ConfigError("--oracle (true forces instead of the models') needs --rig lockstep: sensor nodes"
                           " only report what their models predict")
+    if args.oracle_noise_mn and not args.oracle:
+        raise ConfigError("--oracle-noise-mn is noise on the true forces: it needs --oracle")
+    if args.oracle_noise_mn < 0:
+        raise ConfigError(f"--oracle-noise-mn must be >= 0, got {args.oracle_noise_mn}")
     if args.latency_ms and (args.rig != "lockstep" or args.farm):
         raise ConfigError("--latency-ms delays the lock-step rig's readings; a live farm has its own latency"
                           " (each reading's age is in the tick log)")
@@ -209,7 +214,8 @@ def run_experiment(args) -> int:
     (folder / "config.json").write_text(json.dumps(
         {"experiment": args.exp, "config": dataclasses.asdict(cfg), "gains": dataclasses.asdict(gains),
          "rig": args.rig if args.farm is None else f"farm {args.farm}", "hand": args.hand, "arm": args.arm,
-         "oracle": args.oracle, "runtime": args.runtime, "rate_hz": args.rate_hz,
+         "oracle": args.oracle, "oracle_noise_mn": args.oracle_noise_mn, "runtime": args.runtime,
+         "rate_hz": args.rate_hz,
          "max_reading_age_ms": args.max_age_ms,
          "lockstep_latency_ticks": (latency_ticks(args.latency_ms, args.rate_hz)
                                     if args.rig == "lockstep" else None)}, indent=2, default=str))
@@ -322,6 +328,9 @@ def register(subparsers) -> None:
     r.add_argument("--no-baselines", action="store_true")
     r.add_argument("--oracle", action="store_true",
                    help="fingertips report the world's true forces instead of their models' (debugging)")
+    r.add_argument("--oracle-noise-mn", type=float, default=0.0,
+                   help="with --oracle: white noise of this sd (mN) on each fingertip's true forces,"
+                        " frame to frame (how quiet must a sensor be?)")
     r.add_argument("--runtime", choices=["torch", "onnx"], default="onnx")
     r.add_argument("--rate-hz", type=float, default=60.0)
     r.add_argument("--max-age-ms", type=float, default=100.0, help="older readings are refused")
