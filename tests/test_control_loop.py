@@ -194,7 +194,7 @@ def test_lockstep_oracle_noise_is_white_noise_of_the_given_sd_on_the_true_forces
     exact = LockstepFingertips(api, oracle=True, render=False)
     noisy = LockstepFingertips(api, oracle=True, render=False, oracle_noise_n=0.002)
     errors = []
-    for _ in range(400):  # the world stands still: the truth is the same on every capture
+    for _ in range(400):  # no time passes between captures: both read the same true contact
         exact.capture(api.world.time_s)
         noisy.capture(api.world.time_s)
         truth, reading = exact.latest("index").predictions, noisy.latest("index").predictions
