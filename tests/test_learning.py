@@ -6,7 +6,7 @@ import torch
 
 from microtac_farm.config import ProcessingConfig
 from microtac_farm.learning.datasets import concat, load_dataset, split
-from microtac_farm.learning.torch_data import random_shift
+from microtac_farm.learning.torch_data import TorchTactileDataset, random_shift
 from microtac_farm.learning.training import TrainConfig, train
 from microtac_farm.model.cnn import CNNArchitecture, PoseForceCNN
 from microtac_farm.recordings import write_recording
@@ -64,6 +64,23 @@ def test_random_shift_moves_the_image_within_bounds():
     assert len(offsets) > 1 and all(max(map(abs, o)) <= 2 for o in offsets)
 
 
+def test_noise_augmentation_draws_fresh_noise_of_the_given_sd_on_every_draw():
+    images = np.full((2, 36, 64), 100, np.uint8)
+    images[1] = 254  # near white: the noise is clipped at 255 as a camera's is
+    ds = TorchTactileDataset(images, np.zeros((2, 6)), augment_noise_std=3.0, seed=4)
+    first, second = ds[0][0].numpy() * 255, ds[0][0].numpy() * 255
+    assert not np.allclose(first, second)  # a new draw each time the sample is read
+    assert np.std(first - 100) == pytest.approx(3.0, rel=0.1)
+    assert abs(np.mean(first - 100)) < 0.3
+    assert (ds[1][0].numpy() * 255).max() <= 255.0 + 1e-3
+    again = TorchTactileDataset(images, np.zeros((2, 6)), augment_noise_std=3.0, seed=4)
+    assert np.array_equal(again[0][0].numpy() * 255, first)  # the same stream under the same seed
+    clean = TorchTactileDataset(images, np.zeros((2, 6)))
+    assert np.array_equal(clean[0][0].numpy() * 255, np.full((1, 36, 64), 100.0, np.float32))
+    with pytest.raises(ValueError, match="augment_noise_std"):
+        TorchTactileDataset(images, np.zeros((2, 6)), augment_noise_std=-1.0)
+
+
 def test_training_reduces_the_loss_and_keeps_the_best_epoch(tiny):
     ds = load_dataset(tiny, image_params=SMALL)
     tr, va = split(ds, 0.75, seed=0)
@@ -76,12 +93,38 @@ def test_training_reduces_the_loss_and_keeps_the_best_epoch(tiny):
     assert result.history[result.best_epoch]["val_loss"] == result.best_val_loss
 
 
+def test_consistency_training_makes_the_outputs_less_sensitive_to_camera_noise(tiny):
+    ds = load_dataset(tiny, image_params=SMALL)
+    tr, va = split(ds, 0.75, seed=0)
+    rng = np.random.default_rng(1)
+    clean = torch.from_numpy(va.images[:4].astype(np.float32) / 255.0)[:, None]
+    noisy = clean.repeat(16, 1, 1, 1) + torch.from_numpy(
+        rng.normal(0.0, 1.0 / 255.0, (64, 1, 36, 64)).astype(np.float32))
+
+    def scatter(weight):
+        torch.manual_seed(0)
+        model = PoseForceCNN(ARCH)
+        cfg = TrainConfig(epochs=6, lr=3e-3, augment_shift_px=0, consistency_weight=weight)
+        model.load_state_dict(train(model, tr, va, cfg, progress=False).best_state)
+        with torch.inference_mode():
+            out = model.eval()(noisy).reshape(16, 4, -1)
+        return float(out.std(dim=0).mean())
+
+    # these frames' z is their mean brightness, whose own noise no model can ignore; the term
+    # takes out the rest (about half of the scatter here)
+    assert scatter(1000.0) < 0.7 * scatter(0.0)
+
+
 def test_early_stopping_when_validation_stops_improving(tiny):
     ds = load_dataset(tiny, image_params=SMALL)
     tr, va = split(ds, 0.75, seed=0)
-    result = train(PoseForceCNN(ARCH), tr, va,
+    model = PoseForceCNN(ARCH)
+    for m in model.modules():  # frozen batch-norm statistics: with lr 0 nothing at all can change
+        if isinstance(m, torch.nn.modules.batchnorm._BatchNorm):
+            m.momentum = 0.0
+    result = train(model, tr, va,
                    TrainConfig(epochs=50, lr=0.0, early_stop_patience=2, augment_shift_px=0),
-                   progress=False)  # lr 0: nothing improves after the first epoch
+                   progress=False)  # nothing improves after the first epoch
     assert result.stopped_early and len(result.history) == 3
 
 

@@ -80,10 +80,11 @@ class TactileDataset:
         return replace(self, images=self.images[idx], targets=self.targets[idx],
                        names=[self.names[i] for i in idx])
 
-    def torch(self, augment_shift_px: int = 0, seed: int = 0):
+    def torch(self, augment_shift_px: int = 0, seed: int = 0, augment_noise_std: float = 0.0):
         from microtac_farm.learning.torch_data import TorchTactileDataset
 
-        return TorchTactileDataset(self.images, self.scaled_targets(), augment_shift_px, seed)
+        return TorchTactileDataset(self.images, self.scaled_targets(), augment_shift_px, seed,
+                                   augment_noise_std)
 
 
 def concat(datasets: Sequence[TactileDataset]) -> TactileDataset:

@@ -83,9 +83,19 @@ def main(argv=None) -> int:
     ap.add_argument("--augment-shift-px", type=int, default=TrainConfig.augment_shift_px,
                     help="random image shift in training (px; default %(default)s). A shift moves every"
                          " marker as a uniform shear would, so 0 keeps the sub-pixel shear of a light grasp")
+    ap.add_argument("--augment-noise-std", type=float, default=TrainConfig.augment_noise_std,
+                    help="fresh white noise on every training draw (grey levels at the model's input"
+                         " size; default %(default)s), so the model learns to ignore the camera's noise")
+    ap.add_argument("--consistency-weight", type=float, default=TrainConfig.consistency_weight,
+                    help="weight of the outputs' squared difference on two fresh noise draws of each"
+                         " image (default %(default)s: off)")
+    ap.add_argument("--consistency-noise-std", type=float, default=TrainConfig.consistency_noise_std,
+                    help="grey levels of those draws (default %(default)s)")
     args = ap.parse_args(argv)
     cfg = TrainConfig(epochs=args.epochs, lr=args.lr, threads=args.threads, early_stop_patience=3,
-                      augment_shift_px=args.augment_shift_px)
+                      augment_shift_px=args.augment_shift_px, augment_noise_std=args.augment_noise_std,
+                      consistency_weight=args.consistency_weight,
+                      consistency_noise_std=args.consistency_noise_std)
     report = []
     t0 = time.perf_counter()
     for f in [s for s in args.sensors.split(",") if s]:

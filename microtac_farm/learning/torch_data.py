@@ -1,4 +1,5 @@
-"""The torch side of a dataset: images as float tensors in [0, 1], random-shift augmentation."""
+"""The torch side of a dataset: images as float tensors in [0, 1]; random-shift and camera-noise
+augmentation."""
 
 from __future__ import annotations
 
@@ -18,12 +19,27 @@ def random_shift(image: np.ndarray, max_px: int, rng: np.random.Generator) -> np
     return padded[max_px + dy: max_px + dy + h, max_px + dx: max_px + dx + w]
 
 
+def add_camera_noise(image: np.ndarray, std_grey: float, rng: np.random.Generator) -> np.ndarray:
+    """``image`` (uint8 grey levels) plus fresh white Gaussian noise of ``std_grey`` grey levels:
+    float32 grey levels, clipped to [0, 255] as a camera's would be."""
+    noisy = image.astype(np.float32) + rng.normal(0.0, std_grey, image.shape).astype(np.float32)
+    return np.clip(noisy, 0.0, 255.0, out=noisy)
+
+
 class TorchTactileDataset(Dataset):
+    """``augment_noise_std``: fresh white noise (grey levels, at the model's input size) on every
+    draw of every sample. Each stored frame carries one draw of its camera's noise; a model trained
+    on those alone can fit them, and reads a live camera's fresh noise as force. Noise drawn anew
+    each epoch teaches it to ignore the noise."""
+
     def __init__(self, images: np.ndarray, scaled_targets: np.ndarray, augment_shift_px: int = 0,
-                 seed: int = 0):
+                 seed: int = 0, augment_noise_std: float = 0.0):
+        if augment_noise_std < 0:
+            raise ValueError(f"augment_noise_std must be >= 0 grey levels, got {augment_noise_std}")
         self.images = images
         self.targets = torch.from_numpy(np.asarray(scaled_targets, dtype=np.float32))
         self.shift = int(augment_shift_px)
+        self.noise_std = float(augment_noise_std)
         self._rng = np.random.default_rng(seed)
 
     def __len__(self) -> int:
@@ -31,5 +47,7 @@ class TorchTactileDataset(Dataset):
 
     def __getitem__(self, i: int):
         image = random_shift(self.images[i], self.shift, self._rng) if self.shift else self.images[i]
+        if self.noise_std > 0:
+            image = add_camera_noise(image, self.noise_std, self._rng)
         x = torch.from_numpy(np.ascontiguousarray(image, dtype=np.float32) / 255.0)[None]
         return x, self.targets[i]

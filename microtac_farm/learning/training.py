@@ -40,6 +40,11 @@ class TrainConfig:
     plateau_patience: int = 3
     early_stop_patience: int = 6
     augment_shift_px: int = 3
+    augment_noise_std: float = 0.0  # grey levels of fresh white noise on each draw (torch_data)
+    # consistency: the squared difference of the outputs on two fresh noise draws of each image
+    # (``consistency_noise_std`` grey levels), times this weight, added to the loss
+    consistency_weight: float = 0.0
+    consistency_noise_std: float = 1.0
     seed: int = 0
     device: str = "cpu"
     threads: Optional[int] = None  # torch CPU threads (None: torch's default)
@@ -87,8 +92,8 @@ def train(model: nn.Module, train_ds: TactileDataset, val_ds: TactileDataset, cf
     device = resolve_device(cfg.device)
     model.to(device)
     generator = torch.Generator().manual_seed(cfg.seed)
-    loader = DataLoader(train_ds.torch(cfg.augment_shift_px, cfg.seed), batch_size=cfg.batch_size,
-                        shuffle=True, generator=generator, drop_last=False)
+    loader = DataLoader(train_ds.torch(cfg.augment_shift_px, cfg.seed, cfg.augment_noise_std),
+                        batch_size=cfg.batch_size, shuffle=True, generator=generator, drop_last=False)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, betas=cfg.betas)
     plateau = [1.0]  # reduced on plateau; multiplies the time-decayed rate
     decay = torch.optim.lr_scheduler.LambdaLR(opt, lambda t: plateau[0] / (1.0 + cfg.decay * t))
@@ -108,7 +113,14 @@ def train(model: nn.Module, train_ds: TactileDataset, val_ds: TactileDataset, cf
         for x, y in loader:
             x, y = x.to(device), y.to(device)
             opt.zero_grad(set_to_none=True)
-            loss = nn.functional.mse_loss(model(x), y)
+            if cfg.consistency_weight > 0:
+                sd = cfg.consistency_noise_std / 255.0
+                pair = torch.cat([x + sd * torch.randn_like(x), x + sd * torch.randn_like(x)])
+                out_a, out_b = model(pair).chunk(2)
+                loss = (nn.functional.mse_loss(out_a, y)
+                        + cfg.consistency_weight * nn.functional.mse_loss(out_a, out_b))
+            else:
+                loss = nn.functional.mse_loss(model(x), y)
             loss.backward()
             opt.step()
             decay.step()
