@@ -45,6 +45,22 @@ def test_slope_is_the_least_squares_rate_and_ignores_gaps():
     assert np.isnan(m.slope_per_s([0.0, 0.1], [1.0, 2.0]))  # under three samples
 
 
+def test_backward_rate_is_the_controllers_difference_and_read_over_true_its_gain():
+    t = np.arange(30) / 60.0
+    x = 0.2 * t + 1.0
+    rate = m.backward_rate(t, x, 14)
+    assert np.all(np.isnan(rate[:14])) and np.allclose(rate[14:], 0.2)
+    x[20] = np.nan
+    assert np.isnan(m.backward_rate(t, x, 14)[20]) and np.isnan(m.backward_rate(t, x, 14)[34 - 14])
+    with pytest.raises(ValueError, match="window"):
+        m.backward_rate(t, x, 0)
+    t = np.arange(300) / 60.0  # at rest, a step at 2 s, at rest again
+    truth = np.where(t < 2.0, 1.0, 3.0)
+    late = np.concatenate([[1.0] * 6, truth[:-6]])  # 6 ticks late: latency does not enter
+    assert m.read_over_true(t, truth, 0.6 * late + 0.3, 1.9, t[-1]) == pytest.approx(0.6)
+    assert np.isnan(m.read_over_true(t, np.ones(300), truth, 1.9, t[-1]))  # a truth that never moves
+
+
 def _run(tmp_path, *args) -> tuple[int, object]:
     code = main(["run", *args, "--rig", "lockstep", "--oracle", "--out", str(tmp_path)])
     exp = args[0]
@@ -85,6 +101,13 @@ def test_exp1_reduced_run_writes_its_folder(tmp_path):
     assert summary["paper"]["settling_limit_s"] == 0.5
     trial = json.loads((folder / "trials.jsonl").read_text().splitlines()[0])
     assert trial["grasp_established"] and trial["max_grasp_force_true_n"] < trial["crush_force_n"]
+    # the oracle reads the world's shear a tick late, so the criteria on the true shear agree with
+    # those on the reading, and it reads all of the shear's change
+    assert trial["shear_read_over_true"] == pytest.approx(1.0, abs=0.02)
+    assert abs(trial["settling_time_true_s"] - trial["settling_time_s"]) <= 2 / 60 + 1e-9
+    assert trial["max_error_during_input_true_n_per_s"] == pytest.approx(
+        trial["max_error_during_input_n_per_s"], rel=0.1)
+    assert cond["settling_time_true_s"]["n"] == 1
     assert code in (0, 1) and (code == 0) == summary["passed"]
 
 

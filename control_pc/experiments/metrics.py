@@ -90,6 +90,39 @@ def slope_per_s(t: Sequence[float], x: Sequence[float]) -> float:
     return float(np.polyfit(t[ok], x[ok], 1)[0])
 
 
+def backward_rate(t: Sequence[float], x: Sequence[float], window: int) -> np.ndarray:
+    """``(x[i] - x[i - window]) / (t[i] - t[i - window])`` per sample, as the controller's shear
+    rate (nan for the first ``window`` samples and wherever either end is nan)."""
+    t, x = np.asarray(t, float), np.asarray(x, float)
+    w = int(window)
+    if w < 1:
+        raise ValueError(f"window must be >= 1 sample, got {window}")
+    out = np.full(x.shape, np.nan)
+    if len(x) > w:
+        with np.errstate(invalid="ignore", divide="ignore"):
+            out[w:] = (x[w:] - x[:-w]) / (t[w:] - t[:-w])
+    return out
+
+
+def read_over_true(t: Sequence[float], truth: Sequence[float], read: Sequence[float], start_s: float,
+                   end_s: float, span_s: float = 0.5) -> float:
+    """How much of the truth's change from ``start_s`` to ``end_s`` the reading shows: the change of
+    the reading's mean over the ``span_s`` before each, over the truth's. 1 when it reads the whole
+    change, 0.6 when it reads 0.6 of it; a reading's latency does not enter, being at rest at both
+    ends (nan where a span has no finite samples or the truth does not change)."""
+    t, q, p = np.asarray(t, float), np.asarray(truth, float), np.asarray(read, float)
+
+    def mean_before(x, at):
+        sel = (t > at - span_s) & (t <= at) & np.isfinite(x)
+        return float(np.mean(x[sel])) if np.any(sel) else float("nan")
+
+    dq = mean_before(q, end_s) - mean_before(q, start_s)
+    dp = mean_before(p, end_s) - mean_before(p, start_s)
+    if not np.isfinite(dq) or not np.isfinite(dp) or abs(dq) < 1e-9:
+        return float("nan")
+    return float(dp / dq)
+
+
 def summarise(values: Sequence[float]) -> dict:
     a = np.asarray([v for v in values if v is not None and np.isfinite(v)], float)
     if a.size == 0:

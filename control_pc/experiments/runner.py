@@ -263,7 +263,8 @@ def _plain(v):
 
 
 def _one_line(r: dict) -> str:
-    keys = [k for k in ("settling_time_s", "max_error_during_input_n_per_s", "max_grasp_force_true_n",
+    keys = [k for k in ("settling_time_s", "max_error_during_input_n_per_s", "settling_time_true_s",
+                        "max_error_during_input_true_n_per_s", "max_grasp_force_true_n",
                         "crush_force_n", "dropped", "crushed", "waypoints_reached", "passed") if k in r]
     parts = []
     for k in keys:

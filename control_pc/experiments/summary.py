@@ -32,6 +32,9 @@ def summarise_run(exp: str, cfg, results: list[dict], wall_s: float, loop_stats:
             "settling_time_s": _stat(rs, "settling_time_s"),
             "steady_state_error_n_per_s": _stat(rs, "steady_state_error_n_per_s"),
             "max_error_during_input_n_per_s": _stat(rs, "max_error_during_input_n_per_s"),
+            "settling_time_true_s": _stat(rs, "settling_time_true_s"),
+            "max_error_during_input_true_n_per_s": _stat(rs, "max_error_during_input_true_n_per_s"),
+            "shear_read_over_true": _stat(rs, "shear_read_over_true"),
             "max_grasp_force_true_n": _stat(rs, "max_grasp_force_true_n"),
             "max_grasp_force_pred_n": _stat(rs, "max_grasp_force_pred_n"),
             "crush_force_n": _stat(rs, "crush_force_n"), "hand_rise_ticks": _stat(rs, "hand_rise_ticks"),
@@ -64,18 +67,24 @@ def to_markdown(s: dict) -> str:
                   f" {loop['overruns']} overruns in {loop['ticks']} ticks.", ""]
     if exp == "exp1":
         lines += ["| input | rice (g) | passed | settling (s) | steady-state error (N/s) | max error during input (N/s)"
+                  " | true shear: settling (s) | true shear: max error (N/s) | shear read / true"
                   " | max Fz true (N) | crush force (N) | dropped | crushed |",
-                  "|---|---|---|---|---|---|---|---|---|---|"]
+                  "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for c in s["conditions"]:
             lines.append(f"| {c['input']} | {c['mass_g']:g} | {c['passed']}/{c['trials']} | {_fmt(c['settling_time_s'])}"
                          f" | {_fmt(c['steady_state_error_n_per_s'], 4)} | {_fmt(c['max_error_during_input_n_per_s'], 3)}"
+                         f" | {_fmt(c.get('settling_time_true_s'))}"
+                         f" | {_fmt(c.get('max_error_during_input_true_n_per_s'), 3)}"
+                         f" | {_fmt(c.get('shear_read_over_true'))}"
                          f" | {_fmt(c['max_grasp_force_true_n'])} | {_fmt(c['crush_force_n'], 1)} | {c['dropped']}"
                          f" | {c['crushed']} |")
         p = s["paper"]
         lines += ["", f"Paper: step settling within {p['settling_limit_s']} s (mean {p['settling_mean_s']} s) into"
                   f" +-{p['settling_band_n_per_s']} N/s, steady-state error {p['steady_state_error_n_per_s']} N/s;"
                   f" ramp error under {p['ramp_limit_n_per_s']} N/s; never above the {p['crush_force_full_n']} N"
-                  " crush force, never dropped."]
+                  " crush force, never dropped. The criteria are on the error the fingertips read, as the"
+                  " paper's; the true-shear columns are the same criteria on the world's summed shear"
+                  " (simulated rigs), and read / true is how much of its change the fingertips read."]
     elif exp == "exp2":
         lines += [f"Dropped {s['dropped']}, crushed {s['crushed']} of {s['trials']} (paper: 0 of 20).",
                   f"Normal force before the rotation {_fmt(s['fz_before_rotation_n'])} N, highest during it"
