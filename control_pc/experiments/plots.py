@@ -2,7 +2,7 @@
 
 - exp1 (Fig. "Experiment 1 results"): for step and ramp inputs, the grasp force Fz and the hand
   position over time per mass (upper), and the controller error Delta Fy with its settling band or
-  ramp limit (lower);
+  ramp limit (lower), the true shear's rate dotted beside it on a simulated rig;
 - exp2 (Fig. "Experiment 2 results"): Delta F and the scaled inputs u through the pour, theta_x and
   theta_y, and the normal force;
 - exp3 (Fig. "Experiment 3 results"): predicted and true (FT) forces, the velocity command and the
@@ -11,7 +11,9 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
+from typing import Optional
 
 import matplotlib
 
@@ -19,6 +21,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from control_pc.experiments.metrics import backward_rate  # noqa: E402
 from control_pc.experiments.recording import read_ticks  # noqa: E402
 
 COLORS = {100: "tab:blue", 200: "tab:orange", 300: "tab:red"}
@@ -41,7 +44,9 @@ def _first_trials(df, prefix: str) -> dict:
     return out
 
 
-def plot_exp1(df, out: Path) -> list[Path]:
+def plot_exp1(df, out: Path, window: Optional[int] = None) -> list[Path]:
+    """``window``: the controller's shear-rate window (samples); with it and the world's truth in
+    the ticks, the true shear's rate is drawn dotted beside the error the fingertips read."""
     fig, axes = plt.subplots(3, 2, figsize=(12, 9), sharex="col")
     for col, kind in enumerate(("step", "ramp")):
         trials = _first_trials(df, kind)
@@ -60,6 +65,9 @@ def plot_exp1(df, out: Path) -> list[Path]:
                 lo, hi = axes[1, col].get_ylim() if mass != min(trials) else (np.inf, -np.inf)
                 axes[1, col].set_ylim(min(lo, shown.min() - 20), max(hi, shown.max() + 20))
             axes[2, col].plot(t, rows["delta_fy_n_per_s"], color=c, label=f"{mass} g")
+            if window and np.any(np.isfinite(rows["true_fy_sum_n"])):
+                true_rate = backward_rate(rows["time_s"], rows["true_fy_sum_n"], window)
+                axes[2, col].plot(t, true_rate, color=c, ls=":", lw=1, label=f"{mass} g, true shear")
         axes[0, col].axhline(9.0, color="k", ls="--", lw=0.8, label="crush force (full cup)")
         axes[0, col].set_ylabel("grasp force Fz (N)")
         axes[1, col].set_ylabel("hand position u (ticks)")
@@ -146,4 +154,14 @@ def plot_run(exp: str, ticks_csv: Path, out: Path) -> list[Path]:
     df = read_ticks(ticks_csv)
     if not len(df):
         return []
-    return {"exp1": plot_exp1, "exp2": plot_exp2, "exp3": plot_exp3}[exp](df, Path(out))
+    if exp == "exp1":
+        return plot_exp1(df, Path(out), _window(Path(ticks_csv).parent / "config.json"))
+    return {"exp2": plot_exp2, "exp3": plot_exp3}[exp](df, Path(out))
+
+
+def _window(config_json: Path) -> Optional[int]:
+    """The run's force-feedback window from its resolved config, if it wrote one."""
+    try:
+        return int(json.loads(config_json.read_text())["gains"]["force_feedback"]["window"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
