@@ -188,6 +188,36 @@ def test_shear_rate_divides_by_the_time_actually_spanned():
     assert not rate.ready and len(rate) == 0
 
 
+def test_least_squares_shear_rate_fits_the_window_at_its_own_times_and_scatters_less():
+    from control_pc.experiments.metrics import backward_rate
+
+    rng = np.random.default_rng(3)
+    t = np.cumsum(rng.uniform(0.012, 0.022, 3000))  # a loop's uneven ticks
+    fy = 0.3 * t + rng.normal(0.0, 0.002, t.size)  # 0.3 N/s under 2 mN of white noise
+    fit, diff = ShearRate(window=10, method="least_squares"), ShearRate(window=10)
+    rates = []
+    for i, (ti, yi) in enumerate(zip(t, fy)):
+        got = fit.push(ti, 0.0, yi)
+        diff.push(ti, 0.0, yi)
+        if i < 10:
+            assert got is None
+            continue
+        tw, yw = t[i - 10:i + 1], fy[i - 10:i + 1]
+        assert got[1] == pytest.approx(np.polyfit(tw, yw, 1)[0], rel=1e-9)  # the window's own line
+        rates.append((got[1], diff.rate[1]))
+    rates = np.array(rates)
+    assert np.mean(rates[:, 0]) == pytest.approx(0.3, abs=0.01)
+    assert np.std(rates[:, 0]) < 0.8 * np.std(rates[:, 1])  # white noise: 0.67 of the difference's at 10
+    offline = backward_rate(t, fy, 10, "least_squares")  # the metrics' offline twin agrees
+    assert np.all(np.isnan(offline[:10])) and np.allclose(offline[10:], rates[:, 0])
+    with pytest.raises(ValueError, match="rate method"):
+        ShearRate(window=10, method="median")
+    with pytest.raises(ConfigError, match="rate must be one of"):
+        load_gains(overrides={"force_feedback.rate": "lsq"})
+    gains = load_gains(overrides={"gravity_scaled.rate": "least_squares"})
+    assert gains.gravity_scaled.rate == "least_squares" and gains.force_feedback.rate == "difference"
+
+
 # -- gravity angles ----------------------------------------------------------------------------------
 
 

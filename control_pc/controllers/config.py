@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Optional, Union
 
+from control_pc.controllers.grasp_frame import RATE_METHODS
 from microtac_farm.config import build, merge, read_yaml_mapping
 from microtac_farm.errors import ConfigError
 
@@ -118,17 +119,24 @@ def _check_window(window: int) -> None:
         raise ValueError(f"window must be >= 1 sample, got {window}")
 
 
+def _check_rate(rate: str) -> None:
+    if rate not in RATE_METHODS:
+        raise ValueError(f"rate must be one of {', '.join(RATE_METHODS)}, got {rate!r}")
+
+
 @dataclass(frozen=True)
 class ForceFeedbackConfig:
     """Experiment 1 (static robot): PID on the rate of change of summed y-shear (Appendix C)."""
 
     pid: PIDGains = field(default_factory=lambda: PIDGains(kp=110.0, ki=0.05, kd=0.01))
     window: int = 50  # backward difference over this many samples
+    rate: str = "difference"  # the paper's two-point difference, or "least_squares" over the window
     x_weight: float = 0.0  # error = dFy + x_weight * dFx; the paper takes dFx = 0 with the hand upright
     output_scale: float = 1.0  # position rate in ticks/s per unit of PID output
 
     def __post_init__(self) -> None:
         _check_window(self.window)
+        _check_rate(self.rate)
         _finite("x_weight", self.x_weight)
         _positive("output_scale", self.output_scale)
 
@@ -144,6 +152,7 @@ class GravityScaledConfig:
     pid_x: PIDGains = field(default_factory=lambda: PIDGains(kp=300.0, ki=1.0, kd=0.1))
     pid_y: PIDGains = field(default_factory=lambda: PIDGains(kp=110.0, ki=0.05, kd=0.01))
     window: int = 50  # backward difference over this many samples (both axes: the same fingertips)
+    rate: str = "difference"  # the paper's two-point difference, or "least_squares" over the window
     output_scale: float = 1.0  # position rate in ticks/s per unit of PID_y output
     output_scale_x: float = 1.0  # ... and per unit of PID_x output
     # true: the command never opens past the position the pair started from (the gentle grasp, the
@@ -153,6 +162,7 @@ class GravityScaledConfig:
 
     def __post_init__(self) -> None:
         _check_window(self.window)
+        _check_rate(self.rate)
         _positive("output_scale", self.output_scale)
         _positive("output_scale_x", self.output_scale_x)
 

@@ -17,6 +17,13 @@ loop rate, and a late tick does not masquerade as a jump in load.
 **When it is ready.** As in the algorithm (``if i >= delta``), the first rate comes with the sample
 of index 50, i.e. the 51st pushed: there must be a sample 50 samples back.
 
+**Least squares (not the paper's, an option).** ``method="least_squares"`` fits a straight line to
+all the ``window + 1`` samples instead of differencing the two ends. On white noise of sd s at a
+steady rate it scatters by ``s / dt sqrt(12 / (n (n^2 - 1)))`` (``n = window + 1`` samples ``dt``
+apart) against ``s / dt sqrt(2) / window`` for the difference: at 10 samples a little less than the
+difference at 14 (0.095 and 0.101 s / dt), centred 5 samples back instead of 7. That is two samples
+less delay in a loop whose gains the latency limits (docs/experiments.md).
+
 Example:
 
 >>> from control_pc.controllers.grasp_frame import GraspFrame, ShearRate
@@ -25,6 +32,9 @@ Example:
 (0.4, 0.3, 3.0)
 >>> rate = ShearRate(window=2)
 >>> rate.push(0.0, 0.0, 0.0), rate.push(0.5, 1.0, 0.0), rate.push(1.0, 2.0, -1.0)
+(None, None, (2.0, -1.0))
+>>> fit = ShearRate(window=2, method="least_squares")
+>>> fit.push(0.0, 0.0, 0.0), fit.push(0.5, 1.0, 0.0), fit.push(1.0, 2.0, -1.0)
 (None, None, (2.0, -1.0))
 """
 
@@ -64,17 +74,26 @@ class GraspFrame:
         return cls(fx, fy, fz, tuple(forces_n))
 
 
-class ShearRate:
-    """Backward difference of the summed shear over ``window`` samples, in N/s.
+RATE_METHODS = ("difference", "least_squares")
 
-    ``push(time_s, fx_n, fy_n)`` returns ``(delta_fx_n_per_s, delta_fy_n_per_s)`` once a sample
-    ``window`` samples back exists, else ``None``; the last value is kept in ``rate``.
+
+class ShearRate:
+    """Rate of change of the summed shear over ``window`` samples, in N/s.
+
+    ``method="difference"`` (the paper's): the backward difference ``(F[i] - F[i-window]) / (t[i] -
+    t[i-window])``; ``"least_squares"``: the slope of the least-squares line through the
+    ``window + 1`` samples ``i-window .. i`` (at their own times). ``push(time_s, fx_n, fy_n)``
+    returns ``(delta_fx_n_per_s, delta_fy_n_per_s)`` once a sample ``window`` samples back exists,
+    else ``None``; the last value is kept in ``rate``.
     """
 
-    def __init__(self, window: int = 50) -> None:
+    def __init__(self, window: int = 50, method: str = "difference") -> None:
         if int(window) < 1:
             raise ValueError(f"window must be >= 1 sample, got {window}")
+        if method not in RATE_METHODS:
+            raise ValueError(f"rate method must be one of {RATE_METHODS}, got {method!r}")
         self.window = int(window)
+        self.method = method
         self._samples: deque[tuple[float, float, float]] = deque(maxlen=self.window + 1)
         self.rate: Optional[tuple[float, float]] = None
 
@@ -100,7 +119,27 @@ class ShearRate:
         self._samples.append((time_s, fx_n, fy_n))
         if len(self._samples) <= self.window:
             return None
+        if self.method == "least_squares":
+            self.rate = _least_squares_slopes(self._samples)
+            return self.rate
         t0, fx0, fy0 = self._samples[0]
         span_s = time_s - t0
         self.rate = ((fx_n - fx0) / span_s, (fy_n - fy0) / span_s)
         return self.rate
+
+
+def _least_squares_slopes(samples: Sequence[tuple[float, float, float]]) -> tuple[float, float]:
+    """Slopes of the least-squares lines of fx and fy against t (times relative to the first, so
+    the sums stay well conditioned on a long-running clock)."""
+    t0 = samples[0][0]
+    n = len(samples)
+    t_mean = sum(s[0] - t0 for s in samples) / n
+    fx_mean = sum(s[1] for s in samples) / n
+    fy_mean = sum(s[2] for s in samples) / n
+    stt = sxt = syt = 0.0
+    for t, fx, fy in samples:
+        dt = t - t0 - t_mean
+        stt += dt * dt
+        sxt += dt * (fx - fx_mean)
+        syt += dt * (fy - fy_mean)
+    return sxt / stt, syt / stt

@@ -12,6 +12,9 @@ from collections.abc import Sequence
 from typing import Optional
 
 import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
+
+from control_pc.controllers.grasp_frame import RATE_METHODS
 
 #: the paper's numbers, for the summaries
 PAPER = {
@@ -90,17 +93,29 @@ def slope_per_s(t: Sequence[float], x: Sequence[float]) -> float:
     return float(np.polyfit(t[ok], x[ok], 1)[0])
 
 
-def backward_rate(t: Sequence[float], x: Sequence[float], window: int) -> np.ndarray:
-    """``(x[i] - x[i - window]) / (t[i] - t[i - window])`` per sample, as the controller's shear
-    rate (nan for the first ``window`` samples and wherever either end is nan)."""
+def backward_rate(t: Sequence[float], x: Sequence[float], window: int,
+                  method: str = "difference") -> np.ndarray:
+    """The controller's shear rate of ``x`` per sample, offline (``ShearRate``'s two methods):
+    ``(x[i] - x[i - window]) / (t[i] - t[i - window])``, or with ``method="least_squares"`` the
+    slope of the least-squares line through samples ``i - window .. i``. nan for the first
+    ``window`` samples and wherever a sample it uses is nan."""
     t, x = np.asarray(t, float), np.asarray(x, float)
     w = int(window)
     if w < 1:
         raise ValueError(f"window must be >= 1 sample, got {window}")
+    if method not in RATE_METHODS:
+        raise ValueError(f"rate method must be one of {RATE_METHODS}, got {method!r}")
     out = np.full(x.shape, np.nan)
-    if len(x) > w:
-        with np.errstate(invalid="ignore", divide="ignore"):
+    if len(x) <= w:
+        return out
+    with np.errstate(invalid="ignore", divide="ignore"):
+        if method == "difference":
             out[w:] = (x[w:] - x[:-w]) / (t[w:] - t[:-w])
+        else:
+            tt = sliding_window_view(t, w + 1)
+            xx = sliding_window_view(x, w + 1)
+            dt = tt - tt.mean(axis=1, keepdims=True)
+            out[w:] = np.sum(dt * (xx - xx.mean(axis=1, keepdims=True)), axis=1) / np.sum(dt * dt, axis=1)
     return out
 
 

@@ -44,9 +44,10 @@ def _first_trials(df, prefix: str) -> dict:
     return out
 
 
-def plot_exp1(df, out: Path, window: Optional[int] = None) -> list[Path]:
-    """``window``: the controller's shear-rate window (samples); with it and the world's truth in
-    the ticks, the true shear's rate is drawn dotted beside the error the fingertips read."""
+def plot_exp1(df, out: Path, window: Optional[int] = None, rate: str = "difference") -> list[Path]:
+    """``window``, ``rate``: the controller's shear-rate window (samples) and method; with them and
+    the world's truth in the ticks, the true shear's rate is drawn dotted beside the error the
+    fingertips read."""
     fig, axes = plt.subplots(3, 2, figsize=(12, 9), sharex="col")
     for col, kind in enumerate(("step", "ramp")):
         trials = _first_trials(df, kind)
@@ -66,7 +67,7 @@ def plot_exp1(df, out: Path, window: Optional[int] = None) -> list[Path]:
                 axes[1, col].set_ylim(min(lo, shown.min() - 20), max(hi, shown.max() + 20))
             axes[2, col].plot(t, rows["delta_fy_n_per_s"], color=c, label=f"{mass} g")
             if window and np.any(np.isfinite(rows["true_fy_sum_n"])):
-                true_rate = backward_rate(rows["time_s"], rows["true_fy_sum_n"], window)
+                true_rate = backward_rate(rows["time_s"], rows["true_fy_sum_n"], window, rate)
                 axes[2, col].plot(t, true_rate, color=c, ls=":", lw=1, label=f"{mass} g, true shear")
         axes[0, col].axhline(9.0, color="k", ls="--", lw=0.8, label="crush force (full cup)")
         axes[0, col].set_ylabel("grasp force Fz (N)")
@@ -155,13 +156,15 @@ def plot_run(exp: str, ticks_csv: Path, out: Path) -> list[Path]:
     if not len(df):
         return []
     if exp == "exp1":
-        return plot_exp1(df, Path(out), _window(Path(ticks_csv).parent / "config.json"))
+        return plot_exp1(df, Path(out), *_shear_rate(Path(ticks_csv).parent / "config.json"))
     return {"exp2": plot_exp2, "exp3": plot_exp3}[exp](df, Path(out))
 
 
-def _window(config_json: Path) -> Optional[int]:
-    """The run's force-feedback window from its resolved config, if it wrote one."""
+def _shear_rate(config_json: Path) -> tuple[Optional[int], str]:
+    """The run's force-feedback window and rate method from its resolved config, if it wrote one
+    (runs from before the method was a setting used the difference)."""
     try:
-        return int(json.loads(config_json.read_text())["gains"]["force_feedback"]["window"])
+        ff = json.loads(config_json.read_text())["gains"]["force_feedback"]
+        return int(ff["window"]), str(ff.get("rate", "difference"))
     except (OSError, ValueError, KeyError, TypeError):
-        return None
+        return None, "difference"
