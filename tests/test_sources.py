@@ -25,7 +25,9 @@ def test_replay_reads_lab_layout_in_collection_order(recording):
 
 
 def test_replay_loops_and_starts_at_offset(recording):
-    with ReplaySource("thumb", str(recording), rate_hz=500, loop=True, start=118) as src:
+    # 20 Hz: a reader that must see every frame gets 50 ms for each (at 500 Hz a loaded machine
+    # skipped one, as a slow reader may by design)
+    with ReplaySource("thumb", str(recording), rate_hz=20, loop=True, start=118) as src:
         tags = [src.next_frame(i - 1, timeout_s=2).tag for i in range(4)]
     assert tags == ["image_119.png", "image_120.png", "image_1.png", "image_2.png"]
 
