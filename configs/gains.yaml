@@ -28,21 +28,25 @@ force_feedback:
   pid:
     kp: 110                      # K_P
     ki: 0.05                     # K_I
-    kd: 3                        # tuned, not the paper's 0.01 (below)
+    kd: 10                       # tuned, not the paper's 0.01 (below)
     derivative_tau_s: 0.0        # not in the paper: derivative low-pass (0 = unfiltered)
     output_limits: null          # not in the paper: [low, high] in ticks/s
     integral_limit: null         # not in the paper: bound on |K_I * integral|
-  # Tuned, not the paper's (docs/experiments.md, "Gains and latency"): the paper's text gives both
-  # "one time step" and "50 samples" for the difference; 50 samples (0.83 s at 60 Hz) cannot settle
-  # a step within its own 0.5 s criterion, 14 samples (0.23 s) can without differentiating the
-  # frames' noise into the settling band. output_scale maps the PID output to SoftHand ticks/s (the
-  # paper's hand units are not given): 2 holds 300 g without crushing the cup. K_D = 3 damps the
-  # ringing that one frame of latency (a reading reaches the loop a tick after its frame; the
-  # embedded default's p50 age is 18 ms) gives the paper's K_D = 0.01: with it the 200 g and 300 g
-  # steps ring for 1-2 s; with K_D 3 and 14 samples all fifteen steps settle within 0.5 s.
-  window: 14                     # dFy = (Fy[i] - Fy[i-14]) / (t[i] - t[i-14])
+  # Tuned, not the paper's (docs/experiments.md, "Gains and latency"), on the simulated rig with the
+  # shipped models and a frame of latency. The paper's text gives both "one time step" and "50
+  # samples" for the difference; 50 samples (0.83 s at 60 Hz) cannot settle a step within its own
+  # 0.5 s criterion, and a short window differentiates the frames' noise into the settling band.
+  # 15 samples (0.25 s) also puts the difference's first null (60 / 15 = 4 Hz) by the 3-4 Hz at
+  # which the grasp rings after a step: at 14 samples the 200 g step rang past 0.5 s in 3 of 5.
+  # output_scale maps the PID output to SoftHand ticks/s (the paper's hand units are not given):
+  # 3, with models that read 0.75-0.8 of the grasp's shear, keeps the 300 g ramp under 0.25 N/s and
+  # the full cup 1.3 N under its crush force. K_D = 10 damps the ringing that one frame of latency
+  # (a reading reaches the loop a tick after its frame; the embedded default's p50 age is 18 ms)
+  # gives the paper's K_D = 0.01, with which the 200 g and 300 g steps ring for 1-2 s.
+  window: 15                     # dFy = (Fy[i] - Fy[i-15]) / (t[i] - t[i-15])
+  rate: difference               # the paper's; least_squares fits the window (docs/control.md)
   x_weight: 0.0                  # dFx is taken as 0 with the hand upright
-  output_scale: 2.0              # ticks/s per unit of PID output
+  output_scale: 3.0              # ticks/s per unit of PID output
 
 # Experiment 2, moving robot (column "Experiment 2").
 gravity_scaled:
@@ -56,21 +60,21 @@ gravity_scaled:
   pid_y:
     kp: 110                      # K_Py
     ki: 0.05                     # K_Iy
-    kd: 3                        # K_Dy: experiment 1's tuned K_D (the paper's 0.01)
+    kd: 10                       # K_Dy: experiment 1's tuned K_D (the paper's 0.01)
     derivative_tau_s: 0.0
     output_limits: null
     integral_limit: null
   # Not the paper's: PID_y is experiment 1's controller (the same gains on the same y-shear), so it
   # takes experiment 1's tuned K_D, window and output scale; the window is one for both axes (the same
   # fingertips, the same noise). PID_x's scale makes K_Px x output_scale_x = K_Py x output_scale
-  # = 220 ticks per newton: both axes are felt by the same fingertips through the same contact law,
+  # = 330 ticks per newton: both axes are felt by the same fingertips through the same contact law,
   # so a newton of the cup's weight buys the same grip whichever axis carries it. The paper's
-  # K_Px = 2.7 K_Py raises the normal force through the rotation by another 1-1.3 N here, into the
-  # crush force of the cup as it starts to empty (at output scale 2 for both, 600 ticks per newton,
-  # the full cup is crushed in the rotation before any rice is out).
-  window: 14                     # dF = (F[i] - F[i-14]) / (t[i] - t[i-14]), x and y
-  output_scale: 2.0              # ticks/s per unit of PID_y output (experiment 1's)
-  output_scale_x: 0.7333         # ticks/s per unit of PID_x output: 2.0 x 110 / 300
+  # K_Px = 2.7 K_Py raised the normal force through the rotation by another 1-1.3 N here, into the
+  # crush force of the cup as it starts to empty (measured at output scale 2 for both).
+  window: 15                     # dF = (F[i] - F[i-15]) / (t[i] - t[i-15]), x and y
+  rate: difference
+  output_scale: 3.0              # ticks/s per unit of PID_y output (experiment 1's)
+  output_scale_x: 1.1            # ticks/s per unit of PID_x output: 3.0 x 110 / 300
   # Not in the paper: the hand never opens past the gentle grasp the pair started from (the
   # lightest grasp that holds the empty cup). A fill-rotate-pour cycle does not give back exactly
   # the grip it took, and a slipping grasp reads "loosen"; without it the hand walks open past

@@ -629,14 +629,14 @@ def test_gains_file_holds_the_papers_table():
     paper_kd = dataclasses.replace(gains.force_feedback.pid, kd=0.01)
     assert dataclasses.replace(gains.force_feedback, window=50, output_scale=1.0,
                                pid=paper_kd) == defaults.force_feedback
-    assert (gains.force_feedback.window, gains.force_feedback.output_scale) == (14, 2.0)
+    assert (gains.force_feedback.window, gains.force_feedback.output_scale) == (15, 3.0)
     # exp2's pair: PID_y takes exp1's K_D, window and output scale, PID_x the scale that gives it
     # PID_y's ticks per newton, and the hand does not open past the gentle grasp (configs/gains.yaml)
     pair_tuned = gains.gravity_scaled
     assert dataclasses.replace(pair_tuned, window=50, output_scale=1.0, output_scale_x=1.0,
                                floor_at_start=False, pid_y=dataclasses.replace(pair_tuned.pid_y, kd=0.01)
                                ) == defaults.gravity_scaled
-    assert (pair_tuned.window, pair_tuned.output_scale) == (14, 2.0)
+    assert (pair_tuned.window, pair_tuned.output_scale) == (15, 3.0)
     assert pair_tuned.pid_y == gains.force_feedback.pid
     assert pair_tuned.pid_x.kp * pair_tuned.output_scale_x == pytest.approx(
         pair_tuned.pid_y.kp * pair_tuned.output_scale, rel=1e-3)
@@ -644,9 +644,9 @@ def test_gains_file_holds_the_papers_table():
     assert dataclasses.replace(gains.leader_follower, axis_signs=(1.0, 1.0, 1.0)) == defaults.leader_follower
     assert gains.leader_follower.axis_signs == (1.0, -1.0, 1.0)
     ff, pair, lf = gains.force_feedback, gains.gravity_scaled, gains.leader_follower
-    assert (ff.pid.kp, ff.pid.ki, ff.pid.kd) == (110.0, 0.05, 3.0)
+    assert (ff.pid.kp, ff.pid.ki, ff.pid.kd) == (110.0, 0.05, 10.0)
     assert (pair.pid_x.kp, pair.pid_x.ki, pair.pid_x.kd) == (300.0, 1.0, 0.1)
-    assert (pair.pid_y.kp, pair.pid_y.ki, pair.pid_y.kd) == (110.0, 0.05, 3.0)
+    assert (pair.pid_y.kp, pair.pid_y.ki, pair.pid_y.kd) == (110.0, 0.05, 10.0)
     assert lf.k0 == (500.0, 500.0, 1500.0) and lf.f_max_n == (20.0, 20.0, 60.0) and lf.deadband_n == 0.2
 
 

@@ -23,6 +23,10 @@ from microtac_farm.errors import ConfigError
 from microtac_farm.twin.contact import ContactParams, ContactPose, solve_contact
 
 GAINS = load_gains()
+# The true forces (oracle) read all of the shear the shipped models read 0.75-0.8 of: they take the
+# gains tuned for them (docs/experiments.md), with which the shipped output scale of 3 is too much
+ORACLE_GAINS = load_gains(overrides={"force_feedback.output_scale": 2.5, "force_feedback.window": 10,
+                                     "force_feedback.pid.kd": 3.0})
 SMALL = ProcessingConfig(size=(160, 90), interpolation="area")
 
 
@@ -121,7 +125,7 @@ def test_hand_position_settles_later_than_delta_fy_after_a_step():
     api.remove_support()
     rig = LockstepRig(api, tips, HoldStep(q0))
     rig.run(0.5)
-    rig.loop.set_controller(ForceFeedbackStep(ForceFeedback(GAINS.force_feedback, (0, 19000))))
+    rig.loop.set_controller(ForceFeedbackStep(ForceFeedback(ORACLE_GAINS.force_feedback, (0, 19000))))
     rig.run(1.0)
     end_of_input = api.world.time_s + 0.5
     api.add_rice(0.2, duration_s=0.5)

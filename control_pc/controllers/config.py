@@ -16,7 +16,7 @@ Example:
 >>> load_gains().force_feedback.pid.kp == ControlGains().force_feedback.pid.kp  # the paper's K_P
 True
 >>> load_gains().force_feedback.window, ControlGains().force_feedback.window  # tuned, the paper's
-(14, 50)
+(15, 50)
 """
 
 from __future__ import annotations
