@@ -40,7 +40,7 @@ force_feedback:
   # which the grasp rings after a step: at 14 samples the 200 g step rang past 0.5 s in 3 of 5.
   # output_scale maps the PID output to SoftHand ticks/s (the paper's hand units are not given):
   # 3, with models that read 0.75-0.8 of the grasp's shear, keeps the 300 g ramp under 0.25 N/s and
-  # the full cup 1.3 N under its crush force. K_D = 10 damps the ringing that one frame of latency
+  # the full cup 1.2 N under its crush force. K_D = 10 damps the ringing that one frame of latency
   # (a reading reaches the loop a tick after its frame; the embedded default's p50 age is 18 ms)
   # gives the paper's K_D = 0.01, with which the 200 g and 300 g steps ring for 1-2 s.
   window: 15                     # dFy = (Fy[i] - Fy[i-15]) / (t[i] - t[i-15])
