@@ -45,6 +45,23 @@ def test_slope_is_the_least_squares_rate_and_ignores_gaps():
     assert np.isnan(m.slope_per_s([0.0, 0.1], [1.0, 2.0]))  # under three samples
 
 
+def test_a_trials_snapshot_of_the_tick_log_does_not_grow_while_the_loop_appends(tmp_path):
+    # real time: the loop's thread logs a tick between two columns of a trial's metrics; taken from
+    # the live list, time_s and true_fy_sum_n came out 478 and 479 long and the run died
+    from control_pc.control.loop import TickRecord
+    from control_pc.experiments.recording import TickLog
+
+    log = TickLog(tmp_path / "ticks.csv")
+    try:
+        for i in range(3):
+            log(TickRecord(i / 60, "", None, None, None, 0.0))
+        snap = log.snapshot()
+        log(TickRecord(3 / 60, "", None, None, None, 0.0))
+        assert [r["time_s"] for r in snap] == [0.0, 1 / 60, 2 / 60] and len(log.rows) == 4
+    finally:
+        log.close()
+
+
 def test_backward_rate_is_the_controllers_difference_and_read_over_true_its_gain():
     t = np.arange(30) / 60.0
     x = 0.2 * t + 1.0

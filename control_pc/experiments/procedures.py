@@ -95,7 +95,7 @@ def wait_until_steady(rig: ExperimentRig, ticklog: TickLog, key: str, rate_per_s
     def steady() -> bool:
         if rig.now() - start < window_s:
             return False
-        rows = ticklog.rows
+        rows = ticklog.snapshot()
         if not rows:
             return False
         t_end = float(rows[-1]["time_s"])
@@ -135,7 +135,7 @@ def exp1_trial(rig: ExperimentRig, ticklog: TickLog, cfg: Exp1Config, gains: Con
     t_end = rig.now()
     ticklog.set_context(trial, "after")
     rig.wait(cfg.after_s)
-    rows = ticklog.rows
+    rows = ticklog.snapshot()
     t, dfy = _f(rows, "time_s"), _f(rows, "delta_fy_n_per_s")
     settle = m.settling_time_s(t, dfy, t_end, 0.05)
     sse = m.steady_state_error(t, dfy, t_end + settle, 2.0) if np.isfinite(settle) else float("nan")
@@ -199,7 +199,7 @@ def exp1_baseline_constant(rig: ExperimentRig, ticklog: TickLog, cfg: Exp1Config
     if mass_g > 0:
         rig.experimenter.add_rice(mass_g / 1000.0, cfg.step_duration_s)
     rig.wait(cfg.step_duration_s + cfg.after_s)
-    rows = ticklog.rows
+    rows = ticklog.snapshot()
     return {"trial": name, "hand_ticks": hand_ticks, "mass_g": mass_g,
             "grasp_force_true_n": float(np.nanmax(_f(rows, "true_fz_sum_n"))),
             "grasp_force_pred_n": float(np.nanmax(_f(rows, "fz_sum_n"))),
@@ -239,7 +239,7 @@ def exp2_trial(rig: ExperimentRig, ticklog: TickLog, cfg: Exp2Config, gains: Con
     rig.wait(cfg.gamma_deg / cfg.rotation_speed_deg_s + 3.0, until=lambda: not rig.arm.moving())
     ticklog.set_context(trial, "after")
     rig.wait(cfg.after_s)
-    rows = ticklog.rows
+    rows = ticklog.snapshot()
     fz_true = _f(rows, "true_fz_sum_n")
     rot = [r for r in rows if r["phase"] in ("rotate", "pour")]
     out = {"trial": trial, "gravity_scaling": scaling, "grasp_established": grasped, "fill_s": fill_s,
@@ -296,7 +296,7 @@ def exp3_trial(rig: ExperimentRig, ticklog: TickLog, cfg: Exp3Config, gains: Con
     ticklog.set_context(trial, "released")
     rig.wait(cfg.after_release_s)
     rig.arm.stop()
-    rows = ticklog.rows
+    rows = ticklog.snapshot()
     truth = rig.experimenter.truth()
     lead = [r for r in rows if r["phase"] in ("lead", "released")]
     t = _f(lead, "time_s")

@@ -56,6 +56,13 @@ class TickLog:
         with self._lock:
             self.rows = []
 
+    def snapshot(self) -> list[dict]:
+        """The trial's rows so far, copied under the lock. In real time the loop's thread appends a
+        row every tick, so a trial's metrics taken column by column from ``rows`` itself can get
+        columns of different lengths."""
+        with self._lock:
+            return list(self.rows)
+
     def __call__(self, record: TickRecord) -> None:
         row: dict = {"time_s": record.time_s, "trial": self.trial, "phase": self.phase,
                      "stale": record.stale[:200]}
