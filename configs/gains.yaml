@@ -44,6 +44,10 @@ force_feedback:
   # (a reading reaches the loop a tick after its frame; the embedded default's p50 age is 18 ms)
   # gives the paper's K_D = 0.01, with which the 200 g and 300 g steps ring for 1-2 s.
   window: 15                     # dFy = (Fy[i] - Fy[i-15]) / (t[i] - t[i-15])
+  # Not in the paper: the window in time, 15 ticks of 60 Hz (the same window in lock-step, tick for
+  # tick). In real time on two loaded cores the loop ticks 5-50 ms apart and 15 samples span 0.1-0.5 s;
+  # there the 300 g step peaked at 7.9-8.0 N with it, 8.5-8.8 N without (docs/experiments.md).
+  window_s: 0.25
   rate: difference               # the paper's; least_squares fits the window (docs/control.md)
   x_weight: 0.0                  # dFx is taken as 0 with the hand upright
   output_scale: 3.0              # ticks/s per unit of PID output
@@ -72,6 +76,7 @@ gravity_scaled:
   # K_Px = 2.7 K_Py raised the normal force through the rotation by another 1-1.3 N here, into the
   # crush force of the cup as it starts to empty (measured at output scale 2 for both).
   window: 15                     # dF = (F[i] - F[i-15]) / (t[i] - t[i-15]), x and y
+  window_s: 0.25                 # experiment 1's window in time
   rate: difference
   output_scale: 3.0              # ticks/s per unit of PID_y output (experiment 1's)
   output_scale_x: 1.1            # ticks/s per unit of PID_x output: 3.0 x 110 / 300

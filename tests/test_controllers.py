@@ -218,6 +218,30 @@ def test_least_squares_shear_rate_fits_the_window_at_its_own_times_and_scatters_
     assert gains.gravity_scaled.rate == "least_squares" and gains.force_feedback.rate == "difference"
 
 
+def test_shear_rate_over_seconds_keeps_its_span_when_the_ticks_are_uneven():
+    rng = np.random.default_rng(4)
+    even, by_samples = ShearRate(window_s=0.25), ShearRate(window=15)
+    for i in range(200):  # 60 Hz: the 0.25 s window is the 15-sample one, sample for sample
+        y = rng.normal()
+        assert even.push(i / 60, 0.0, y) == by_samples.push(i / 60, 0.0, y)
+    t = np.cumsum(rng.choice([0.005, 0.017, 0.045], 2000))  # a loaded machine's ticks
+    timed, counted = ShearRate(window_s=0.25), ShearRate(window=15)
+    spans_timed, spans_counted = [], []
+    for ti in t:
+        if timed.push(ti, 0.0, 2.0 * ti) is not None:
+            assert timed.rate[1] == pytest.approx(2.0)  # a steady 2 N/s, whatever the ticks
+            spans_timed.append(ti - timed._samples[0][0])
+        if counted.push(ti, 0.0, 2.0 * ti) is not None:
+            spans_counted.append(ti - counted._samples[0][0])
+    assert min(spans_timed) >= 0.25 - 1e-6 and max(spans_timed) < 0.25 + 0.045 + 1e-9
+    assert max(spans_counted) - min(spans_counted) > 0.3  # 15 ticks: 0.1 s to 0.5 s and more
+    with pytest.raises(ValueError, match="window_s"):
+        ShearRate(window_s=0.0)
+    with pytest.raises(ConfigError, match="window_s"):
+        load_gains(overrides={"force_feedback.window_s": -0.25})
+    assert load_gains(overrides={"gravity_scaled.window_s": 0.25}).gravity_scaled.window_s == 0.25
+
+
 # -- gravity angles ----------------------------------------------------------------------------------
 
 
@@ -627,16 +651,18 @@ def test_gains_file_holds_the_papers_table():
     # exp1's shear-rate window, output scale and K_D are tuned to the paper's criteria with a frame
     # of latency (docs/experiments.md)
     paper_kd = dataclasses.replace(gains.force_feedback.pid, kd=0.01)
-    assert dataclasses.replace(gains.force_feedback, window=50, output_scale=1.0,
+    assert dataclasses.replace(gains.force_feedback, window=50, window_s=None, output_scale=1.0,
                                pid=paper_kd) == defaults.force_feedback
     assert (gains.force_feedback.window, gains.force_feedback.output_scale) == (15, 3.0)
+    # the window in time is the window in samples at 60 Hz (the camera's rate, lock-step's ticks)
+    assert gains.force_feedback.window_s == pytest.approx(gains.force_feedback.window / 60.0)
     # exp2's pair: PID_y takes exp1's K_D, window and output scale, PID_x the scale that gives it
     # PID_y's ticks per newton, and the hand does not open past the gentle grasp (configs/gains.yaml)
     pair_tuned = gains.gravity_scaled
-    assert dataclasses.replace(pair_tuned, window=50, output_scale=1.0, output_scale_x=1.0,
+    assert dataclasses.replace(pair_tuned, window=50, window_s=None, output_scale=1.0, output_scale_x=1.0,
                                floor_at_start=False, pid_y=dataclasses.replace(pair_tuned.pid_y, kd=0.01)
                                ) == defaults.gravity_scaled
-    assert (pair_tuned.window, pair_tuned.output_scale) == (15, 3.0)
+    assert (pair_tuned.window, pair_tuned.window_s, pair_tuned.output_scale) == (15, 0.25, 3.0)
     assert pair_tuned.pid_y == gains.force_feedback.pid
     assert pair_tuned.pid_x.kp * pair_tuned.output_scale_x == pytest.approx(
         pair_tuned.pid_y.kp * pair_tuned.output_scale, rel=1e-3)

@@ -119,6 +119,11 @@ def _check_window(window: int) -> None:
         raise ValueError(f"window must be >= 1 sample, got {window}")
 
 
+def _check_window_s(window_s: Optional[float]) -> None:
+    if window_s is not None:
+        _positive("window_s", window_s)
+
+
 def _check_rate(rate: str) -> None:
     if rate not in RATE_METHODS:
         raise ValueError(f"rate must be one of {', '.join(RATE_METHODS)}, got {rate!r}")
@@ -131,12 +136,14 @@ class ForceFeedbackConfig:
     pid: PIDGains = field(default_factory=lambda: PIDGains(kp=110.0, ki=0.05, kd=0.01))
     window: int = 50  # backward difference over this many samples
     rate: str = "difference"  # the paper's two-point difference, or "least_squares" over the window
+    window_s: Optional[float] = None  # not the paper's: a window of this many seconds instead of samples
     x_weight: float = 0.0  # error = dFy + x_weight * dFx; the paper takes dFx = 0 with the hand upright
     output_scale: float = 1.0  # position rate in ticks/s per unit of PID output
 
     def __post_init__(self) -> None:
         _check_window(self.window)
         _check_rate(self.rate)
+        _check_window_s(self.window_s)
         _finite("x_weight", self.x_weight)
         _positive("output_scale", self.output_scale)
 
@@ -153,6 +160,7 @@ class GravityScaledConfig:
     pid_y: PIDGains = field(default_factory=lambda: PIDGains(kp=110.0, ki=0.05, kd=0.01))
     window: int = 50  # backward difference over this many samples (both axes: the same fingertips)
     rate: str = "difference"  # the paper's two-point difference, or "least_squares" over the window
+    window_s: Optional[float] = None  # not the paper's: a window of this many seconds instead of samples
     output_scale: float = 1.0  # position rate in ticks/s per unit of PID_y output
     output_scale_x: float = 1.0  # ... and per unit of PID_x output
     # true: the command never opens past the position the pair started from (the gentle grasp, the
@@ -163,6 +171,7 @@ class GravityScaledConfig:
     def __post_init__(self) -> None:
         _check_window(self.window)
         _check_rate(self.rate)
+        _check_window_s(self.window_s)
         _positive("output_scale", self.output_scale)
         _positive("output_scale_x", self.output_scale_x)
 

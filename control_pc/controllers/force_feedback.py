@@ -64,7 +64,7 @@ class ForceFeedback:
         self.config = config or ForceFeedbackConfig()
         self.position_limits_ticks = check_position_limits(position_limits_ticks)
         self.pid = PID.from_gains(self.config.pid)
-        self.shear_rate = ShearRate(self.config.window, self.config.rate)
+        self.shear_rate = ShearRate(self.config.window, self.config.rate, self.config.window_s)
         self.reset()
 
     def reset(self) -> None:

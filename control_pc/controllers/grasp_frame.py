@@ -85,16 +85,26 @@ class ShearRate:
     ``window + 1`` samples ``i-window .. i`` (at their own times). ``push(time_s, fx_n, fy_n)``
     returns ``(delta_fx_n_per_s, delta_fy_n_per_s)`` once a sample ``window`` samples back exists,
     else ``None``; the last value is kept in ``rate``.
+
+    ``window_s`` (not the paper's; it replaces ``window``): the window reaches back to the newest
+    sample at least ``window_s`` seconds old, however many ticks that is. On a loop that ticks
+    evenly at 1 / dt it is the ``window_s / dt``-sample window; on one that ticks unevenly it keeps
+    the span, where a window of samples stretches and shrinks with the ticks.
     """
 
-    def __init__(self, window: int = 50, method: str = "difference") -> None:
+    def __init__(self, window: int = 50, method: str = "difference",
+                 window_s: Optional[float] = None) -> None:
         if int(window) < 1:
             raise ValueError(f"window must be >= 1 sample, got {window}")
         if method not in RATE_METHODS:
             raise ValueError(f"rate method must be one of {RATE_METHODS}, got {method!r}")
+        if window_s is not None and not (math.isfinite(window_s) and window_s > 0):
+            raise ValueError(f"window_s must be a positive number of seconds, got {window_s!r}")
         self.window = int(window)
         self.method = method
-        self._samples: deque[tuple[float, float, float]] = deque(maxlen=self.window + 1)
+        self.window_s = None if window_s is None else float(window_s)
+        self._samples: deque[tuple[float, float, float]] = deque(
+            maxlen=None if self.window_s is not None else self.window + 1)
         self.rate: Optional[tuple[float, float]] = None
 
     @property
@@ -117,7 +127,14 @@ class ShearRate:
                 f"time_s {time_s} is not after the previous sample's {self._samples[-1][0]};"
                 " feed one monotonic clock")
         self._samples.append((time_s, fx_n, fy_n))
-        if len(self._samples) <= self.window:
+        if self.window_s is not None:
+            # a microsecond's grace, so that n ticks of 1/rate reach back n ticks despite rounding
+            span_s = self.window_s - 1e-6
+            while len(self._samples) > 2 and time_s - self._samples[1][0] >= span_s:
+                self._samples.popleft()  # the next one back is old enough on its own
+            if time_s - self._samples[0][0] < span_s:
+                return None
+        elif len(self._samples) <= self.window:
             return None
         if self.method == "least_squares":
             self.rate = _least_squares_slopes(self._samples)
