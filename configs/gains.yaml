@@ -47,6 +47,7 @@ force_feedback:
   # Not in the paper: the window in time, 15 ticks of 60 Hz (the same window in lock-step, tick for
   # tick). In real time on two loaded cores the loop ticks 5-50 ms apart and 15 samples span 0.1-0.5 s;
   # there the 300 g step peaked at 7.9-8.0 N with it, 8.5-8.8 N without (docs/experiments.md).
+  # It replaces window on the loop; the loader refuses the two if they disagree at 60 Hz.
   window_s: 0.25
   rate: difference               # the paper's; least_squares fits the window (docs/control.md)
   x_weight: 0.0                  # dFx is taken as 0 with the hand upright

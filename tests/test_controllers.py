@@ -239,7 +239,9 @@ def test_shear_rate_over_seconds_keeps_its_span_when_the_ticks_are_uneven():
         ShearRate(window_s=0.0)
     with pytest.raises(ConfigError, match="window_s"):
         load_gains(overrides={"force_feedback.window_s": -0.25})
-    assert load_gains(overrides={"gravity_scaled.window_s": 0.25}).gravity_scaled.window_s == 0.25
+    with pytest.raises(ConfigError, match="window is 10 samples: set both"):  # one changed, not the other
+        load_gains(overrides={"force_feedback.window": 10})
+    assert load_gains(overrides={"gravity_scaled.window_s": None}).gravity_scaled.window_s is None
 
 
 # -- gravity angles ----------------------------------------------------------------------------------

@@ -119,9 +119,20 @@ def _check_window(window: int) -> None:
         raise ValueError(f"window must be >= 1 sample, got {window}")
 
 
-def _check_window_s(window_s: Optional[float]) -> None:
-    if window_s is not None:
-        _positive("window_s", window_s)
+#: the microTac camera's frame rate, the control loop's nominal rate (``LoopConfig.rate_hz``)
+CAMERA_RATE_HZ = 60.0
+
+
+def _check_window_s(window_s: Optional[float], window: int) -> None:
+    """``window_s`` replaces ``window`` on the loop, so the two must name the same window at the
+    camera's rate: a file that changes one and not the other would run the one it did not mean."""
+    if window_s is None:
+        return
+    _positive("window_s", window_s)
+    if round(window_s * CAMERA_RATE_HZ) != window:
+        raise ValueError(
+            f"window_s {window_s} s is {window_s * CAMERA_RATE_HZ:g} ticks at {CAMERA_RATE_HZ:g} Hz but"
+            f" window is {window} samples: set both (window_s replaces window), or window_s to null")
 
 
 def _check_rate(rate: str) -> None:
@@ -143,7 +154,7 @@ class ForceFeedbackConfig:
     def __post_init__(self) -> None:
         _check_window(self.window)
         _check_rate(self.rate)
-        _check_window_s(self.window_s)
+        _check_window_s(self.window_s, self.window)
         _finite("x_weight", self.x_weight)
         _positive("output_scale", self.output_scale)
 
@@ -171,7 +182,7 @@ class GravityScaledConfig:
     def __post_init__(self) -> None:
         _check_window(self.window)
         _check_rate(self.rate)
-        _check_window_s(self.window_s)
+        _check_window_s(self.window_s, self.window)
         _positive("output_scale", self.output_scale)
         _positive("output_scale_x", self.output_scale_x)
 
