@@ -95,3 +95,23 @@ def test_camera_noise_never_repeats_from_frame_to_frame_and_is_reproducible():
     for lag in range(1, 25):
         for i in range(25 - lag):
             assert not np.array_equal(noise[i], noise[i + lag]), (i, lag)
+
+
+def test_camera_noise_added_in_uint8_parts_is_the_clipped_int16_sum_bit_for_bit():
+    # The node adds the noise as two saturating uint8 operations (a third of the cost of widening
+    # the frame to int16); it must give the frame the int16 sum would, clipped at both ends, and
+    # walk the same stream of fields and offsets as next().
+    import cv2
+
+    from microtac_farm.twin.sensor import CameraNoise
+
+    shape = (72, 128)
+    frame = np.tile(np.array([0, 1, 2, 3, 128, 252, 253, 254, 255], dtype=np.uint8), 1024)[:72 * 128]
+    frame = frame.reshape(shape)
+    wide = CameraNoise(shape, std=6.0, seed=[3, 4], fields=3, margin_px=8)
+    parts = CameraNoise(shape, std=6.0, seed=[3, 4], fields=3, margin_px=8)
+    for _ in range(12):
+        expected = cv2.add(frame.astype(np.int16), wide.next(), dtype=cv2.CV_8U)
+        got = parts.add_next(frame)
+        assert got.dtype == np.uint8 and np.array_equal(got, expected)
+    assert np.any(expected == 0) and np.any(expected == 255)  # both ends were clipped

@@ -21,6 +21,12 @@ from dataclasses import dataclass
 import numpy as np
 
 
+def row_norm(v: np.ndarray) -> np.ndarray:
+    """The Euclidean norm of each row: ``np.linalg.norm(v, axis=1)``, the same sums in the same
+    order, without its overhead (the world takes several every step)."""
+    return np.sqrt(np.add.reduce(v * v, axis=1))
+
+
 def hertz_depth_mm(fz_n, k_n: float):
     """The dome's indentation for a normal force: z = (F / k_n)^(2/3)."""
     return (np.maximum(fz_n, 0.0) / k_n) ** (2.0 / 3.0)
@@ -48,7 +54,7 @@ class NormalLaw:
         t = np.asarray(travel_mm, dtype=float)
         f = np.interp(t, self._x, self._f, left=0.0, right=np.nan)
         over = np.isnan(f)
-        if np.any(over):
+        if over.any():
             f = np.where(over, self.max_force_n + (t - self._x[-1]) * self.joint_n_per_mm, f)
         return f
 
@@ -56,7 +62,10 @@ class NormalLaw:
         """dF/dx, for Newton steps (the slope of the table)."""
         t = np.asarray(travel_mm, dtype=float)
         h = 1e-3
-        return (self.force_n(t + h) - self.force_n(t - h)) / (2 * h) + 1e-6
+        # one table look-up for both sides of the difference (the world calls this every step)
+        both = self.force_n(np.concatenate([np.ravel(t + h), np.ravel(t - h)]))
+        n = both.size // 2
+        return ((both[:n] - both[n:]) / (2 * h) + 1e-6).reshape(t.shape)
 
 
 def balance_normal(law: NormalLaw, finger_travel_mm: np.ndarray, thumb_travel_mm: float,
@@ -69,9 +78,15 @@ def balance_normal(law: NormalLaw, finger_travel_mm: np.ndarray, thumb_travel_mm
     ``(s, finger forces, thumb force)``. With no contact on either side and no load the object stays.
     """
 
+    # the fingers' and the thumb's travels in one array, so each look-up of the law is one call
+    # (the world solves this every step): the thumb is the last element
+    finger_travel_mm = np.asarray(finger_travel_mm, dtype=float)
+    sign = np.append(np.ones(finger_travel_mm.size), -1.0)
+    travel = np.append(finger_travel_mm, float(thumb_travel_mm))
+
     def residual(s: float) -> tuple[float, np.ndarray, float]:
-        ff = law.force_n(finger_travel_mm + s)
-        ft = float(law.force_n(thumb_travel_mm - s))
+        f = law.force_n(travel + sign * s)
+        ff, ft = f[:-1], float(f[-1])
         return float(ff.sum() - ft - load_toward_fingers_n), ff, ft
 
     s = float(shift_guess_mm)
@@ -79,8 +94,8 @@ def balance_normal(law: NormalLaw, finger_travel_mm: np.ndarray, thumb_travel_mm
     if abs(r) < 1e-6:
         return s, ff, ft
     for _ in range(8):  # Newton from the last solution (the object moves little between steps)
-        slope = float(law.stiffness_n_per_mm(finger_travel_mm + s).sum()
-                      + law.stiffness_n_per_mm(thumb_travel_mm - s))
+        k = law.stiffness_n_per_mm(travel + sign * s)
+        slope = float(k[:-1].sum() + k[-1])
         s_new = min(max(s - r / slope, -max_shift_mm), max_shift_mm)
         r_new, ff, ft = residual(s_new)
         if abs(r_new) >= abs(r) and abs(r) > 1e-4:
@@ -119,7 +134,7 @@ def slip_distance_mm(fz_n, depth_mm, friction: float, k_t2: float):
 def mindlin_force_n(shear_mm: np.ndarray, fz_n, depth_mm, friction: float, k_t2: float) -> np.ndarray:
     """Tangential force (N, along the shear) of each contact for its elastic shear (N, 2) in mm:
     T = mu Fz (1 - (1 - s / s*)^1.5) up to s*, mu Fz beyond (the twin's ``solve_contact``)."""
-    s = np.linalg.norm(shear_mm, axis=1)
+    s = row_norm(shear_mm)
     s_star = slip_distance_mm(fz_n, depth_mm, friction, k_t2)
     mu_n = friction * np.maximum(fz_n, 0.0)
     u = np.clip(s / np.maximum(s_star, 1e-12), 0.0, 1.0)

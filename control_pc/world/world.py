@@ -38,6 +38,7 @@ from control_pc.world.physics import (
     balance_normal,
     hertz_depth_mm,
     mindlin_force_n,
+    row_norm,
     slip_distance_mm,
 )
 from microtac_farm import FINGERS
@@ -100,6 +101,12 @@ class World:
                                             tangential_stiffness_n_per_mm=p.skin.tangential_stiffness_n_per_mm,
                                             friction_coefficient=self.friction)
         self.r_mm = np.array([p.contact_xy_mm[f] for f in FINGERS], dtype=float)
+        # constants of every step, worked out once (the world steps at 1 kHz, in real time too)
+        self._perp_mm = np.stack([-self.r_mm[:, 1], self.r_mm[:, 0]], axis=1)  # r rotated by 90 deg
+        self._r2_mm2 = (self.r_mm**2).sum(1)
+        self._tan_taper = np.tan(np.radians(p.cup.taper_deg))
+        self._tan_wedge = np.tan(np.radians(p.cup.wedge_angle_deg))
+        self._axes_of: Optional[tuple] = None  # (rotation, its grasp axes)
         # hand
         self.hand_command_ticks = float(p.hand.limits_ticks[0])
         self.hand_position_ticks = float(p.hand.limits_ticks[0])
@@ -213,8 +220,11 @@ class World:
 
     def grasp_axes(self) -> np.ndarray:
         """Rows x', y', n' (base frame) along which the grasp frame's forces are measured."""
-        m = self.arm.rotation.as_matrix()
-        return np.stack([m[:, 0], m @ _Y_SENSE, m[:, 2]])
+        rotation = self.arm.rotation
+        if self._axes_of is None or self._axes_of[0] is not rotation:  # the arm turned
+            m = rotation.as_matrix()
+            self._axes_of = (rotation, np.stack([m[:, 0], m @ _Y_SENSE, m[:, 2]]))
+        return self._axes_of[1].copy()
 
     def tilt_deg(self) -> float:
         """The cup's tilt from upright: the angle between gravity and y' (the paper's theta_y)."""
@@ -275,8 +285,8 @@ class World:
         # the integral action wins the droop back (it tracks the droop, so it cannot wind up)
         gain = min(h / hp.servo_integral_time_s, 1.0)
         self.servo_integral_ticks += (droop - self.servo_integral_ticks) * gain
-        rate = np.clip(err / hp.motor_time_constant_s, -hp.motor_max_speed_ticks_per_s,
-                       hp.motor_max_speed_ticks_per_s)
+        rate = min(max(err / hp.motor_time_constant_s, -hp.motor_max_speed_ticks_per_s),
+                   hp.motor_max_speed_ticks_per_s)
         self.hand_position_ticks += rate * h
 
     def _step_arm(self, h: float) -> None:
@@ -367,7 +377,7 @@ class World:
         travel = np.array([hp.travel_mm_per_tick[f] * (q - hp.contact_ticks[f]) for f in FINGERS])
         travel = travel - self.relax_mm - self.dent_mm
         if p.obj == "cup" and not self.supported:
-            travel = travel + self.disp_mm[1] * np.tan(np.radians(p.cup.taper_deg))
+            travel = travel + self.disp_mm[1] * self._tan_taper
         self.load_n = load = self._external_load()
         if self.dropped:
             self.fz_n[:] = 0.0
@@ -411,17 +421,17 @@ class World:
             return
         k_t2 = p.skin.tangential_stiffness_n_per_mm
         depth = hertz_depth_mm(self.fz_n, p.skin.normal_stiffness_n_per_mm15)
-        perp = np.stack([-self.r_mm[:, 1], self.r_mm[:, 0]], axis=1)
+        perp = self._perp_mm
         surface = self.disp_mm[None, :] + self.angle_rad * perp
         shear = surface - self.anchors_mm
-        s = np.linalg.norm(shear, axis=1)
+        s = row_norm(shear)
         s_star = slip_distance_mm(self.fz_n, depth, self.friction, k_t2)
         over = s > s_star
         if np.any(over):  # gross slip at those contacts: the skin holds s*, the surface slides
             scale = np.where(over, s_star / np.maximum(s, 1e-12), 1.0)
             new_shear = shear * scale[:, None]
             new_anchors = surface - new_shear
-            self.gross_slip_mm += float(np.linalg.norm(new_anchors - self.anchors_mm, axis=1).mean())
+            self.gross_slip_mm += float(row_norm(new_anchors - self.anchors_mm).mean())
             if self.slip_onset_kg is None and self.gross_slip_mm > 0.2:
                 self.slip_onset_kg = self.rice_kg
             self.anchors_mm = new_anchors
@@ -430,12 +440,13 @@ class World:
         self.shear_force_n = forces
         load = self.load_n[:2].copy()
         if p.obj == "cup":  # squeezing a cone pushes it towards its wide end (its rim, -y')
-            load[1] -= float(self.fz_n.sum()) * np.tan(np.radians(p.cup.wedge_angle_deg))
+            load[1] -= float(self.fz_n.sum()) * self._tan_wedge
         mass = self.mass_kg
         com = self.com_mm if p.obj == "cup" else np.zeros(2)
         rice_share = self.rice_kg / mass if mass > 0 else 0.0
         torque_load = rice_share * (com[0] * load[1] - com[1] * load[0])  # N mm about n'
-        k_total = float(np.sum(np.where(depth > 0, k_t2 * np.sqrt(depth / 2.0), 0.0)))  # N/mm
+        k_each = np.where(depth > 0, k_t2 * np.sqrt(depth / 2.0), 0.0)  # N/mm, per contact
+        k_total = float(np.sum(k_each))
         zeta = p.skin.damping_ratio
         # m [kg] * a [mm/s^2] / 1000 = F [N]
         c_lin = 2 * zeta * np.sqrt(max(k_total, 1e-9) * 1000.0 * mass)  # N s/m
@@ -444,13 +455,13 @@ class World:
         self.disp_mm = self.disp_mm + self.vel_mm_s * h
         inertia = mass * (35.0**2) / 2.0  # kg mm^2, a 70 mm cup
         torque = torque_load - float(np.sum(perp * forces))  # N mm
-        k_rot = float(np.sum(np.where(depth > 0, k_t2 * np.sqrt(depth / 2.0), 0.0) * (self.r_mm**2).sum(1)))
+        k_rot = float(np.sum(k_each * self._r2_mm2))
         c_rot = 2 * zeta * np.sqrt(max(k_rot, 1e-9) * 1000.0 * inertia)  # N mm s (k_rot in N mm)
         # inertia [kg mm^2] * alpha / 1000 = torque [N mm]  (1 N mm = 1 kg mm^2 / s^2 / 1000)
         ang_acc = 1000.0 * (torque - c_rot * self.ang_vel / 1000.0) / inertia
         self.ang_vel += ang_acc * h
         self.angle_rad += self.ang_vel * h
-        self.slid_mm = float(np.linalg.norm(self.disp_mm))
+        self.slid_mm = math.sqrt(self.disp_mm.dot(self.disp_mm))
         gone = (self.slid_mm > (p.cup.drop_slip_mm if p.obj == "cup" else 30.0)
                 or (self.fz_n.sum() < 1e-4 and np.linalg.norm(load) > 0))
         if gone and not self.dropped:
@@ -460,31 +471,33 @@ class World:
 
     # ---- what the sensors and the experiment see --------------------------------------------
     def contact(self, finger: str) -> Contact:
-        """The fingertip's contact as the twin solves it (the frame is rendered from this)."""
+        """The fingertip's contact as the twin solves it (the frame is rendered from this). Solved
+        when first asked for after a step, one fingertip at a time: in real time each node asks
+        for its own."""
         if self._contacts is None:
-            self._contacts = self._solve_contacts()
+            self._contacts = {}
+        if finger not in self._contacts:
+            self._contacts[finger] = self._solve_contact(finger)
         return self._contacts[finger]
 
-    def _solve_contacts(self) -> dict:
+    def _solve_contact(self, finger: str) -> Contact:
         p = self.params
-        depth = hertz_depth_mm(self.fz_n, p.skin.normal_stiffness_n_per_mm15)
-        shear = self._shear_mm()
+        i = FINGERS.index(finger)
+        fz = float(self.fz_n[i])
+        depth = float(hertz_depth_mm(self.fz_n, p.skin.normal_stiffness_n_per_mm15)[i])
         if self.supported or self.dropped:
-            shear = np.zeros_like(shear)
-        out = {}
-        for i, f in enumerate(FINGERS):
-            alpha, beta = p.surface_tilt_deg[f]
-            z = float(depth[i]) if self.fz_n[i] > 0 else 0.0
-            pose = ContactPose(z_mm=z, alpha_deg=float(alpha) if z > 0 else 0.0,
-                               beta_deg=float(beta) if z > 0 else 0.0,
-                               x_mm=float(shear[i, 0]), y_mm=float(shear[i, 1]))
-            out[f] = solve_contact(pose, self.contact_params)
-        return out
+            x_mm = y_mm = 0.0
+        else:
+            x_mm, y_mm = (float(v) for v in self._shear_mm()[i])
+        alpha, beta = p.surface_tilt_deg[finger]
+        z = depth if fz > 0 else 0.0
+        pose = ContactPose(z_mm=z, alpha_deg=float(alpha) if z > 0 else 0.0,
+                           beta_deg=float(beta) if z > 0 else 0.0, x_mm=x_mm, y_mm=y_mm)
+        return solve_contact(pose, self.contact_params)
 
     def _shear_mm(self) -> np.ndarray:
         """Each contact's elastic shear: where the object's surface is against where it stuck."""
-        perp = np.stack([-self.r_mm[:, 1], self.r_mm[:, 0]], axis=1)
-        return (self.disp_mm[None, :] + self.angle_rad * perp) - self.anchors_mm
+        return (self.disp_mm[None, :] + self.angle_rad * self._perp_mm) - self.anchors_mm
 
     def ft_reading_n(self) -> np.ndarray:
         """The bar's FT sensor (experiment 3): the leader's force along x', y', n', with its noise."""
@@ -523,5 +536,5 @@ class World:
 
 
 def _limit(v: np.ndarray, max_norm: float) -> np.ndarray:
-    n = float(np.linalg.norm(v))
+    n = math.sqrt(v.dot(v))  # np.linalg.norm's own sum for a vector, without its overhead
     return v * (max_norm / n) if n > max_norm > 0 else v

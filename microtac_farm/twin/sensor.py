@@ -53,6 +53,11 @@ class CameraNoise:
         h, w = self.shape
         self._fields = [rng.normal(0, std, (h + self.margin_px, w + self.margin_px)).astype(np.int16)
                         for _ in range(max(1, int(fields)))] if std > 0 else []
+        # the same fields split into their positive and negative parts, as uint8: adding one and
+        # subtracting the other, each saturating, is the int16 sum clipped to 0-255 to the bit, at a
+        # third of its cost (no int16 copy of the frame; a node adds a field to 60 frames a second)
+        self._parts = [(np.clip(f, 0, 255).astype(np.uint8), np.clip(-f.astype(np.int32), 0, 255)
+                        .astype(np.uint8)) for f in self._fields]
         self._stream = np.random.default_rng(self._seed + [1])
 
     def __bool__(self) -> bool:
@@ -61,15 +66,28 @@ class CameraNoise:
     def next(self) -> np.ndarray:
         return self._window(self._stream)
 
+    def add_next(self, frame: np.ndarray) -> np.ndarray:
+        """``frame`` (uint8) plus ``next()``, clipped to 0-255: a new frame, bit for bit
+        ``cv2.add(frame.astype(np.int16), next(), dtype=cv2.CV_8U)``."""
+        k, dy, dx = self._pick(self._stream)
+        h, w = self.shape
+        pos, neg = self._parts[k]
+        return cv2.subtract(cv2.add(frame, pos[dy:dy + h, dx:dx + w]), neg[dy:dy + h, dx:dx + w])
+
     def at(self, index: int) -> np.ndarray:
         index = int(index)  # frames before a stream's start have negative indices
         return self._window(np.random.default_rng(self._seed + [2, int(index < 0), abs(index)]))
 
+    def _pick(self, rng: np.random.Generator) -> tuple[int, int, int]:
+        """Which field, and the window's offset in it."""
+        k = int(rng.integers(len(self._fields)))
+        dy, dx = (int(v) for v in rng.integers(0, self.margin_px + 1, size=2))
+        return k, dy, dx
+
     def _window(self, rng: np.random.Generator) -> np.ndarray:
         h, w = self.shape
-        field = self._fields[int(rng.integers(len(self._fields)))]
-        dy, dx = (int(v) for v in rng.integers(0, self.margin_px + 1, size=2))
-        return field[dy:dy + h, dx:dx + w]  # a view: int16, the frame's shape
+        k, dy, dx = self._pick(rng)
+        return self._fields[k][dy:dy + h, dx:dx + w]  # a view: int16, the frame's shape
 
 
 class TwinSensor:
@@ -152,10 +170,12 @@ class TwinSensor:
         levels = p.marker_level * (1.0 - 0.6 * p.vignetting * np.clip(rr, 0, 1) ** 2)
         c_fixed = np.round(centres * _ONE).astype(np.int64)
         r_fixed = np.round(radius_px * _ONE).astype(np.int64)
-        for (x, y), r, level in zip(c_fixed, r_fixed, levels):
-            cv2.circle(img, (int(x), int(y)), int(r), int(level), -1, cv2.LINE_AA, _SHIFT)
+        # plain ints for cv2 (numpy scalars cost more to convert than the circle takes to draw)
+        for x, y, r, level in zip(c_fixed[:, 0].tolist(), c_fixed[:, 1].tolist(), r_fixed.tolist(),
+                                  levels.astype(np.int64).tolist()):
+            cv2.circle(img, (x, y), r, level, -1, cv2.LINE_AA, _SHIFT)
         if add_noise and self._noise:
-            img = cv2.add(img.astype(np.int16), self._noise.next(), dtype=cv2.CV_8U)
+            img = self._noise.add_next(img)
         return img
 
     def observe(self, pose: ContactPose, add_noise: bool = True) -> tuple[np.ndarray, Contact]:
