@@ -140,3 +140,25 @@ def test_preload_names_a_corrupt_frame_at_start(tmp_path):
     (tmp_path / "processed_images" / "image_2.png").write_bytes(b"nope")
     with pytest.raises(CorruptFrameError, match="image_2.png"):
         ReplaySource("index", str(tmp_path), rate_hz=10, preload=True).start()
+
+
+def test_simulated_frames_are_stamped_at_their_exposure_not_after_their_rendering():
+    # A frame shows the contact of the moment its renderer was asked for; a loaded machine takes
+    # milliseconds to draw it, and that time is part of the reading's age (the control loop
+    # refuses readings by their age), as a real camera's readout is.
+    import time
+
+    class Slow:
+        def __init__(self):
+            self.asked = []
+
+        def render(self, time_s):
+            self.asked.append(time_s)
+            time.sleep(0.03)
+            return np.full((9, 16), 40, np.uint8)
+
+    renderer = Slow()
+    with SimulatedSource("index", renderer, rate_hz=20) as src:
+        frames = [src.next_frame(after_index=i - 1, timeout_s=2) for i in range(3)]
+    for frame in frames:  # stamped after the rendering, each would be 30 ms later than asked
+        assert frame.capture_time_s == renderer.asked[frame.index]

@@ -6,7 +6,8 @@ from a reader thread, so the newest frame is always ready, and offers three expl
 - ``frames()``: iterate over every new frame until the source ends.
 
 A backend implements ``_open()``, ``_grab()`` (block until the next image, return it with an
-optional tag such as the file it came from) and ``_release()``. Per-frame file errors
+optional tag such as the file it came from, and, when it knows better than the moment ``_grab``
+returns, the image's capture time) and ``_release()``. Per-frame file errors
 (``FrameError``) are logged and counted, and the reader goes on; the source ends on
 ``SourceClosedError`` (end of a non-looping replay) or on an unexpected error, which readers then see.
 """
@@ -61,8 +62,10 @@ class FrameSource(abc.ABC):
         """Acquire the device or files (called in ``start()``, errors propagate to the caller)."""
 
     @abc.abstractmethod
-    def _grab(self) -> tuple[np.ndarray, str]:
-        """Block until the next image is available and return ``(image, tag)``."""
+    def _grab(self) -> tuple:
+        """Block until the next image is available and return ``(image, tag)``, or
+        ``(image, tag, capture_time_s)`` (``time.monotonic()`` seconds) where the image was taken
+        earlier than it is returned: a simulated camera's exposure comes before its rendering."""
 
     def _release(self) -> None:  # noqa: B027 - optional hook
         """Release the device (called once from the reader thread when it stops)."""
@@ -102,7 +105,7 @@ class FrameSource(abc.ABC):
         try:
             while not self._stop.is_set():
                 try:
-                    image, tag = self._grab()
+                    grabbed = self._grab()
                 except FrameError as exc:
                     if isinstance(exc, SourceClosedError):
                         raise
@@ -118,7 +121,7 @@ class FrameSource(abc.ABC):
                 if self._stop.is_set():
                     break
                 consecutive = 0
-                self._publish(image, tag)
+                self._publish(*grabbed)
         except BaseException as exc:  # the reader thread must hand every failure to the readers
             with self._cond:
                 if self._ended is None:

@@ -52,13 +52,17 @@ class SimulatedSource(FrameSource):
         renderer = load_renderer(cfg.renderer, finger=name, **cfg.renderer_args)
         return cls(name, renderer, rate_hz=cfg.rate_hz or 60.0)
 
-    def _grab(self) -> tuple[np.ndarray, str]:
+    def _grab(self) -> tuple[np.ndarray, str, float]:
         self._timer.wait()
-        image = self.renderer.render(time.monotonic())
+        exposure_s = time.monotonic()
+        image = self.renderer.render(exposure_s)
         if not isinstance(image, np.ndarray) or image.dtype != np.uint8 or image.ndim not in (2, 3):
             raise FrameError(f"renderer of '{self.name}' returned an unusable frame: "
                              f"{type(image).__name__} {getattr(image, 'shape', '')}")
-        return image, ""
+        # stamped at the exposure, the moment whose contact the frame shows: the rendering's time
+        # (a world query and 1280x720 of drawing, longer on a loaded machine) is part of its age,
+        # as a real camera's readout is
+        return image, "", exposure_s
 
     def _release(self) -> None:
         close = getattr(self.renderer, "close", None)
