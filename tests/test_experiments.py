@@ -62,6 +62,44 @@ def test_a_trials_snapshot_of_the_tick_log_does_not_grow_while_the_loop_appends(
         log.close()
 
 
+def test_a_real_time_run_that_reads_late_says_so_in_its_summary(tmp_path):
+    # The shipped gains are tuned for readings a frame old; a real-time run on a machine that
+    # cannot keep five cameras, the world and the loop going reads them later, and its summary has
+    # to say that its trials measured the machine, not only the controller.
+    from control_pc.control.loop import TickInputs, TickRecord
+    from control_pc.experiments.recording import TickLog
+    from control_pc.experiments.summary import summarise_run, timing_warning, to_markdown
+    from control_pc.farm.reading import Reading
+
+    def reading(finger, age_s, now_s):
+        # captured age_s ago: 1 ms on the node, the rest since it reached the control PC
+        return Reading(finger, 0, 0.0, now_s - (age_s - 0.001), 0.001, 0.999, {"fy_n": 0.0})
+
+    log = TickLog(tmp_path / "ticks.csv")
+    try:
+        for i in range(100):
+            now = 10.0 + i / 60
+            age = 0.050 if i % 2 else 0.020  # 20 and 50 ms, by turns
+            inputs = TickInputs(now, {f: reading(f, age, now) for f in FINGERS}, 7000, None)
+            log(TickRecord(now, "", inputs, None, None, 0.0))
+        log(TickRecord(12.0, "sensor 'index': newest reading is 120 ms old", None, None, None, 0.0))
+        timing = log.timing()
+    finally:
+        log.close()
+    assert timing["ticks"] == 101 and timing["held_ticks"] == 1
+    assert timing["age_p50_ms"] == pytest.approx(35.0) and timing["age_p99_ms"] == pytest.approx(50.0)
+    assert timing["age_p90_ms"] == pytest.approx(50.0)
+    loop = {"ticks": 101, "overruns": 0, "period_target_ms": 1000 / 60, "period_p50_ms": 16.7,
+            "period_p99_ms": 30.0, "jitter_p50_ms": 0.5, "jitter_p99_ms": 10.0}
+    late = summarise_run("exp3", None, [], 1.0, loop, timing)
+    assert "Timing not kept" in late["timing_warning"] and "3.0 frames" in late["timing_warning"]
+    assert late["timing_warning"] in to_markdown(late) and "held the hand" in to_markdown(late)
+    on_time = dict(timing, age_p50_ms=16.0, age_p99_ms=30.0, held_ticks=0)
+    assert timing_warning(loop, on_time) is None
+    assert timing_warning(loop, dict(on_time, held_ticks=5)) is not None  # 5 % of ticks held
+    assert timing_warning(dict(loop, ticks=0), timing) is None  # lock-step: no loop timer, no warning
+
+
 def test_backward_rate_is_the_controllers_difference_and_read_over_true_its_gain():
     t = np.arange(30) / 60.0
     x = 0.2 * t + 1.0

@@ -14,6 +14,8 @@ import threading
 from pathlib import Path
 from typing import Optional
 
+import numpy as np
+
 from control_pc.control.loop import TickRecord
 from microtac_farm import FINGERS
 
@@ -47,6 +49,11 @@ class TickLog:
         self.rows: list[dict] = []
         self._lock = threading.Lock()
         self._last_arm_pose = None
+        # the run's timing, over every trial: each fingertip's reading age at every tick that had
+        # readings, and the ticks the loop held because a reading was too old
+        self._ages_ms: list[float] = []
+        self._ticks = 0
+        self._held_ticks = 0
 
     def set_context(self, trial: str, phase: str) -> None:
         with self._lock:
@@ -66,10 +73,12 @@ class TickLog:
     def __call__(self, record: TickRecord) -> None:
         row: dict = {"time_s": record.time_s, "trial": self.trial, "phase": self.phase,
                      "stale": record.stale[:200]}
+        ages = []
         if record.inputs is not None:
             for f, r in record.inputs.readings.items():
                 row[f"{f}_ssim"] = r.ssim
-                row[f"{f}_age_ms"] = r.age_s(record.time_s) * 1e3
+                row[f"{f}_age_ms"] = age = r.age_s(record.time_s) * 1e3
+                ages.append(age)
                 for k in PRED_KEYS:
                     row[f"{f}_{k}"] = (r.predictions or {}).get(k)
             row["hand_position_ticks"] = record.inputs.hand_position_ticks
@@ -99,6 +108,21 @@ class TickLog:
         with self._lock:
             self._writer.writerow(row)
             self.rows.append(row)
+            self._ticks += 1
+            self._held_ticks += bool(record.stale)
+            self._ages_ms.extend(ages)
+
+    def timing(self) -> dict:
+        """The run's readings as the loop saw them: their ages (ms, every fingertip at every tick
+        that had readings) at p50, p90 and p99, and how many ticks held the hand on a stale one."""
+        with self._lock:
+            ages = np.asarray(self._ages_ms, dtype=float)
+            ticks, held = self._ticks, self._held_ticks
+        ages = ages[np.isfinite(ages)]
+        out = {"ticks": ticks, "held_ticks": held}
+        for q in (50, 90, 99):
+            out[f"age_p{q}_ms"] = float(np.percentile(ages, q)) if ages.size else None
+        return out
 
     def close(self) -> None:
         self._fh.close()

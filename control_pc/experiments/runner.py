@@ -245,7 +245,8 @@ def run_experiment(args) -> int:
         logging.getLogger().removeHandler(handler)
         handler.close()
     summary = summarise_run(args.exp, cfg, results, wall_s=time.monotonic() - t0,
-                            loop_stats=rig.loop.timer.stats() if rig is not None else {})
+                            loop_stats=rig.loop.timer.stats() if rig is not None else {},
+                            readings=ticklog.timing())
     write_summary(folder, summary)
     from control_pc.experiments.plots import plot_run
 

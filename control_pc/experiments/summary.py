@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Optional
 
 import numpy as np
 
@@ -15,13 +16,40 @@ def _stat(results, key):
     return summarise([r.get(key) for r in results if isinstance(r.get(key), (int, float))])
 
 
-def summarise_run(exp: str, cfg, results: list[dict], wall_s: float, loop_stats: dict) -> dict:
+#: readings older than this many frames at p50 are more latency than the shipped gains are tuned
+#: for (a frame; docs/experiments.md, "Latency"), as is a loop that held on stale ones this often
+LATE_P50_FRAMES = 1.5
+HELD_FRACTION = 0.01
+
+
+def timing_warning(loop_stats: dict, readings: Optional[dict]) -> Optional[str]:
+    """A sentence for the summary when a real-time run did not keep the timing the gains are tuned
+    for (the lock-step rig's latency is what ``--latency-ms`` asked for, and it has no loop timer)."""
+    frame_ms = (loop_stats or {}).get("period_target_ms")
+    if not readings or not frame_ms or not loop_stats.get("ticks") or readings.get("age_p50_ms") is None:
+        return None
+    p50, p99 = readings["age_p50_ms"], readings["age_p99_ms"]
+    held, ticks = readings.get("held_ticks", 0), max(readings.get("ticks", 0), 1)
+    if p50 <= LATE_P50_FRAMES * frame_ms and held <= HELD_FRACTION * ticks:
+        return None
+    return (f"Timing not kept: the readings were {p50:.0f} ms old at p50 and {p99:.0f} ms at p99"
+            f" ({p50 / frame_ms:.1f} and {p99 / frame_ms:.1f} frames), and the loop held the hand on"
+            f" stale readings in {held} of {ticks} ticks. The shipped gains are tuned for a reading"
+            " one frame old (docs/experiments.md, \"Latency\"), so these trials measure this"
+            " machine's load as much as the controller: here the five simulated cameras, the world"
+            " and the loop share the cores, where the rig gives each camera its own Jetson."
+            " `--rig lockstep` runs the same code on the simulated clock.")
+
+
+def summarise_run(exp: str, cfg, results: list[dict], wall_s: float, loop_stats: dict,
+                  readings: Optional[dict] = None) -> dict:
     main = [r for r in results if not r["trial"].startswith("baseline") and r.get("gravity_scaling", True)
             and r.get("gain_law", "force_modulated") == "force_modulated"]
     baselines = [r for r in results if r not in main]
     out = {"experiment": exp, "wall_s": wall_s, "trials": len(main), "paper": PAPER[exp],
-           "control_loop": loop_stats, "passed_trials": sum(1 for r in main if r.get("passed")),
-           "baselines": baselines}
+           "control_loop": loop_stats, "readings": readings,
+           "timing_warning": timing_warning(loop_stats, readings),
+           "passed_trials": sum(1 for r in main if r.get("passed")), "baselines": baselines}
     out["passed"] = bool(main) and out["passed_trials"] == len(main)
     if exp == "exp1":
         groups = {}
@@ -65,6 +93,13 @@ def to_markdown(s: dict) -> str:
         lines += [f"Control loop: period p50 {loop['period_p50_ms']:.2f} ms, p99 {loop['period_p99_ms']:.2f} ms;"
                   f" jitter p50 {loop['jitter_p50_ms']:.2f} ms, p99 {loop['jitter_p99_ms']:.2f} ms;"
                   f" {loop['overruns']} overruns in {loop['ticks']} ticks.", ""]
+    readings = s.get("readings") or {}
+    if readings.get("age_p50_ms") is not None:
+        lines += [f"Readings: {readings['age_p50_ms']:.1f} ms old at p50, {readings['age_p90_ms']:.1f} ms"
+                  f" at p90, {readings['age_p99_ms']:.1f} ms at p99; the hand held on stale readings in"
+                  f" {readings['held_ticks']} of {readings['ticks']} ticks.", ""]
+    if s.get("timing_warning"):
+        lines += [f"**{s['timing_warning']}**", ""]
     if exp == "exp1":
         lines += ["| input | rice (g) | passed | settling (s) | steady-state error (N/s) | max error during input (N/s)"
                   " | true shear: settling (s) | true shear: max error (N/s) | shear read / true"
