@@ -226,13 +226,14 @@ def test_shear_rate_over_seconds_keeps_its_span_when_the_ticks_are_uneven():
         assert even.push(i / 60, 0.0, y) == by_samples.push(i / 60, 0.0, y)
     t = np.cumsum(rng.choice([0.005, 0.017, 0.045], 2000))  # a loaded machine's ticks
     timed, counted = ShearRate(window_s=0.25), ShearRate(window=15)
+    assert timed.span_s is None  # nothing taken yet
     spans_timed, spans_counted = [], []
     for ti in t:
         if timed.push(ti, 0.0, 2.0 * ti) is not None:
             assert timed.rate[1] == pytest.approx(2.0)  # a steady 2 N/s, whatever the ticks
-            spans_timed.append(ti - timed._samples[0][0])
+            spans_timed.append(timed.span_s)
         if counted.push(ti, 0.0, 2.0 * ti) is not None:
-            spans_counted.append(ti - counted._samples[0][0])
+            spans_counted.append(counted.span_s)
     assert min(spans_timed) >= 0.25 - 1e-6 and max(spans_timed) < 0.25 + 0.045 + 1e-9
     assert max(spans_counted) - min(spans_counted) > 0.3  # 15 ticks: 0.1 s to 0.5 s and more
     with pytest.raises(ValueError, match="window_s"):

@@ -116,6 +116,44 @@ def test_backward_rate_is_the_controllers_difference_and_read_over_true_its_gain
     assert np.isnan(m.read_over_true(t, np.ones(300), truth, 1.9, t[-1]))  # a truth that never moves
 
 
+def test_backward_rate_differences_the_truth_over_the_controllers_window_in_seconds():
+    # In real time the ticks come unevenly: the truth must be differenced as the loop differenced
+    # the reading, over its 0.25 s, not over 15 ticks that may span 0.1 s or 0.5 s.
+    from control_pc.controllers.grasp_frame import ShearRate
+
+    rng = np.random.default_rng(2)
+    t = np.cumsum(rng.choice([0.005, 0.017, 0.045], 400))
+    x = np.sin(3.0 * t) + 0.01 * rng.normal(size=t.size)
+    loop = ShearRate(15, "difference", 0.25)
+    expected = [np.nan if (r := loop.push(ti, 0.0, xi)) is None else r[1] for ti, xi in zip(t, x)]
+    got = m.backward_rate(t, x, 15, "difference", 0.25)
+    assert np.array_equal(np.isnan(got), np.isnan(expected))
+    assert np.array_equal(got[~np.isnan(got)], np.asarray(expected)[~np.isnan(got)])
+    assert not np.allclose(np.nan_to_num(got), np.nan_to_num(m.backward_rate(t, x, 15)))  # 15 ticks differ
+    fit = ShearRate(15, "least_squares", 0.25)
+    expected = [np.nan if (r := fit.push(ti, 0.0, xi)) is None else r[1] for ti, xi in zip(t, x)]
+    got = m.backward_rate(t, x, 15, "least_squares", 0.25)
+    assert np.array_equal(np.isnan(got), np.isnan(expected)) and np.isfinite(got[-1])
+    assert np.array_equal(got[~np.isnan(got)], np.asarray(expected)[~np.isnan(got)])
+    with pytest.raises(ValueError, match="rate method"):
+        m.backward_rate(t, x, 15, "median")
+
+
+def test_tail_copies_only_the_newest_rows(tmp_path):
+    from control_pc.control.loop import TickRecord
+    from control_pc.experiments.recording import TickLog
+
+    log = TickLog(tmp_path / "ticks.csv")
+    try:
+        for i in range(10):
+            log(TickRecord(i / 60, "", None, None, None, 0.0))
+        tail = log.tail(3)
+        log(TickRecord(10 / 60, "", None, None, None, 0.0))
+        assert [r["time_s"] for r in tail] == [7 / 60, 8 / 60, 9 / 60] and log.tail(0) == []
+    finally:
+        log.close()
+
+
 def _run(tmp_path, *args) -> tuple[int, object]:
     code = main(["run", *args, "--rig", "lockstep", "--oracle", "--out", str(tmp_path)])
     exp = args[0]

@@ -114,6 +114,14 @@ class ShearRate:
     def __len__(self) -> int:
         return len(self._samples)
 
+    @property
+    def span_s(self) -> Optional[float]:
+        """The seconds the last rate was taken over (newest sample's time less the oldest's in
+        the window); None before the window has filled."""
+        if self.rate is None or len(self._samples) < 2:
+            return None
+        return self._samples[-1][0] - self._samples[0][0]
+
     def reset(self) -> None:
         self._samples.clear()
         self.rate = None

@@ -12,9 +12,8 @@ from collections.abc import Sequence
 from typing import Optional
 
 import numpy as np
-from numpy.lib.stride_tricks import sliding_window_view
 
-from control_pc.controllers.grasp_frame import RATE_METHODS
+from control_pc.controllers.grasp_frame import RATE_METHODS, ShearRate
 
 #: the paper's numbers, for the summaries
 PAPER = {
@@ -94,28 +93,23 @@ def slope_per_s(t: Sequence[float], x: Sequence[float]) -> float:
 
 
 def backward_rate(t: Sequence[float], x: Sequence[float], window: int,
-                  method: str = "difference") -> np.ndarray:
-    """The controller's shear rate of ``x`` per sample, offline (``ShearRate``'s two methods):
-    ``(x[i] - x[i - window]) / (t[i] - t[i - window])``, or with ``method="least_squares"`` the
-    slope of the least-squares line through samples ``i - window .. i``. nan for the first
-    ``window`` samples and wherever a sample it uses is nan."""
-    t, x = np.asarray(t, float), np.asarray(x, float)
-    w = int(window)
-    if w < 1:
-        raise ValueError(f"window must be >= 1 sample, got {window}")
-    if method not in RATE_METHODS:
+                  method: str = "difference", window_s: Optional[float] = None) -> np.ndarray:
+    """The controller's shear rate of ``x`` at every sample, offline: ``ShearRate`` itself (the
+    same window, in samples or with ``window_s`` in seconds, and the same method) run over the
+    samples, so the truth is differenced exactly as the loop differenced the reading. nan until the
+    window is full, and from a nan sample until it has filled again."""
+    if method not in RATE_METHODS:  # ShearRate says the same; checked before any sample
         raise ValueError(f"rate method must be one of {RATE_METHODS}, got {method!r}")
+    rate = ShearRate(int(window), method, window_s)
+    t, x = np.asarray(t, float), np.asarray(x, float)
     out = np.full(x.shape, np.nan)
-    if len(x) <= w:
-        return out
-    with np.errstate(invalid="ignore", divide="ignore"):
-        if method == "difference":
-            out[w:] = (x[w:] - x[:-w]) / (t[w:] - t[:-w])
-        else:
-            tt = sliding_window_view(t, w + 1)
-            xx = sliding_window_view(x, w + 1)
-            dt = tt - tt.mean(axis=1, keepdims=True)
-            out[w:] = np.sum(dt * (xx - xx.mean(axis=1, keepdims=True)), axis=1) / np.sum(dt * dt, axis=1)
+    for i, (ti, xi) in enumerate(zip(t.tolist(), x.tolist())):
+        if not (np.isfinite(ti) and np.isfinite(xi)):
+            rate.reset()
+            continue
+        got = rate.push(ti, 0.0, xi)
+        if got is not None:
+            out[i] = got[1]
     return out
 
 

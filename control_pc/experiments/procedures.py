@@ -95,11 +95,11 @@ def wait_until_steady(rig: ExperimentRig, ticklog: TickLog, key: str, rate_per_s
     def steady() -> bool:
         if rig.now() - start < window_s:
             return False
-        rows = ticklog.snapshot()
+        rows = ticklog.tail(600)  # 10 s at 60 Hz: more than any window asked for here
         if not rows:
             return False
         t_end = float(rows[-1]["time_s"])
-        recent = [r for r in rows[-600:] if float(r["time_s"]) >= t_end - window_s]
+        recent = [r for r in rows if float(r["time_s"]) >= t_end - window_s]
         rate = m.slope_per_s(_f(recent, "time_s"), _f(recent, key))
         return bool(np.isfinite(rate) and abs(rate) < rate_per_s)
 
@@ -152,8 +152,8 @@ def exp1_trial(rig: ExperimentRig, ticklog: TickLog, cfg: Exp1Config, gains: Con
         "slid_mm": float(np.nanmax(_f(rows, "true_slid_mm"))) if rows else None,
         "stale_ticks": sum(1 for r in rows if r.get("stale")),
     }
-    out.update(_true_shear_metrics(rows, t, t_start, t_end, gains.force_feedback.window,
-                                   gains.force_feedback.rate))
+    ff = gains.force_feedback
+    out.update(_true_shear_metrics(rows, t, t_start, t_end, ff.window, ff.rate, ff.window_s))
     if kind == "step":
         out["passed"] = bool(grasped and settle <= 0.5 and not out["dropped"] and not out["crushed"])
     else:
@@ -166,7 +166,7 @@ def exp1_trial(rig: ExperimentRig, ticklog: TickLog, cfg: Exp1Config, gains: Con
 
 
 def _true_shear_metrics(rows: list, t: np.ndarray, t_start: float, t_end: float, window: int,
-                        rate_method: str = "difference") -> dict:
+                        rate_method: str = "difference", window_s: Optional[float] = None) -> dict:
     """The same criteria on the world's true summed shear (simulated rigs; None on the real one): a
     fingertip model that reads only part of the shear shows a smaller error than the grasp has, and
     ``shear_read_over_true`` says how much of it the fingertips read while the rice went in."""
@@ -174,7 +174,7 @@ def _true_shear_metrics(rows: list, t: np.ndarray, t_start: float, t_end: float,
     if not np.any(np.isfinite(true_fy)):
         return {"settling_time_true_s": None, "max_error_during_input_true_n_per_s": None,
                 "shear_read_over_true": None}
-    rate = m.backward_rate(t, true_fy, window, rate_method)
+    rate = m.backward_rate(t, true_fy, window, rate_method, window_s)
     return {"settling_time_true_s": m.settling_time_s(t, rate, t_end, 0.05),
             "max_error_during_input_true_n_per_s": m.max_abs_between(t, rate, t_start, t_end),
             # from just before the rice to the end of the trial, the grasp at rest at both ends

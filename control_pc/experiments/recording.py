@@ -70,6 +70,12 @@ class TickLog:
         with self._lock:
             return list(self.rows)
 
+    def tail(self, n: int) -> list[dict]:
+        """The trial's last ``n`` rows, copied under the lock (a poll of the newest rows that does
+        not copy a long trial's every row each time)."""
+        with self._lock:
+            return self.rows[-int(n):] if n > 0 else []
+
     def __call__(self, record: TickRecord) -> None:
         row: dict = {"time_s": record.time_s, "trial": self.trial, "phase": self.phase,
                      "stale": record.stale[:200]}
