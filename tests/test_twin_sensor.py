@@ -115,3 +115,23 @@ def test_camera_noise_added_in_uint8_parts_is_the_clipped_int16_sum_bit_for_bit(
         got = parts.add_next(frame)
         assert got.dtype == np.uint8 and np.array_equal(got, expected)
     assert np.any(expected == 0) and np.any(expected == 255)  # both ends were clipped
+
+
+def test_a_contact_that_has_not_moved_draws_the_same_frame_without_drawing_it_again():
+    # A grasp at rest, or a fingertip out of contact, asks for the same markers frame after frame;
+    # the twin reuses the markers it drew (to the 1/16 px cv2 draws them at), and the frames are
+    # the ones drawing them afresh gives, noise and all.
+    still, fresh = TwinSensor(make_sensor_params("ring")), TwinSensor(make_sensor_params("ring"))
+    pose = ContactPose(z_mm=1.2, x_mm=0.3)
+    frames = [still.observe(pose)[0] for _ in range(4)]
+    assert still.markers_drawn == 1
+    for frame in frames:
+        fresh._clean = None  # draw every time
+        assert np.array_equal(frame, fresh.observe(pose)[0])
+    assert fresh.markers_drawn == 4
+    clean = still.render_contact(still.observe(pose)[1], add_noise=False)
+    clean[:] = 0  # a caller's frame is its own: the kept markers are not touched
+    assert np.array_equal(still.render_contact(still.observe(pose)[1], add_noise=False),
+                          fresh.render_contact(fresh.observe(pose)[1], add_noise=False))
+    still.observe(ContactPose(z_mm=1.2, x_mm=0.35))
+    assert still.markers_drawn == 2  # it moved: drawn again

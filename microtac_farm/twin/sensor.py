@@ -112,6 +112,8 @@ class TwinSensor:
         self._marker_radius = (d.marker_radius_mm * self.params.marker_scale
                                * self.params.marker_size_jitter)
         self.background = self._background()
+        self._clean: Optional[tuple] = None  # (what was drawn, the noise-free frame it gave)
+        self.markers_drawn = 0  # frames whose markers were drawn, not reused from the last one
         self._noise = CameraNoise(self.background.shape, noise_std,
                                   [self.params.seed, zlib.crc32(self.params.name.encode())], noise_frames)
         self.reference_markers_px = self.project(self.marker_positions(None))[0]
@@ -164,19 +166,29 @@ class TwinSensor:
         p = self.params
         centres, distance = self.project(points_mm)
         radius_px = self._focal * self._marker_radius / distance
-        img = self.background.copy()
         # brightness falls off towards the rim, like the lighting of the skin
         rr = np.linalg.norm(centres - self._centre_px, axis=1) / max(self.dome_radius_px(), 1.0)
         levels = p.marker_level * (1.0 - 0.6 * p.vignetting * np.clip(rr, 0, 1) ** 2)
         c_fixed = np.round(centres * _ONE).astype(np.int64)
         r_fixed = np.round(radius_px * _ONE).astype(np.int64)
-        # plain ints for cv2 (numpy scalars cost more to convert than the circle takes to draw)
-        for x, y, r, level in zip(c_fixed[:, 0].tolist(), c_fixed[:, 1].tolist(), r_fixed.tolist(),
-                                  levels.astype(np.int64).tolist()):
-            cv2.circle(img, (x, y), r, level, -1, cv2.LINE_AA, _SHIFT)
+        level_int = levels.astype(np.int64)
+        # what cv2 is asked to draw, to the 1/16 px: a contact that has not moved by that much since
+        # the last frame (a grasp at rest, a fingertip out of contact) draws the same markers again
+        key = np.concatenate([c_fixed.ravel(), r_fixed, level_int])
+        if self._clean is not None and np.array_equal(key, self._clean[0]):
+            img = self._clean[1]
+        else:
+            img = self.background.copy()
+            # plain ints for cv2 (numpy scalars cost more to convert than the circle takes to draw)
+            for x, y, r, level in zip(c_fixed[:, 0].tolist(), c_fixed[:, 1].tolist(), r_fixed.tolist(),
+                                      level_int.tolist()):
+                cv2.circle(img, (x, y), r, level, -1, cv2.LINE_AA, _SHIFT)
+            img.setflags(write=False)  # kept for the next frame: nobody may draw on it
+            self._clean = (key, img)
+            self.markers_drawn += 1
         if add_noise and self._noise:
-            img = self._noise.add_next(img)
-        return img
+            return self._noise.add_next(img)  # a new frame
+        return img.copy()
 
     def observe(self, pose: ContactPose, add_noise: bool = True) -> tuple[np.ndarray, Contact]:
         """Solve the contact for ``pose`` and render the frame it produces."""
