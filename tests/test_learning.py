@@ -115,6 +115,34 @@ def test_consistency_training_makes_the_outputs_less_sensitive_to_camera_noise(t
     assert scatter(1000.0) < 0.7 * scatter(0.0)
 
 
+def test_training_config_names_what_is_wrong_and_the_train_loss_is_the_val_losss_measure(tiny):
+    with pytest.raises(ValueError, match="epochs must be >= 1"):
+        TrainConfig(epochs=0)
+    with pytest.raises(ValueError, match="consistency_weight must be a finite number >= 0"):
+        TrainConfig(consistency_weight=-1.0)
+    with pytest.raises(ValueError, match="consistency_noise_std must be > 0"):
+        TrainConfig(consistency_weight=10.0, consistency_noise_std=0.0)
+    with pytest.raises(ValueError, match="plateau_factor"):
+        TrainConfig(plateau_factor=0.0)
+    TrainConfig(consistency_noise_std=0.0)  # no consistency term: its noise is not used
+    ds = load_dataset(tiny, image_params=SMALL)
+    tr, va = split(ds, 0.75, seed=0)
+    torch.manual_seed(0)
+    cfg = TrainConfig(epochs=1, lr=0.0, augment_shift_px=0, consistency_weight=1e6)
+    model = PoseForceCNN(ARCH)
+    for m in model.modules():  # lr 0 and frozen batch-norm statistics: the model cannot change
+        if isinstance(m, torch.nn.modules.batchnorm._BatchNorm):
+            m.momentum = 0.0
+    epoch = train(model, tr, va, cfg, progress=False).history[0]
+    # the supervised loss alone, as val_loss measures it (a million times the consistency term
+    # would swamp it), with the consistency term beside it on its own
+    from microtac_farm.learning.training import evaluate_loss
+
+    assert epoch["train_consistency"] > 0 and 1e6 * epoch["train_consistency"] > 100 * epoch["train_loss"]
+    # within what batch statistics (training) against running ones (evaluation) make of it
+    assert epoch["train_loss"] == pytest.approx(evaluate_loss(model, tr, "cpu"), rel=0.25)
+
+
 def test_early_stopping_when_validation_stops_improving(tiny):
     ds = load_dataset(tiny, image_params=SMALL)
     tr, va = split(ds, 0.75, seed=0)

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import copy
 import logging
+import math
 import time
 from dataclasses import asdict, dataclass, field
 from typing import Optional
@@ -48,6 +49,25 @@ class TrainConfig:
     seed: int = 0
     device: str = "cpu"
     threads: Optional[int] = None  # torch CPU threads (None: torch's default)
+
+    def __post_init__(self) -> None:
+        problems = []
+        for name in ("epochs", "batch_size", "plateau_patience", "early_stop_patience"):
+            if int(getattr(self, name)) < 1:
+                problems.append(f"{name} must be >= 1, got {getattr(self, name)!r}")
+        for name in ("lr", "decay", "augment_shift_px", "augment_noise_std", "consistency_weight"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                problems.append(f"{name} must be a finite number >= 0, got {value!r}")
+        if not 0 < self.plateau_factor <= 1:
+            problems.append(f"plateau_factor must be in (0, 1], got {self.plateau_factor!r}")
+        if self.consistency_weight > 0 and not (math.isfinite(self.consistency_noise_std)
+                                                and self.consistency_noise_std > 0):
+            problems.append("consistency_noise_std must be > 0 grey levels when consistency_weight is"
+                            f" set (two equal draws would agree by construction), got"
+                            f" {self.consistency_noise_std!r}")
+        if problems:
+            raise ValueError("training config: " + "; ".join(problems))
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -109,7 +129,7 @@ def train(model: nn.Module, train_ds: TactileDataset, val_ds: TactileDataset, cf
     for epoch in range(cfg.epochs):
         model.train()
         t0 = time.perf_counter()
-        total, n = 0.0, 0
+        total, total_consistency, n = 0.0, 0.0, 0
         for x, y in loader:
             x, y = x.to(device), y.to(device)
             opt.zero_grad(set_to_none=True)
@@ -117,19 +137,23 @@ def train(model: nn.Module, train_ds: TactileDataset, val_ds: TactileDataset, cf
                 sd = cfg.consistency_noise_std / 255.0
                 pair = torch.cat([x + sd * torch.randn_like(x), x + sd * torch.randn_like(x)])
                 out_a, out_b = model(pair).chunk(2)
-                loss = (nn.functional.mse_loss(out_a, y)
-                        + cfg.consistency_weight * nn.functional.mse_loss(out_a, out_b))
+                supervised = nn.functional.mse_loss(out_a, y)
+                consistency = nn.functional.mse_loss(out_a, out_b)
+                loss = supervised + cfg.consistency_weight * consistency
+                total_consistency += float(consistency.detach()) * len(y)
             else:
-                loss = nn.functional.mse_loss(model(x), y)
+                loss = supervised = nn.functional.mse_loss(model(x), y)
             loss.backward()
             opt.step()
             decay.step()
-            total += float(loss.detach()) * len(y)
+            total += float(supervised.detach()) * len(y)  # the val loss's measure, to compare with it
             n += len(y)
         val = evaluate_loss(model, val_ds, device)
         lr_now = opt.param_groups[0]["lr"]
         best.history.append({"epoch": epoch, "train_loss": total / max(n, 1), "val_loss": val,
                              "lr": lr_now, "seconds": time.perf_counter() - t0})
+        if cfg.consistency_weight > 0:  # the unweighted mean squared disagreement of the two draws
+            best.history[-1]["train_consistency"] = total_consistency / max(n, 1)
         if val < best.best_val_loss - 1e-7:
             best.best_val_loss, best.best_epoch = val, epoch
             best.best_state = copy.deepcopy({k: v.detach().cpu() for k, v in model.state_dict().items()})
