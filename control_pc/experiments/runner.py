@@ -38,7 +38,7 @@ from control_pc.experiments.rig import (
     LockstepExperimentRig,
     WorldExperimenter,
 )
-from control_pc.experiments.summary import summarise_run, write_summary
+from control_pc.experiments.summary import summarise_run, timing_warning, write_summary
 from microtac_farm import FINGERS
 from microtac_farm.errors import ConfigError, FarmError
 from microtac_farm.runs import run_folder
@@ -228,6 +228,7 @@ def run_experiment(args) -> int:
         rig, owner = build_rig(args, folder, ticklog)
         plan = _plan(args.exp, cfg)
         bar = tqdm(plan, desc=args.exp, unit="trial")
+        warned = None
         with open(folder / "trials.jsonl", "a") as trials_out:
             for name, run in bar:
                 bar.set_postfix_str(name)
@@ -236,6 +237,10 @@ def run_experiment(args) -> int:
                 trials_out.write(json.dumps(result, default=_plain) + "\n")
                 trials_out.flush()
                 tqdm.write(_one_line(result))
+                if not warned:  # said after the first trial that shows it, not only at the end
+                    warned = timing_warning(rig.loop.timer.stats(), ticklog.timing())
+                    if warned:
+                        log.warning("%s", warned)
     finally:
         if rig is not None:
             rig.close()
