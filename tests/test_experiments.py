@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from control_pc.cli import main
+from control_pc.control.loop import LoopConfig
 from control_pc.experiments import metrics as m
 from control_pc.experiments.recording import COLUMNS, read_ticks
 from microtac_farm import FINGERS
@@ -271,3 +272,66 @@ def test_a_run_killed_part_way_keeps_every_tick_written(tmp_path):
     complete = [r for r in ticks.rows if r.get("time_s") not in (None, "")]
     assert len(complete) >= len(ticks) - 1  # at most the last line was being written
     assert not (csv_path.parent / "summary.json").exists()  # it was killed before the end
+
+
+def test_the_embedded_default_slows_world_cameras_and_loop_together_on_a_small_machine(monkeypatch, tmp_path):
+    # Two cores cannot keep five 60 Hz cameras, their models, the world and the loop in real time;
+    # the embedded default then runs all of them on one slowed clock, and the procedures, the
+    # controllers (the loop's clock) and the readings' ages all keep to it.
+    import os
+    import types
+
+    from control_pc.control.loop import TickInputs, TickRecord
+    from control_pc.experiments.rig import LiveExperimentRig
+    from control_pc.experiments.runner import _speed
+    from control_pc.farm.reading import Reading
+    from control_pc.hardware.mock import MockHand
+    from control_pc.world.api import WorldAPI
+    from microtac_farm.errors import ConfigError, StaleReadingError
+
+    args = types.SimpleNamespace(rig="embedded", farm=None, speed=None)
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1}, raising=False)
+    assert _speed(args) == 0.5
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1, 2, 3}, raising=False)
+    assert _speed(args) == 1.0
+    assert _speed(types.SimpleNamespace(rig="embedded", farm=None, speed=0.25)) == 0.25
+    with pytest.raises(ConfigError, match=r"in \(0, 1\]"):
+        _speed(types.SimpleNamespace(rig="embedded", farm=None, speed=2.0))
+    with pytest.raises(ConfigError, match="real time"):
+        _speed(types.SimpleNamespace(rig="embedded", farm="10.0.0.1:9090", speed=0.5))
+    assert _speed(types.SimpleNamespace(rig="lockstep", farm=None, speed=None)) == 1.0
+
+    class NoReadings:  # the loop holds the hand on every tick: enough to see its clock
+        def latest(self, finger, max_age_s=None):
+            raise StaleReadingError(f"sensor '{finger}': none yet")
+
+    records = []
+    rig = LiveExperimentRig(NoReadings(), MockHand(WorldAPI()), None, None, LoopConfig(rate_hz=100.0),
+                            on_tick=records.append, time_scale=0.5)
+    try:
+        wall0, sim0 = time.monotonic(), rig.now()
+        rig.wait(0.05)  # 50 ms of the rig's time: 100 ms of the wall clock's
+        wall1, sim1 = time.monotonic(), rig.now()
+    finally:
+        rig.close()
+    assert sim0 == pytest.approx(0.5 * wall0, abs=0.01) and wall1 - wall0 >= 0.1
+    assert sim1 - sim0 == pytest.approx(0.5 * (wall1 - wall0), abs=0.005)
+    assert records and all(0.5 * wall0 - 0.01 <= r.time_s <= 0.5 * wall1 + 0.01 for r in records)
+    with pytest.raises(ValueError, match="time_scale"):
+        LiveExperimentRig(NoReadings(), MockHand(WorldAPI()), None, None, LoopConfig(), time_scale=0.0)
+
+    # a reading that reached the control PC 20 ms of wall clock before the tick (1 ms on its node)
+    # is 10.5 ms old in the experiment's time
+    from control_pc.experiments.recording import TickLog
+
+    log = TickLog(tmp_path / "ticks.csv")
+    log.time_scale = 0.5
+    try:
+        wall = 1000.0
+        reading = Reading("index", 0, 0.0, wall - 0.020, 0.001, 0.999, {"fy_n": 0.0})
+        log(TickRecord(0.5 * wall, "", TickInputs(0.5 * wall, {"index": reading}, 7000, None),
+                       None, None, 0.0))
+        assert log.rows[0]["index_age_ms"] == pytest.approx(10.5)
+        assert log.timing()["time_scale"] == 0.5
+    finally:
+        log.close()

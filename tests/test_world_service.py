@@ -71,3 +71,26 @@ def test_hand_closing_on_the_world_shows_in_the_live_fingertips(live_rig):
     hand.set_position(-50)  # clamped to the open limit
     assert world.hand_state()["command_ticks"] == 0
     world._pyroRelease()
+
+
+def test_the_world_service_advances_speed_simulated_seconds_a_wall_clock_second():
+    import time
+
+    from control_pc.world.service import RealTimeRunner
+
+    class Counting:
+        advanced = 0.0
+
+        def advance(self, dt_s):
+            self.advanced += dt_s
+
+    api = Counting()
+    runner = RealTimeRunner(api, period_s=0.002, speed=0.5)
+    t0 = time.monotonic()
+    runner.start()
+    time.sleep(0.3)
+    runner.stop()
+    runner.join(1.0)
+    wall = time.monotonic() - t0
+    # never more than half the wall clock; a loaded machine may catch up less (50 ms at most a call)
+    assert 0.1 * wall < api.advanced <= 0.5 * wall + 1e-9

@@ -52,6 +52,9 @@ class TickLog:
         # the run's timing, over every trial: each fingertip's reading age at every tick that had
         # readings, and the ticks the loop held because a reading was too old
         self._ages_ms: list[float] = []
+        # simulated seconds per wall-clock second of the rig's clock (ticks' time_s); a reading's
+        # age is measured on the wall clock and logged in the rig's time
+        self.time_scale = 1.0
         self._ticks = 0
         self._held_ticks = 0
 
@@ -83,7 +86,8 @@ class TickLog:
         if record.inputs is not None:
             for f, r in record.inputs.readings.items():
                 row[f"{f}_ssim"] = r.ssim
-                row[f"{f}_age_ms"] = age = r.age_s(record.time_s) * 1e3
+                wall_now = record.time_s / self.time_scale
+                row[f"{f}_age_ms"] = age = r.age_s(wall_now) * self.time_scale * 1e3
                 ages.append(age)
                 for k in PRED_KEYS:
                     row[f"{f}_{k}"] = (r.predictions or {}).get(k)
@@ -119,13 +123,14 @@ class TickLog:
             self._ages_ms.extend(ages)
 
     def timing(self) -> dict:
-        """The run's readings as the loop saw them: their ages (ms, every fingertip at every tick
-        that had readings) at p50, p90 and p99, and how many ticks held the hand on a stale one."""
+        """The run's readings as the loop saw them: their ages (ms of the rig's time, every
+        fingertip at every tick that had readings) at p50, p90 and p99, how many ticks held the
+        hand on a stale one, and the rig's time scale."""
         with self._lock:
             ages = np.asarray(self._ages_ms, dtype=float)
             ticks, held = self._ticks, self._held_ticks
         ages = ages[np.isfinite(ages)]
-        out = {"ticks": ticks, "held_ticks": held}
+        out = {"ticks": ticks, "held_ticks": held, "time_scale": self.time_scale}
         for q in (50, 90, 99):
             out[f"age_p{q}_ms"] = float(np.percentile(ages, q)) if ages.size else None
         return out

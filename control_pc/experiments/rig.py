@@ -121,23 +121,32 @@ class LockstepExperimentRig(ExperimentRig):
 
 
 class LiveExperimentRig(ExperimentRig):
-    """The control loop runs in its own thread; procedures wait on the wall clock."""
+    """The control loop runs in its own thread; procedures wait on the wall clock.
+
+    ``time_scale`` (the embedded default on a small machine): the world, the cameras and the loop
+    all run at that many simulated seconds per wall-clock second, so the procedures' times, the
+    loop's clock (what the controllers see) and the waits are in simulated seconds:
+    ``time_scale * time.monotonic()``. ``loop_config`` is on the wall clock (its rate and reading
+    age already scaled). 1 is real time, and the real rig's only setting."""
 
     def __init__(self, farm, hand: Hand, arm: Arm, experimenter, loop_config: LoopConfig,
                  on_tick: Optional[Callable[[TickRecord], None]] = None,
-                 node_uris: Optional[dict] = None):
+                 node_uris: Optional[dict] = None, time_scale: float = 1.0):
+        if not 0 < time_scale <= 1:
+            raise ValueError(f"time_scale must be in (0, 1], got {time_scale!r}")
         self.farm = farm
         self.hand, self.arm = hand, arm
         self.experimenter = experimenter
-        self.loop = ControlLoop(farm, hand, arm, Idle(), loop_config, on_tick)
+        self.time_scale = float(time_scale)
+        self.loop = ControlLoop(farm, hand, arm, Idle(), loop_config, on_tick, clock=self.now)
         self.node_uris = node_uris or {}
         self.loop.start()
 
     def now(self) -> float:
-        return time.monotonic()
+        return self.time_scale * time.monotonic()
 
     def wait(self, seconds: float, until: Optional[Callable[[], bool]] = None) -> bool:
-        deadline = time.monotonic() + seconds
+        deadline = time.monotonic() + seconds / self.time_scale
         while time.monotonic() < deadline:
             if self.loop.error is not None:
                 raise self.loop.error

@@ -21,6 +21,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
+import os
 import time
 from pathlib import Path
 from typing import Optional
@@ -54,7 +55,8 @@ def _weights_overrides(runtime: str) -> dict:
 class _Embedded:
     """Name server + world + five live nodes + farm, all local; closes them all."""
 
-    def __init__(self, folder: Path, runtime: str, oracle: bool = False):
+    def __init__(self, folder: Path, runtime: str, oracle: bool = False, speed: float = 1.0,
+                 rate_hz: float = 60.0):
         from control_pc.farm.client import SensorFarm
         from control_pc.hardware.mock import MockArm, MockHand
         from control_pc.launcher import LocalFarm, free_port
@@ -62,18 +64,21 @@ class _Embedded:
 
         self.local = LocalFarm(ns_port=free_port(), log_dir=folder / "processes")
         self.local.start_name_server()
-        self.local.start_world(free_port())
+        # on a slowed clock the world advances `speed` simulated seconds a second and the cameras
+        # take rate_hz frames per simulated second: rate_hz * speed per wall-clock second
+        self.local.start_world(free_port(), extra=["--speed", repr(float(speed))])
         models = {} if oracle else _weights_overrides(runtime)
         self.node_uris = {}
         for f in FINGERS:
             port = free_port()
-            overrides = {"source.renderer_args.provider_args.ns_port": self.local.ns_port}
+            overrides = {"source.renderer_args.provider_args.ns_port": self.local.ns_port,
+                         "source.rate_hz": float(rate_hz) * float(speed)}
             if f in models:
                 overrides["model"] = models[f]["model"]
             self.local.start_node(str(REPO / "configs" / "sensors" / "live" / f"{f}.yaml"), port=port,
                                   finger=f, wait=False, overrides=overrides)
             self.node_uris[f] = f"PYRO:microtac.sensor.{f}@127.0.0.1:{port}"
-        self.farm = SensorFarm("127.0.0.1", self.local.ns_port, stale_after_s=0.1).start()
+        self.farm = SensorFarm("127.0.0.1", self.local.ns_port, stale_after_s=0.1 / speed).start()
         if not self.farm.wait_for(FINGERS, timeout_s=90):
             raise FarmError("the five sensor nodes did not all start: " + "; ".join(
                 f"{s.finger}: {s.reason}" for s in self.farm.status()))
@@ -107,10 +112,17 @@ def build_rig(args, folder: Path, ticklog: TickLog):
         inner = LockstepRig(api, tips, Idle(), loop_cfg, on_tick=ticklog)
         return LockstepExperimentRig(inner, experimenter), None
     if args.farm is None:
-        emb = _Embedded(folder, args.runtime, oracle=args.oracle)
+        speed = args.speed
+        emb = _Embedded(folder, args.runtime, oracle=args.oracle, speed=speed, rate_hz=args.rate_hz)
         experimenter = WorldExperimenter(emb.world)
         ticklog.experimenter = experimenter
-        rig = LiveExperimentRig(emb.farm, emb.hand, emb.arm, experimenter, loop_cfg, ticklog, emb.node_uris)
+        ticklog.time_scale = speed
+        # the loop ticks rate_hz times a simulated second, and refuses readings by their age in
+        # simulated time: on the wall clock both are stretched by 1 / speed
+        wall_cfg = dataclasses.replace(loop_cfg, rate_hz=args.rate_hz * speed,
+                                       max_reading_age_s=loop_cfg.max_reading_age_s / speed)
+        rig = LiveExperimentRig(emb.farm, emb.hand, emb.arm, experimenter, wall_cfg, ticklog, emb.node_uris,
+                                time_scale=speed)
         return rig, emb
     # an existing farm
     from control_pc.farm.client import SensorFarm
@@ -130,6 +142,27 @@ def build_rig(args, folder: Path, ticklog: TickLog):
             arm.close()
 
     return rig, _Farm()
+
+
+def _speed(args) -> float:
+    """The embedded default's time scale: as asked, or 1 on 4 cores or more and 0.5 on fewer. The
+    lock-step rig has its own clock and a live farm or the real rig runs in real time: 1."""
+    if args.rig == "lockstep" or args.farm is not None:
+        if args.speed not in (None, 1.0):
+            raise ConfigError("--speed slows the embedded default's own world, cameras and loop together;"
+                              " the lock-step rig has its own clock, and a live farm or the real rig"
+                              " runs in real time")
+        return 1.0
+    if args.speed is None:
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+        speed = 1.0 if cores >= 4 else 0.5  # measured: docs/experiments.md, "On a slowed clock"
+        log.info("embedded default on %d cores: world, cameras and loop at %gx real time%s", cores, speed,
+                 "" if speed == 1 else " (--speed 1 for real time)")
+        return speed
+    if not 0 < args.speed <= 1:
+        raise ConfigError(f"--speed must be in (0, 1] (simulated seconds per wall-clock second), got"
+                          f" {args.speed:g}")
+    return float(args.speed)
 
 
 def latency_ticks(latency_ms: Optional[float], rate_hz: float) -> int:
@@ -202,6 +235,7 @@ def run_experiment(args) -> int:
         raise ConfigError("--oracle-noise-mn is noise on the true forces: it needs --oracle")
     if args.oracle_noise_mn < 0:
         raise ConfigError(f"--oracle-noise-mn must be >= 0, got {args.oracle_noise_mn}")
+    args.speed = _speed(args)
     if args.latency_ms and (args.rig != "lockstep" or args.farm):
         raise ConfigError("--latency-ms delays the lock-step rig's readings; a live farm has its own latency"
                           " (each reading's age is in the tick log)")
@@ -217,6 +251,7 @@ def run_experiment(args) -> int:
          "oracle": args.oracle, "oracle_noise_mn": args.oracle_noise_mn, "runtime": args.runtime,
          "rate_hz": args.rate_hz,
          "max_reading_age_ms": args.max_age_ms,
+         "speed": args.speed,
          "lockstep_latency_ticks": (latency_ticks(args.latency_ms, args.rate_hz)
                                     if args.rig == "lockstep" else None)}, indent=2, default=str))
     print(f"{args.exp}: writing {folder}/")
@@ -344,5 +379,10 @@ def register(subparsers) -> None:
     r.add_argument("--latency-ms", type=float, default=None,
                    help="lockstep: readings reach the loop this late, in whole ticks (default one"
                         " frame, 16.7 ms at 60 Hz, about the embedded default's p50; 0 = the ideal)")
+    r.add_argument("--speed", type=float, default=None,
+                   help="embedded default: simulated seconds per wall-clock second for the world, the"
+                        " cameras and the loop together (1: real time). Default: 1 with 4 cores or"
+                        " more, else 0.5 (two cores cannot keep five 60 Hz cameras, their models, the"
+                        " world and the loop in real time)")
     r.add_argument("--out", default="outputs")
     r.set_defaults(func=run_experiment)

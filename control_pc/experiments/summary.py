@@ -28,6 +28,7 @@ def timing_warning(loop_stats: dict, readings: Optional[dict]) -> Optional[str]:
     frame_ms = (loop_stats or {}).get("period_target_ms")
     if not readings or not frame_ms or not loop_stats.get("ticks") or readings.get("age_p50_ms") is None:
         return None
+    frame_ms *= readings.get("time_scale", 1.0)  # the loop's period is on the wall clock
     p50, p99 = readings["age_p50_ms"], readings["age_p99_ms"]
     held, ticks = readings.get("held_ticks", 0), max(readings.get("ticks", 0), 1)
     if p50 <= LATE_P50_FRAMES * frame_ms and held <= HELD_FRACTION * ticks:
@@ -38,6 +39,7 @@ def timing_warning(loop_stats: dict, readings: Optional[dict]) -> Optional[str]:
             " one frame old (docs/experiments.md, \"Latency\"), so these trials measure this"
             " machine's load as much as the controller: here the five simulated cameras, the world"
             " and the loop share the cores, where the rig gives each camera its own Jetson."
+            " `--speed 0.5` (or less) slows the world, the cameras and the loop together;"
             " `--rig lockstep` runs the same code on the simulated clock.")
 
 
@@ -89,6 +91,11 @@ def to_markdown(s: dict) -> str:
     exp = s["experiment"]
     lines = [f"# {exp}: {s['passed_trials']}/{s['trials']} trials passed", ""]
     loop = s.get("control_loop") or {}
+    scale = (s.get("readings") or {}).get("time_scale", 1.0)
+    if scale != 1.0:
+        lines += [f"Clock: the world, the cameras and the loop ran at {scale:g}x real time (`--speed`);"
+                  " the loop's period below is on the wall clock, the readings' ages in the"
+                  " experiment's time.", ""]
     if loop.get("period_p50_ms") is not None:
         lines += [f"Control loop: period p50 {loop['period_p50_ms']:.2f} ms, p99 {loop['period_p99_ms']:.2f} ms;"
                   f" jitter p50 {loop['jitter_p50_ms']:.2f} ms, p99 {loop['jitter_p99_ms']:.2f} ms;"

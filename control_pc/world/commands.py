@@ -26,6 +26,10 @@ def register(subparsers) -> None:
     w.add_argument("--seed", type=int, default=None)
     w.add_argument("--object", choices=["cup", "bar"], default=None, help="what the hand will hold")
     w.add_argument("--period-ms", type=float, default=2.0, help="how often the world advances")
+    w.add_argument("--speed", type=float, default=1.0,
+                   help="simulated seconds per wall-clock second (1: real time; 0.5 on a machine too"
+                        " small for five cameras in real time, with the cameras and the loop slowed"
+                        " to match: `farm run --speed`)")
     w.set_defaults(func=run_world)
 
 
@@ -41,8 +45,11 @@ def run_world(args) -> int:
     if args.object is not None:
         overrides["obj"] = args.object
     params = load_world_params(args.config, overrides)
+    if not 0 < args.speed <= 1:
+        raise SystemExit(f"farm world: --speed {args.speed} must be in (0, 1]")
     Pyro5.config.POLLTIMEOUT = 0.2
-    server = WorldServer(params, args.host, args.port, args.ns_host, args.ns_port, args.period_ms / 1000.0)
+    server = WorldServer(params, args.host, args.port, args.ns_host, args.ns_port, args.period_ms / 1000.0,
+                         speed=args.speed)
 
     def _on_signal(signum, _frame):
         log.info("signal %d: stopping the world", signum)

@@ -74,7 +74,8 @@ class WorldServer:
     """World + real-time clock + Pyro5 daemon + registrar; ``serve()`` until ``stop()``."""
 
     def __init__(self, params: Optional[WorldParams] = None, host: str = "127.0.0.1", port: int = 9110,
-                 ns_host: str = "127.0.0.1", ns_port: int = 9090, period_s: float = 0.002):
+                 ns_host: str = "127.0.0.1", ns_port: int = 9090, period_s: float = 0.002,
+                 speed: float = 1.0):
         self.service = WorldService(World(params or WorldParams()))
         try:
             self.daemon = Pyro5.server.Daemon(host=host, port=port)
@@ -83,7 +84,7 @@ class WorldServer:
                 f"world service: cannot listen on {host}:{port} ({exc.strerror})") from exc
         self.uri = str(self.daemon.register(self.service, objectId=WORLD_NAME))
         self.registrar = Registrar(WORLD_NAME, self.uri, {WORLD_KIND}, ns_host, ns_port)
-        self.runner = RealTimeRunner(self.service, period_s)
+        self.runner = RealTimeRunner(self.service, period_s, speed)
         self._stop = threading.Event()
 
     def serve(self) -> None:
