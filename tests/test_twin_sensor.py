@@ -115,6 +115,9 @@ def test_camera_noise_added_in_uint8_parts_is_the_clipped_int16_sum_bit_for_bit(
         got = parts.add_next(frame)
         assert got.dtype == np.uint8 and np.array_equal(got, expected)
     assert np.any(expected == 0) and np.any(expected == 255)  # both ends were clipped
+    for index in (-2, 0, 7):  # frame by index (the collection rig's frames), the same way
+        expected = cv2.add(frame.astype(np.int16), wide.at(index), dtype=cv2.CV_8U)
+        assert np.array_equal(parts.add_at(frame, index), expected)
 
 
 def test_a_contact_that_has_not_moved_draws_the_same_frame_without_drawing_it_again():

@@ -151,6 +151,7 @@ class World:
         self.leader_force_n = np.zeros(3)  # base frame
         self.reached: list[tuple[int, float]] = []
         self._contacts: Optional[dict] = None
+        self._contact_state: Optional[tuple] = None  # (depths, shears) of the contacts after a step
 
     # ---- commands ---------------------------------------------------------------------------
     def command_hand(self, position_ticks: float) -> int:
@@ -474,8 +475,10 @@ class World:
         """The fingertip's contact as the twin solves it (the frame is rendered from this). Solved
         when first asked for after a step, one fingertip at a time: in real time each node asks
         for its own."""
-        if self._contacts is None:
+        if self._contacts is None:  # every contact's depth and shear at once, as the step left them
             self._contacts = {}
+            self._contact_state = (hertz_depth_mm(self.fz_n, self.params.skin.normal_stiffness_n_per_mm15),
+                                   self._shear_mm())
         if finger not in self._contacts:
             self._contacts[finger] = self._solve_contact(finger)
         return self._contacts[finger]
@@ -484,11 +487,12 @@ class World:
         p = self.params
         i = FINGERS.index(finger)
         fz = float(self.fz_n[i])
-        depth = float(hertz_depth_mm(self.fz_n, p.skin.normal_stiffness_n_per_mm15)[i])
+        depths, shears = self._contact_state
+        depth = float(depths[i])
         if self.supported or self.dropped:
             x_mm = y_mm = 0.0
         else:
-            x_mm, y_mm = (float(v) for v in self._shear_mm()[i])
+            x_mm, y_mm = (float(v) for v in shears[i])
         alpha, beta = p.surface_tilt_deg[finger]
         z = depth if fz > 0 else 0.0
         pose = ContactPose(z_mm=z, alpha_deg=float(alpha) if z > 0 else 0.0,

@@ -27,7 +27,6 @@ import zlib
 from dataclasses import dataclass
 from typing import Optional
 
-import cv2
 import numpy as np
 
 from microtac_farm.collection.interfaces import (
@@ -253,7 +252,7 @@ class SimulatedCamera(TactileCamera):
         image = self._rig.twin.render_contact(contact, add_noise=False)
         self.renders += 1
         if self._noise:
-            image = cv2.add(image.astype(np.int16), self._noise.at(frame.index), dtype=cv2.CV_8U)
+            image = self._noise.add_at(image, frame.index)
         return image
 
 

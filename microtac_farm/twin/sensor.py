@@ -53,11 +53,7 @@ class CameraNoise:
         h, w = self.shape
         self._fields = [rng.normal(0, std, (h + self.margin_px, w + self.margin_px)).astype(np.int16)
                         for _ in range(max(1, int(fields)))] if std > 0 else []
-        # the same fields split into their positive and negative parts, as uint8: adding one and
-        # subtracting the other, each saturating, is the int16 sum clipped to 0-255 to the bit, at a
-        # third of its cost (no int16 copy of the frame; a node adds a field to 60 frames a second)
-        self._parts = [(np.clip(f, 0, 255).astype(np.uint8), np.clip(-f.astype(np.int32), 0, 255)
-                        .astype(np.uint8)) for f in self._fields]
+        self._parts: Optional[list] = None  # the fields as uint8 positive and negative parts (add_*)
         self._stream = np.random.default_rng(self._seed + [1])
 
     def __bool__(self) -> bool:
@@ -69,14 +65,30 @@ class CameraNoise:
     def add_next(self, frame: np.ndarray) -> np.ndarray:
         """``frame`` (uint8) plus ``next()``, clipped to 0-255: a new frame, bit for bit
         ``cv2.add(frame.astype(np.int16), next(), dtype=cv2.CV_8U)``."""
-        k, dy, dx = self._pick(self._stream)
+        return self._add(frame, self._stream)
+
+    def at(self, index: int) -> np.ndarray:
+        return self._window(self._indexed(index))
+
+    def add_at(self, frame: np.ndarray, index: int) -> np.ndarray:
+        """``frame`` plus ``at(index)``, clipped to 0-255, as ``add_next``."""
+        return self._add(frame, self._indexed(index))
+
+    def _indexed(self, index: int) -> np.random.Generator:
+        index = int(index)  # frames before a stream's start have negative indices
+        return np.random.default_rng(self._seed + [2, int(index < 0), abs(index)])
+
+    def _add(self, frame: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        # the field's positive and negative parts as uint8: adding one and subtracting the other,
+        # each saturating, is the int16 sum clipped to 0-255 to the bit, at a third of its cost (no
+        # int16 copy of the frame; a node adds a field to 60 frames a second)
+        if self._parts is None:
+            self._parts = [(np.clip(f, 0, 255).astype(np.uint8),
+                            np.clip(-f.astype(np.int32), 0, 255).astype(np.uint8)) for f in self._fields]
+        k, dy, dx = self._pick(rng)
         h, w = self.shape
         pos, neg = self._parts[k]
         return cv2.subtract(cv2.add(frame, pos[dy:dy + h, dx:dx + w]), neg[dy:dy + h, dx:dx + w])
-
-    def at(self, index: int) -> np.ndarray:
-        index = int(index)  # frames before a stream's start have negative indices
-        return self._window(np.random.default_rng(self._seed + [2, int(index < 0), abs(index)]))
 
     def _pick(self, rng: np.random.Generator) -> tuple[int, int, int]:
         """Which field, and the window's offset in it."""
