@@ -52,6 +52,13 @@ force_feedback:
   rate: difference               # the paper's; least_squares fits the window (docs/control.md)
   x_weight: 0.0                  # dFx is taken as 0 with the hand upright
   output_scale: 3.0              # ticks/s per unit of PID output
+  # Not in the paper: the derivative term differentiates the shear rate over 10 samples (1/6 s)
+  # instead of the error's own 15. K_D dominates the PID at the 2-3 Hz at which the grasp rang after
+  # a step, and differentiating the 15-sample difference put its lead 0.125 s late: the ring
+  # decayed over 0.5-1 s and, with one frame more of latency, past the 0.5 s criterion. 10 samples
+  # (first null at 6 Hz) settle the 300 g step in about 0.2 s with one or two frames of latency;
+  # 5 and 7 samples ring at higher frequencies (docs/experiments.md, "The derivative's window").
+  derivative_window_s: 0.16667
 
 # Experiment 2, moving robot (column "Experiment 2").
 gravity_scaled:
@@ -70,7 +77,8 @@ gravity_scaled:
     output_limits: null
     integral_limit: null
   # Not the paper's: PID_y is experiment 1's controller (the same gains on the same y-shear), so it
-  # takes experiment 1's tuned K_D, window and output scale; the window is one for both axes (the same
+  # takes experiment 1's tuned K_D, window and output scale (not its derivative window, which came
+  # after exp2's 20 of 20 were measured: the pair differentiates its errors); the window is one for both axes (the same
   # fingertips, the same noise). PID_x's scale makes K_Px x output_scale_x = K_Py x output_scale
   # = 330 ticks per newton: both axes are felt by the same fingertips through the same contact law,
   # so a newton of the cup's weight buys the same grip whichever axis carries it. The paper's

@@ -71,6 +71,17 @@ def test_pid_derivative_unfiltered_and_no_kick_on_first_step():
     assert pid.step(6.0, dt=0.01) == pytest.approx(0.0)  # constant error: no derivative
 
 
+def test_pid_derivative_of_another_signal_than_the_error():
+    """``derivative_of``: the derivative term differentiates that signal; P and I keep the error."""
+    pid = PID(kp=1.0, ki=0.0, kd=2.0)
+    assert pid.step(5.0, dt=0.1, derivative_of=1.0) == pytest.approx(5.0)  # first step: no kick
+    # the error holds at 5 (its own derivative would be 0); the other signal rises by 0.5
+    assert pid.step(5.0, dt=0.1, derivative_of=1.5) == pytest.approx(5.0 + 2.0 * 0.5 / 0.1)
+    assert pid.d_term == pytest.approx(10.0)
+    with pytest.raises(ValueError, match="derivative input"):
+        pid.step(5.0, dt=0.1, derivative_of=float("nan"))
+
+
 def test_pid_derivative_filter_first_order_response():
     pid = PID(kp=0.0, kd=1.0, derivative_tau_s=0.01)
     pid.step(0.0, dt=0.01)
@@ -458,6 +469,26 @@ def test_force_feedback_ignores_x_shear_unless_weighted():
     assert _run(weighted, lambda t: 0.0, 120, fx_of_t=lambda t: 0.5 * t)[-1].position_ticks > 8000.0
 
 
+def test_force_feedback_derivative_over_its_own_shorter_window():
+    """With ``derivative_window_s`` the D term differentiates the shear rate over that window: after
+    the load starts to rise it acts over the short window's ticks, where the paper's PID
+    differentiates its error over the whole window's; P and I, and the error logged, are unchanged."""
+    pid = PIDGains(kp=0.0, ki=0.0, kd=1.0)
+    paper = ForceFeedback(ForceFeedbackConfig(pid=pid, window=10))
+    short = ForceFeedback(ForceFeedbackConfig(pid=pid, window=10, derivative_window_s=3 * 0.02))
+    load = lambda t: 0.0 if t < 0.5 else 2.0 * (t - 0.5)  # noqa: E731 - a ramp of 2 N/s from t = 0.5 s
+    a, b = _run(paper, load, 60), _run(short, load, 60)
+    assert [o.delta_fy_n_per_s for o in a] == [o.delta_fy_n_per_s for o in b]
+    kicked = lambda outs: [i for i, o in enumerate(outs) if o.ready and abs(o.u) > 1e-9]  # noqa: E731
+    # the ramp's kink at sample 25: the 10-sample rate climbs from 0 to 2 N/s over samples 26-35,
+    # the 3-sample rate over samples 26-28 (kd * 2 N/s / 3 samples / 0.02 s each)
+    assert kicked(a) == list(range(26, 36))
+    assert kicked(b) == [26, 27, 28]
+    assert b[26].u == pytest.approx(1.0 * (2.0 / 3) / 0.02)
+    with pytest.raises(ValueError, match="derivative_window_s"):
+        ForceFeedbackConfig(derivative_window_s=-0.1)
+
+
 def test_force_feedback_command_stays_within_the_hand_limits():
     ff = ForceFeedback(position_limits_ticks=(0, 8050))
     outs = _run(ff, lambda t: 10.0 * t, 300)  # a huge load: 1100 ticks/s
@@ -655,8 +686,11 @@ def test_gains_file_holds_the_papers_table():
     # of latency (docs/experiments.md)
     paper_kd = dataclasses.replace(gains.force_feedback.pid, kd=0.01)
     assert dataclasses.replace(gains.force_feedback, window=50, window_s=None, output_scale=1.0,
-                               pid=paper_kd) == defaults.force_feedback
+                               pid=paper_kd, derivative_window_s=None) == defaults.force_feedback
     assert (gains.force_feedback.window, gains.force_feedback.output_scale) == (15, 3.0)
+    # ... and its derivative differentiates the shear rate over 10 samples of 60 Hz, not 15
+    assert gains.force_feedback.derivative_window_s == pytest.approx(10 / 60.0, abs=1e-4)
+    assert defaults.force_feedback.derivative_window_s is None
     # the window in time is the window in samples at 60 Hz (the camera's rate, lock-step's ticks)
     assert gains.force_feedback.window_s == pytest.approx(gains.force_feedback.window / 60.0)
     # exp2's pair: PID_y takes exp1's K_D, window and output scale, PID_x the scale that gives it
@@ -700,6 +734,7 @@ def test_gains_non_numeric_value_names_file_and_key(tmp_path):
     ("gentle:\n  set_point: 0.99\n", "set_point"),
     ("leader_follower:\n  k0: [500, 500]\n", "k0"),
     ("force_feedback:\n  window: 0\n", "window"),
+    ("force_feedback:\n  derivative_window_s: 0\n", "derivative_window_s"),
     ("leader_follower:\n  axis_signs: [1, 2, 1]\n", "axis_signs"),
     ("- a list\n", "mapping"),
 ])

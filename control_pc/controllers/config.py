@@ -150,6 +150,9 @@ class ForceFeedbackConfig:
     window_s: Optional[float] = None  # not the paper's: a window of this many seconds instead of samples
     x_weight: float = 0.0  # error = dFy + x_weight * dFx; the paper takes dFx = 0 with the hand upright
     output_scale: float = 1.0  # position rate in ticks/s per unit of PID output
+    # not the paper's: the derivative term differentiates the shear rate over this shorter window
+    # (seconds) instead of the error's own; None: the error's (the paper's PID)
+    derivative_window_s: Optional[float] = None
 
     def __post_init__(self) -> None:
         _check_window(self.window)
@@ -157,6 +160,10 @@ class ForceFeedbackConfig:
         _check_window_s(self.window_s, self.window)
         _finite("x_weight", self.x_weight)
         _positive("output_scale", self.output_scale)
+        if self.derivative_window_s is not None and not (
+                math.isfinite(self.derivative_window_s) and self.derivative_window_s > 0):
+            raise ValueError(f"derivative_window_s must be a positive number of seconds or null, got"
+                             f" {self.derivative_window_s!r}")
 
 
 @dataclass(frozen=True)

@@ -19,6 +19,10 @@ command integrates from its own previous value, not from the measured position, 
 does not swallow increments; the ``position_ticks`` passed in seeds it on every tick until the
 window is full. The command is clamped to the hand's limits.
 
+**Derivative window** (``derivative_window_s``, not the paper's). The PID's derivative term
+differentiates the shear rate over this shorter window instead of its error (the rate over
+``window``): the same quantity, with less lag. P and I, and the error returned, keep the window.
+
 **Sign.** A positive dFy (the load pulling the object along gravity, i.e. along the grasp frame's
 -y, increasing) gives a positive ``u`` and tightens the grasp (more ticks = more closed); a load
 that decreases loosens it.
@@ -65,16 +69,22 @@ class ForceFeedback:
         self.position_limits_ticks = check_position_limits(position_limits_ticks)
         self.pid = PID.from_gains(self.config.pid)
         self.shear_rate = ShearRate(self.config.window, self.config.rate, self.config.window_s)
+        d_window_s = self.config.derivative_window_s
+        self.derivative_rate = None if d_window_s is None else ShearRate(1, self.config.rate, d_window_s)
         self.reset()
 
     def reset(self) -> None:
         self.pid.reset()
         self.shear_rate.reset()
+        if self.derivative_rate is not None:
+            self.derivative_rate.reset()
         self.command_ticks: Optional[float] = None
         self._previous_time_s: Optional[float] = None
 
     def step(self, time_s: float, frame: GraspFrame, position_ticks: float) -> ForceFeedbackOutput:
         rate = self.shear_rate.push(time_s, frame.fx_n, frame.fy_n)
+        fast = (None if self.derivative_rate is None
+                else self.derivative_rate.push(time_s, frame.fx_n, frame.fy_n))
         dt = None if self._previous_time_s is None else float(time_s) - self._previous_time_s
         self._previous_time_s = float(time_s)
         if rate is None:
@@ -82,7 +92,8 @@ class ForceFeedback:
             return ForceFeedbackOutput(float(time_s), self.command_ticks, False, None, None, None, 0.0)
         delta_fx, delta_fy = rate
         error = delta_fy + self.config.x_weight * delta_fx
-        u = self.pid.step(error, dt)  # dt is set: a full window holds at least two samples
+        d_of = None if fast is None else fast[1] + self.config.x_weight * fast[0]
+        u = self.pid.step(error, dt, d_of)  # dt is set: a full window holds at least two samples
         self.command_ticks = integrate_position(self.command_ticks, u, dt, self.config.output_scale,
                                        self.position_limits_ticks)
         return ForceFeedbackOutput(float(time_s), self.command_ticks, True, delta_fx, delta_fy, error, u)

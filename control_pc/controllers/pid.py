@@ -60,8 +60,12 @@ class PID:
         self.output = 0.0
         self.saturated = False
 
-    def step(self, error: float, dt: float) -> float:
-        """Advance by ``dt`` seconds with the present ``error``; return the (clamped) output."""
+    def step(self, error: float, dt: float, derivative_of: Optional[float] = None) -> float:
+        """Advance by ``dt`` seconds with the present ``error``; return the (clamped) output.
+
+        ``derivative_of``: the derivative term differentiates this signal instead of ``error``
+        (the same quantity estimated with less lag; ``ForceFeedbackConfig.derivative_window_s``).
+        Give it on every step or on none."""
         error = float(error)
         dt = float(dt)
         if not math.isfinite(error):
@@ -69,13 +73,16 @@ class PID:
         if not (math.isfinite(dt) and dt > 0):
             raise ValueError(f"PID dt must be a positive number of seconds, got {dt!r}")
         g = self.gains
+        d_input = error if derivative_of is None else float(derivative_of)
+        if not math.isfinite(d_input):
+            raise ValueError(f"PID derivative input must be finite, got {d_input!r}")
 
-        raw = 0.0 if self._previous_error is None else (error - self._previous_error) / dt
+        raw = 0.0 if self._previous_error is None else (d_input - self._previous_error) / dt
         if g.derivative_tau_s > 0:
             self.derivative += dt / (g.derivative_tau_s + dt) * (raw - self.derivative)
         else:
             self.derivative = raw
-        self._previous_error = error
+        self._previous_error = d_input
 
         p = g.kp * error
         d = g.kd * self.derivative
