@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 import time
+import types
 
 import numpy as np
 import pytest
@@ -61,6 +62,62 @@ def test_a_trials_snapshot_of_the_tick_log_does_not_grow_while_the_loop_appends(
         assert [r["time_s"] for r in snap] == [0.0, 1 / 60, 2 / 60] and len(log.rows) == 4
     finally:
         log.close()
+
+
+def test_ticks_between_trials_are_in_the_file_and_in_no_trials_rows(tmp_path):
+    """The live loop ticks on while a procedure resets the world for its next trial: those ticks
+    are written with phase ``reset``, kept out of the next trial's rows (its metrics), and labelled
+    with the context set after the world was read, so a reset that lands between a tick's reading
+    of the world and its row cannot put the new world under the old trial's name (the embedded
+    default's plots showed each trial's hand opening to 0 at its end)."""
+    import csv
+
+    from control_pc.control.loop import TickRecord
+    from control_pc.experiments.procedures import fresh_world
+    from control_pc.experiments.recording import TickLog
+
+    class Experimenter:
+        has_truth = True
+
+        def __init__(self):
+            self.world = "old"
+            self.on_truth = None
+
+        def truth(self):
+            if self.on_truth is not None:  # the procedure's thread, while this tick reads the world
+                self.on_truth()
+                self.on_truth = None
+            return {"rice_kg": 0.3 if self.world == "old" else 0.0}
+
+        def reset(self, seed, obj):
+            self.world = "new"
+
+    class Loop:
+        def set_controller(self, controller):
+            pass
+
+    experimenter = Experimenter()
+    rig = types.SimpleNamespace(loop=Loop(), experimenter=experimenter)
+    log = TickLog(tmp_path / "ticks.csv", experimenter)
+    try:
+        log.set_context("step-300g-1", "after")
+        experimenter.on_truth = None
+        log(TickRecord(1.0, "", None, None, None, 0.0))
+        # a tick that reads the world, and before its row is written the next trial's reset runs
+        experimenter.on_truth = lambda: fresh_world(rig, log, 7, "cup")
+        log(TickRecord(1.1, "", None, None, None, 0.0))
+        log(TickRecord(1.2, "", None, None, None, 0.0))  # the new world, before the next trial's context
+        assert log.snapshot() == []  # the next trial starts with none of them
+        log.set_context("step-300g-2", "pregrasp")
+        log(TickRecord(1.3, "", None, None, None, 0.0))
+        assert [r["trial"] for r in log.snapshot()] == ["step-300g-2"]
+    finally:
+        log.close()
+    with open(tmp_path / "ticks.csv") as fh:
+        rows = [(r["trial"], r["phase"], r["true_rice_kg"]) for r in csv.DictReader(fh)]
+    # the second tick began under the old trial and read the new world: it is logged as reset
+    assert rows == [("step-300g-1", "after", "0.3"), ("", "reset", "0.0"), ("", "reset", "0.0"),
+                    ("step-300g-2", "pregrasp", "0.0")]
 
 
 def test_a_real_time_run_that_reads_late_says_so_in_its_summary(tmp_path):

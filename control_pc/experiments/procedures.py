@@ -37,12 +37,17 @@ def _truth_flag(rows: list, key: str) -> Optional[bool]:
     return bool(values[-1]) if values else None
 
 
-def fresh_world(rig: ExperimentRig, seed: int, obj: str) -> None:
-    """Stop commanding the hand, then a fresh world (cup or bar) for the next trial. The last trial's
-    controller would otherwise close the hand of the new world, which starts open, on the new, empty
-    cup before the pre-grasp opens it again, and crush it (the live rig's loop runs on in between)."""
+def fresh_world(rig: ExperimentRig, ticklog: TickLog, seed: int, obj: str) -> None:
+    """Stop commanding the hand, then a fresh world (cup or bar) for the next trial, and a fresh
+    trial in the tick log. The last trial's controller would otherwise close the hand of the new
+    world, which starts open, on the new, empty cup before the pre-grasp opens it again, and crush
+    it (the live rig's loop runs on in between). The ticks the live loop logs meanwhile belong to
+    no trial (phase ``reset``): neither the last trial's plot nor the next trial's metrics see the
+    new world's open hand or the old world's state."""
+    ticklog.set_context("", "reset")
     rig.loop.set_controller(Idle())
     rig.experimenter.reset(seed, obj)
+    ticklog.start_trial()
 
 
 def establish_grasp(rig: ExperimentRig, ticklog: TickLog, trial: str, gains: ControlGains,
@@ -118,8 +123,7 @@ def exp1_trial(rig: ExperimentRig, ticklog: TickLog, cfg: Exp1Config, gains: Con
                kind: str, index: int) -> dict:
     trial = f"{kind}-{mass_g:g}g-{index + 1}"
     seed = cfg.seed + 1000 * index + int(mass_g) + (0 if kind == "step" else 7)
-    fresh_world(rig, seed, "cup")
-    ticklog.start_trial()
+    fresh_world(rig, ticklog, seed, "cup")
     grasped = establish_grasp(rig, ticklog, trial, gains, cfg.grasp)
     ticklog.set_context(trial, "hold")
     rig.experimenter.remove_support()
@@ -186,8 +190,7 @@ def exp1_baseline_constant(rig: ExperimentRig, ticklog: TickLog, cfg: Exp1Config
                            name: str) -> dict:
     """A constant grasp (no force feedback): at ``target_n`` of summed predicted normal force, or at
     a fixed hand position; then the stand goes and ``mass_g`` of rice is added as a step."""
-    fresh_world(rig, cfg.seed + 999, "cup")
-    ticklog.start_trial()
+    fresh_world(rig, ticklog, cfg.seed + 999, "cup")
     establish_grasp(rig, ticklog, name, gains, cfg.grasp)
     ticklog.set_context(name, "constant")
     if target_n is not None:
@@ -213,8 +216,7 @@ def exp2_trial(rig: ExperimentRig, ticklog: TickLog, cfg: Exp2Config, gains: Con
 
     trial = f"{'pour' if scaling else 'pour-unscaled'}-{index + 1}"
     seed = cfg.seed + index + (0 if scaling else 500)
-    fresh_world(rig, seed, "cup")
-    ticklog.start_trial()
+    fresh_world(rig, ticklog, seed, "cup")
     grasped = establish_grasp(rig, ticklog, trial, gains, cfg.grasp)
     ticklog.set_context(trial, "fill")
     rig.experimenter.remove_support()
@@ -264,8 +266,7 @@ def exp3_trial(rig: ExperimentRig, ticklog: TickLog, cfg: Exp3Config, gains: Con
     import dataclasses
 
     trial = f"{'lead' if gain_law == 'force_modulated' else 'lead-constant-gain'}-{index + 1}"
-    fresh_world(rig, cfg.seed + index, "bar")
-    ticklog.start_trial()
+    fresh_world(rig, ticklog, cfg.seed + index, "bar")
     establish_grasp(rig, ticklog, trial, gains, cfg.grasp)
     ticklog.set_context(trial, "grip")
     hand_ticks = grasp_to_force(rig, cfg.grasp_force_n)

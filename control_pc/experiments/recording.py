@@ -80,8 +80,7 @@ class TickLog:
             return self.rows[-int(n):] if n > 0 else []
 
     def __call__(self, record: TickRecord) -> None:
-        row: dict = {"time_s": record.time_s, "trial": self.trial, "phase": self.phase,
-                     "stale": record.stale[:200]}
+        row: dict = {"time_s": record.time_s, "stale": record.stale[:200]}
         ages = []
         if record.inputs is not None:
             for f, r in record.inputs.readings.items():
@@ -116,8 +115,12 @@ class TickLog:
             if ft is not None:
                 row["ft_x_n"], row["ft_y_n"], row["ft_z_n"] = ft
         with self._lock:
+            # the context as it is now, after the world was read: a procedure that set it and then
+            # reset the world cannot have its new world's state logged under the old context
+            row["trial"], row["phase"] = self.trial, self.phase
             self._writer.writerow(row)
-            self.rows.append(row)
+            if self.phase != "reset":  # between trials: in the file, in no trial's rows
+                self.rows.append(row)
             self._ticks += 1
             self._held_ticks += bool(record.stale)
             self._ages_ms.extend(ages)
