@@ -160,10 +160,8 @@ class ForceFeedbackConfig:
         _check_window_s(self.window_s, self.window)
         _finite("x_weight", self.x_weight)
         _positive("output_scale", self.output_scale)
-        if self.derivative_window_s is not None and not (
-                math.isfinite(self.derivative_window_s) and self.derivative_window_s > 0):
-            raise ValueError(f"derivative_window_s must be a positive number of seconds or null, got"
-                             f" {self.derivative_window_s!r}")
+        if self.derivative_window_s is not None:
+            _positive("derivative_window_s", self.derivative_window_s)
 
 
 @dataclass(frozen=True)

@@ -55,7 +55,7 @@ class PID:
         """Forget the integral, the filtered derivative and the previous error."""
         self.integral = 0.0  # integral of the error (error units x seconds)
         self.derivative = 0.0  # filtered derivative of the error (error units per second)
-        self._previous_error: Optional[float] = None
+        self._previous_d_input: Optional[float] = None  # what D differentiated last
         self.p_term = self.i_term = self.d_term = 0.0
         self.output = 0.0
         self.saturated = False
@@ -77,12 +77,12 @@ class PID:
         if not math.isfinite(d_input):
             raise ValueError(f"PID derivative input must be finite, got {d_input!r}")
 
-        raw = 0.0 if self._previous_error is None else (d_input - self._previous_error) / dt
+        raw = 0.0 if self._previous_d_input is None else (d_input - self._previous_d_input) / dt
         if g.derivative_tau_s > 0:
             self.derivative += dt / (g.derivative_tau_s + dt) * (raw - self.derivative)
         else:
             self.derivative = raw
-        self._previous_error = d_input
+        self._previous_d_input = d_input
 
         p = g.kp * error
         d = g.kd * self.derivative

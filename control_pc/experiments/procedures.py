@@ -22,7 +22,7 @@ from control_pc.control.adapters import (
 from control_pc.controllers import ControlGains, ForceFeedback, GentleGrasp, GravityScaledPair, LeaderFollower
 from control_pc.experiments import metrics as m
 from control_pc.experiments.config import Exp1Config, Exp2Config, Exp3Config, GraspPhases
-from control_pc.experiments.recording import TickLog, column
+from control_pc.experiments.recording import BETWEEN_TRIALS, TickLog, column
 from control_pc.experiments.rig import ExperimentRig, Idle
 
 log = logging.getLogger(__name__)
@@ -44,7 +44,7 @@ def fresh_world(rig: ExperimentRig, ticklog: TickLog, seed: int, obj: str) -> No
     it (the live rig's loop runs on in between). The ticks the live loop logs meanwhile belong to
     no trial (phase ``reset``): neither the last trial's plot nor the next trial's metrics see the
     new world's open hand or the old world's state."""
-    ticklog.set_context("", "reset")
+    ticklog.set_context("", BETWEEN_TRIALS)
     rig.loop.set_controller(Idle())
     rig.experimenter.reset(seed, obj)
     ticklog.start_trial()

@@ -37,6 +37,10 @@ COLUMNS = (["time_s", "trial", "phase", "controller", "stale"]
            + ["ft_x_n", "ft_y_n", "ft_z_n"])
 
 
+#: the phase of the ticks logged while a procedure resets the world for its next trial
+BETWEEN_TRIALS = "reset"
+
+
 class TickLog:
     def __init__(self, path: Path, experimenter=None):
         self.path = Path(path)
@@ -119,7 +123,7 @@ class TickLog:
             # reset the world cannot have its new world's state logged under the old context
             row["trial"], row["phase"] = self.trial, self.phase
             self._writer.writerow(row)
-            if self.phase != "reset":  # between trials: in the file, in no trial's rows
+            if self.phase != BETWEEN_TRIALS:  # in the file, in no trial's rows
                 self.rows.append(row)
             self._ticks += 1
             self._held_ticks += bool(record.stale)
