@@ -7,7 +7,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from microtac_farm.recordings import write_recording
+from microtac_farm.common.recordings import write_recording
 
 
 def camera_frames(n: int, width: int = 1280, height: int = 720, seed: int = 0) -> list[np.ndarray]:

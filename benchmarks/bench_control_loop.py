@@ -26,8 +26,8 @@ from control_pc.controllers import GentleGrasp, load_gains
 from control_pc.farm.client import SensorFarm
 from control_pc.hardware.mock import MockArm, MockHand
 from control_pc.launcher import LocalFarm, free_port
-from control_pc.world.service import WorldClient, find_world
 from microtac_farm import FINGERS
+from microtac_farm.sim.world.service import WorldClient, find_world
 
 REPO = Path(__file__).resolve().parents[1]
 

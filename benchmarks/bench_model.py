@@ -20,9 +20,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from microtac_farm.model.cnn import DEFAULT, PAPER_480, CNNArchitecture, parameter_count
-from microtac_farm.model.predictor import TorchPredictor
-from microtac_farm.model.weights import make_untrained_weights
+from microtac_farm.node.model.cnn import DEFAULT, PAPER_480, CNNArchitecture, parameter_count
+from microtac_farm.node.model.predictor import TorchPredictor
+from microtac_farm.node.model.weights import make_untrained_weights
 
 
 def bench(name: str, arch: CNNArchitecture, folder: Path, frames: int, warmup: int,

@@ -25,10 +25,10 @@ import numpy as np
 import torch
 
 from microtac_farm import FINGERS
-from microtac_farm.model.predictor import TorchPredictor
-from microtac_farm.model.weights import load_weights
-from microtac_farm.processing import process_frame
-from microtac_farm.twin import ContactPose, TwinSensor, make_sensor_params
+from microtac_farm.node.model.predictor import TorchPredictor
+from microtac_farm.node.model.weights import load_weights
+from microtac_farm.node.processing import process_frame
+from microtac_farm.sim.twin import ContactPose, TwinSensor, make_sensor_params
 
 REPO = Path(__file__).resolve().parents[1]
 # contacts in the grasp's working range: light and firm, with and without a little y-shear

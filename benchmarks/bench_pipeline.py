@@ -22,9 +22,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _fixtures import camera_recording  # noqa: E402
 
-from microtac_farm.config import ProcessingConfig  # noqa: E402
-from microtac_farm.processing import SSIMReference, process_frame  # noqa: E402
-from microtac_farm.recordings import load_frame, read_recording  # noqa: E402
+from microtac_farm.common.recordings import load_frame, read_recording  # noqa: E402
+from microtac_farm.node.config import ProcessingConfig  # noqa: E402
+from microtac_farm.node.processing import SSIMReference, process_frame  # noqa: E402
 
 
 def timed(fn, n: int) -> np.ndarray:
@@ -46,10 +46,10 @@ def main() -> None:
     args = ap.parse_args()
     import torch
 
-    from microtac_farm.model.cnn import DEFAULT, PAPER_480
-    from microtac_farm.model.onnx_runtime import OnnxPredictor, export_onnx
-    from microtac_farm.model.predictor import TorchPredictor
-    from microtac_farm.model.weights import make_untrained_weights
+    from microtac_farm.node.model.cnn import DEFAULT, PAPER_480
+    from microtac_farm.node.model.onnx_runtime import OnnxPredictor, export_onnx
+    from microtac_farm.node.model.predictor import TorchPredictor
+    from microtac_farm.node.model.weights import make_untrained_weights
 
     torch.set_num_threads(1)
     with tempfile.TemporaryDirectory() as tmp:

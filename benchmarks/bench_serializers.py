@@ -26,7 +26,7 @@ from _fixtures import camera_recording  # noqa: E402
 
 from control_pc.launcher import LocalFarm, free_port  # noqa: E402
 from microtac_farm.node import wire  # noqa: E402
-from microtac_farm.sensor import image_from_payload  # noqa: E402
+from microtac_farm.node.sensor import image_from_payload  # noqa: E402
 
 
 def rtt(fn, n: int) -> np.ndarray:

@@ -17,8 +17,8 @@ import numpy as np
 import torch
 
 from microtac_farm import FINGERS
-from microtac_farm.model.onnx_runtime import OnnxPredictor, onnx_for
-from microtac_farm.model.predictor import TorchPredictor
+from microtac_farm.node.model.onnx_runtime import OnnxPredictor, onnx_for
+from microtac_farm.node.model.predictor import TorchPredictor
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -13,10 +13,10 @@ import time
 
 import numpy as np
 
-from microtac_farm.config import ProcessingConfig
-from microtac_farm.processing import process_frame
-from microtac_farm.twin import ContactPose, TwinSensor, make_sensor_params
-from microtac_farm.twin.contact import solve_contact
+from microtac_farm.node.config import ProcessingConfig
+from microtac_farm.node.processing import process_frame
+from microtac_farm.sim.twin import ContactPose, TwinSensor, make_sensor_params
+from microtac_farm.sim.twin.contact import solve_contact
 
 
 def main() -> None:

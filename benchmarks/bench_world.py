@@ -16,9 +16,9 @@ import argparse
 import os
 import time
 
-from control_pc.world.params import WorldParams
-from control_pc.world.world import World
 from microtac_farm import FINGERS
+from microtac_farm.sim.world.params import WorldParams
+from microtac_farm.sim.world.world import World
 
 
 def _cost_ms_per_ms(world: World, seconds: float, call_s: float = 0.002) -> float:

@@ -18,7 +18,7 @@ from typing import Optional
 
 import yaml
 
-from microtac_farm.errors import FarmError
+from microtac_farm.common.errors import FarmError
 
 LOG_FORMAT = "%(asctime)s %(levelname)-7s %(name)s: %(message)s"
 
@@ -62,7 +62,7 @@ def cmd_ns(args) -> int:
 def cmd_sensor(args) -> int:
     import Pyro5
 
-    from microtac_farm.config import load_sensor_config
+    from microtac_farm.node.config import load_sensor_config
     from microtac_farm.node.daemon import run_node
 
     overrides = _nested(args.set or [])
@@ -131,10 +131,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     # the twin's and the data collection's commands live beside their code
     from control_pc.experiments import runner as experiment_commands
-    from control_pc.world import commands as world_commands
-    from microtac_farm.collection import commands as collection_commands
     from microtac_farm.learning import commands as learning_commands
-    from microtac_farm.twin import commands as twin_commands
+    from microtac_farm.sim.collection import commands as collection_commands
+    from microtac_farm.sim.twin import commands as twin_commands
+    from microtac_farm.sim.world import commands as world_commands
 
     for module in (collection_commands, twin_commands, learning_commands, world_commands,
                    experiment_commands):

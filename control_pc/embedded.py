@@ -26,10 +26,10 @@ from control_pc.farm.client import SensorFarm
 from control_pc.launcher import LocalFarm
 from control_pc.status import format_table
 from microtac_farm import FINGERS
-from microtac_farm.config import load_sensor_config
-from microtac_farm.errors import FarmError
-from microtac_farm.runs import run_folder
-from microtac_farm.timing import CycleTimer
+from microtac_farm.common.errors import FarmError
+from microtac_farm.common.runs import run_folder
+from microtac_farm.common.timing import CycleTimer
+from microtac_farm.node.config import load_sensor_config
 
 log = logging.getLogger(__name__)
 REPO_ROOT = Path(__file__).resolve().parents[1]

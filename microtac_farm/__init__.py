@@ -1,4 +1,5 @@
-"""Code that runs on a microTac sensor node: frame sources, image processing, model, sensor, daemon."""
+"""The microTac fingertips: the node runtime (``node``), the simulation (``sim``), learning the
+model (``learning``), and what they share (``common``)."""
 
 FINGERS = ("thumb", "index", "middle", "ring", "little")
 

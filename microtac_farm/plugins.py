@@ -5,7 +5,7 @@ from __future__ import annotations
 import importlib
 from typing import Callable
 
-from microtac_farm.errors import ConfigError
+from microtac_farm.common.errors import ConfigError
 
 
 def import_factory(spec: str, what: str) -> Callable:

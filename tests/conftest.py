@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import yaml
 
-from microtac_farm.recordings import write_recording
+from microtac_farm.common.recordings import write_recording
 
 REPO = Path(__file__).resolve().parents[1]
 TACTIP_REAL = REPO.parent / "shared" / "data" / "tactip_real"

@@ -14,10 +14,10 @@ import cv2
 import numpy as np
 import pytest
 
-from microtac_farm.config import SourceConfig
-from microtac_farm.errors import CameraError, StaleFrameError
-from microtac_farm.sources import camera as camera_mod
-from microtac_farm.sources.camera import CameraSource, resolve_device
+from microtac_farm.common.errors import CameraError, StaleFrameError
+from microtac_farm.node.config import SourceConfig
+from microtac_farm.node.sources import camera as camera_mod
+from microtac_farm.node.sources.camera import CameraSource, resolve_device
 
 W, H = 320, 240
 

@@ -12,16 +12,18 @@ import cv2
 import numpy as np
 import pytest
 
-from microtac_farm.collection.datasets import build_datasets, run_collection, split_indices
-from microtac_farm.collection.filtering import (
+from microtac_farm.common.errors import ConfigError
+from microtac_farm.common.recordings import load_frame, read_recording
+from microtac_farm.sim.collection.datasets import build_datasets, run_collection, split_indices
+from microtac_farm.sim.collection.filtering import (
     FilterParams,
     butter_lowpass,
     filter_tap,
     interpolate_at,
     moving_average,
 )
-from microtac_farm.collection.interfaces import ClockSync, CollectionError
-from microtac_farm.collection.protocol import (
+from microtac_farm.sim.collection.interfaces import ClockSync, CollectionError
+from microtac_farm.sim.collection.protocol import (
     POSE_KEYS,
     PoseRanges,
     TapParams,
@@ -29,10 +31,8 @@ from microtac_farm.collection.protocol import (
     draw_pose,
     iter_samples,
 )
-from microtac_farm.collection.simulated import SimulatedRig
-from microtac_farm.collection.writer import ResumeMismatchError, params_diff
-from microtac_farm.errors import ConfigError
-from microtac_farm.recordings import load_frame, read_recording
+from microtac_farm.sim.collection.simulated import SimulatedRig
+from microtac_farm.sim.collection.writer import ResumeMismatchError, params_diff
 
 REPO = Path(__file__).resolve().parents[1]
 

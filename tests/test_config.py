@@ -1,7 +1,7 @@
 import pytest
 
-from microtac_farm.config import load_sensor_config
-from microtac_farm.errors import ConfigError
+from microtac_farm.common.errors import ConfigError
+from microtac_farm.node.config import load_sensor_config
 
 
 def _write(tmp_path, text):

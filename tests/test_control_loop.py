@@ -16,11 +16,11 @@ from control_pc.controllers import LeaderFollower, load_gains
 from control_pc.experiments.rig import Idle
 from control_pc.farm.reading import Reading
 from control_pc.hardware.mock import MockArm, MockHand
-from control_pc.world.api import WorldAPI
-from control_pc.world.params import load_world_params
-from control_pc.world.world import World
 from microtac_farm import FINGERS
-from microtac_farm.errors import StaleReadingError
+from microtac_farm.common.errors import StaleReadingError
+from microtac_farm.sim.world.api import WorldAPI
+from microtac_farm.sim.world.params import load_world_params
+from microtac_farm.sim.world.world import World
 
 
 class Ramp:

@@ -38,7 +38,7 @@ from control_pc.controllers import (
     velocity_to_base,
 )
 from control_pc.controllers.gravity import as_rotation
-from microtac_farm.errors import ConfigError
+from microtac_farm.common.errors import ConfigError
 
 DEG = math.pi / 180
 

@@ -12,7 +12,7 @@ import yaml
 
 from control_pc.cli import build_parser
 from microtac_farm import FINGERS
-from microtac_farm.config import load_sensor_config
+from microtac_farm.node.config import load_sensor_config
 from tests.conftest import REPO
 
 COMPOSE = REPO / "docker" / "compose.yaml"

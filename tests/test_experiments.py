@@ -343,8 +343,8 @@ def test_the_embedded_default_slows_world_cameras_and_loop_together_on_a_small_m
     from control_pc.experiments.runner import _speed
     from control_pc.farm.reading import Reading
     from control_pc.hardware.mock import MockHand
-    from control_pc.world.api import WorldAPI
-    from microtac_farm.errors import ConfigError, StaleReadingError
+    from microtac_farm.common.errors import ConfigError, StaleReadingError
+    from microtac_farm.sim.world.api import WorldAPI
 
     args = types.SimpleNamespace(rig="embedded", farm=None, speed=None)
     monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1}, raising=False)

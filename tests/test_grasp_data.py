@@ -1,4 +1,4 @@
-"""Grasp-range training frames (control_pc.experiments.grasp_data) and the fine-tuning that uses them."""
+"""Grasp-range training frames (microtac_farm.sim.grasp_data) and the fine-tuning that uses them."""
 
 import csv
 import json
@@ -7,15 +7,15 @@ import numpy as np
 import pytest
 from conftest import REPO
 
-from control_pc.experiments.grasp_data import collect, collect_slice, state_box
-from control_pc.world.params import load_world_params
-from control_pc.world.world import World
 from microtac_farm import FINGERS
 from microtac_farm.learning.datasets import load_dataset
 from microtac_farm.learning.finetune import finetune_sensor
 from microtac_farm.learning.training import TrainConfig
-from microtac_farm.model.weights import load_weights
-from microtac_farm.twin import ContactPose, solve_contact
+from microtac_farm.node.model.weights import load_weights
+from microtac_farm.sim.grasp_data import collect, collect_slice, state_box
+from microtac_farm.sim.twin import ContactPose, solve_contact
+from microtac_farm.sim.world.params import load_world_params
+from microtac_farm.sim.world.world import World
 
 
 @pytest.fixture(scope="module")

@@ -4,12 +4,12 @@ import numpy as np
 import pytest
 import torch
 
-from microtac_farm.config import ProcessingConfig
+from microtac_farm.common.recordings import write_recording
 from microtac_farm.learning.datasets import concat, load_dataset, split
 from microtac_farm.learning.torch_data import TorchTactileDataset, random_shift
 from microtac_farm.learning.training import TrainConfig, train
-from microtac_farm.model.cnn import CNNArchitecture, PoseForceCNN
-from microtac_farm.recordings import write_recording
+from microtac_farm.node.config import ProcessingConfig
+from microtac_farm.node.model.cnn import CNNArchitecture, PoseForceCNN
 from tests.conftest import CR_TRAIN, needs_real_data
 
 SMALL = ProcessingConfig(size=(64, 36))

@@ -12,9 +12,9 @@ import pytest
 import torch
 from torch import nn
 
-from microtac_farm.config import ModelConfig, ProcessingConfig
-from microtac_farm.errors import WeightsError
-from microtac_farm.model.cnn import (
+from microtac_farm.common.errors import WeightsError
+from microtac_farm.node.config import ModelConfig, ProcessingConfig
+from microtac_farm.node.model.cnn import (
     PAPER_480,
     CNNArchitecture,
     PoseForceCNN,
@@ -22,7 +22,7 @@ from microtac_farm.model.cnn import (
     flattened_size,
     parameter_count,
 )
-from microtac_farm.model.labels import (
+from microtac_farm.node.model.labels import (
     MICROTAC_LABELS,
     LabelSpec,
     from_unit_range,
@@ -30,8 +30,8 @@ from microtac_farm.model.labels import (
     output_keys,
     to_unit_range,
 )
-from microtac_farm.model.predictor import TorchPredictor, load_predictor
-from microtac_farm.model.weights import (
+from microtac_farm.node.model.predictor import TorchPredictor, load_predictor
+from microtac_farm.node.model.weights import (
     FORMAT,
     WeightsMetadata,
     load_model,
@@ -163,7 +163,7 @@ def test_label_scaling_rejects_a_wrong_number_of_values_and_bad_specs():
 
 
 def test_labels_and_the_model_package_do_not_import_torch():
-    code = ("import sys, microtac_farm.model, microtac_farm.model.labels; "
+    code = ("import sys, microtac_farm.node.model, microtac_farm.node.model.labels; "
             "assert 'torch' not in sys.modules, 'torch imported'")
     subprocess.run([sys.executable, "-c", code], check=True)
 

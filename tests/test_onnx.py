@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 
-from microtac_farm.config import ModelConfig
-from microtac_farm.errors import WeightsError
-from microtac_farm.model.onnx_runtime import OnnxPredictor, export_onnx
-from microtac_farm.model.predictor import TorchPredictor, load_predictor
-from microtac_farm.model.weights import make_untrained_weights
+from microtac_farm.common.errors import WeightsError
+from microtac_farm.node.config import ModelConfig
+from microtac_farm.node.model.onnx_runtime import OnnxPredictor, export_onnx
+from microtac_farm.node.model.predictor import TorchPredictor, load_predictor
+from microtac_farm.node.model.weights import make_untrained_weights
 
 
 @pytest.fixture(scope="module")

@@ -2,10 +2,10 @@ import numpy as np
 import pytest
 from skimage.metrics import structural_similarity
 
-from microtac_farm.config import ProcessingConfig
-from microtac_farm.processing import SSIMReference, process_frame, ssim
-from microtac_farm.processing.pipeline import circle_mask, crop
-from microtac_farm.recordings import load_frame
+from microtac_farm.common.recordings import load_frame
+from microtac_farm.node.config import ProcessingConfig
+from microtac_farm.node.processing import SSIMReference, process_frame, ssim
+from microtac_farm.node.processing.pipeline import circle_mask, crop
 from tests.conftest import CR_TRAIN, TACTIP_REAL, needs_real_data, synthetic_frames
 
 
@@ -69,7 +69,7 @@ def test_ssim_matches_skimage_on_real_tactip_frames(sensor):
 @needs_real_data()
 def test_ssim_falls_with_contact_depth_on_real_frames():
     # cr_tactip's image_0 is the no-contact reference; deeper taps deform the skin more
-    from microtac_farm.recordings import read_recording
+    from microtac_farm.common.recordings import read_recording
 
     rec = read_recording(CR_TRAIN)
     z = rec.column("pose_z")

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from microtac_farm.config import load_sensor_config
-from microtac_farm.errors import ConfigError, NoPredictionsError
-from microtac_farm.sensor import VirtualSensor, image_from_payload
+from microtac_farm.common.errors import ConfigError, NoPredictionsError
+from microtac_farm.node.config import load_sensor_config
+from microtac_farm.node.sensor import VirtualSensor, image_from_payload
 from tests.conftest import write_sensor_config
 
 
@@ -68,11 +68,11 @@ def test_info_reports_source_and_stage_timings(sensor):
 
 def _with_model(tmp_path, recording, finger="index", weights_finger="index", size=(240, 135),
                 runtime="torch"):
-    from microtac_farm.model.weights import make_untrained_weights
+    from microtac_farm.node.model.weights import make_untrained_weights
 
     weights = make_untrained_weights(tmp_path / "w.pt", finger=weights_finger)
     if runtime == "onnx":
-        from microtac_farm.model.onnx_runtime import export_onnx
+        from microtac_farm.node.model.onnx_runtime import export_onnx
 
         weights = export_onnx(weights)
     cfg = write_sensor_config(tmp_path / "s.yaml", finger, recording, 9999, 9998,
@@ -93,14 +93,14 @@ def test_node_with_weights_predicts_six_named_values_in_physical_units(tmp_path,
 
 
 def test_weights_for_another_finger_are_refused(tmp_path, recording):
-    from microtac_farm.errors import WeightsError
+    from microtac_farm.common.errors import WeightsError
 
     with pytest.raises(WeightsError, match="trained for the 'thumb' fingertip"):
         VirtualSensor(_with_model(tmp_path, recording, weights_finger="thumb"))
 
 
 def test_weights_for_other_image_sizes_are_refused(tmp_path, recording):
-    from microtac_farm.errors import WeightsError
+    from microtac_farm.common.errors import WeightsError
 
     with pytest.raises(WeightsError, match="differently processed"):
         VirtualSensor(_with_model(tmp_path, recording, size=(120, 68)))

@@ -7,8 +7,8 @@ import pytest
 
 from microtac_farm.learning.datasets import load_dataset
 from microtac_farm.learning.evaluate import evaluate
-from microtac_farm.model.onnx_runtime import OnnxPredictor
-from microtac_farm.model.predictor import TorchPredictor
+from microtac_farm.node.model.onnx_runtime import OnnxPredictor
+from microtac_farm.node.model.predictor import TorchPredictor
 from tests.conftest import REPO, TACTIP_REAL
 
 WEIGHTS = REPO / "weights" / "tactip_real"
@@ -45,8 +45,8 @@ def test_shipped_model_is_at_or_below_the_labs_mae_on_real_frames(sensor):
 
 # ---- the five simulated microTac fingertips ---------------------------------------------------
 from microtac_farm import FINGERS  # noqa: E402
-from microtac_farm.config import load_sensor_config  # noqa: E402
-from microtac_farm.model.onnx_runtime import onnx_for  # noqa: E402
+from microtac_farm.node.config import load_sensor_config  # noqa: E402
+from microtac_farm.node.model.onnx_runtime import onnx_for  # noqa: E402
 
 MICROTAC_TEST = REPO / "tests" / "data" / "microtac_test"  # 40 frames of each test set (160x90)
 

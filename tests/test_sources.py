@@ -1,10 +1,10 @@
 import numpy as np
 import pytest
 
-from microtac_farm.errors import CorruptFrameError, FrameError, SourceClosedError, StaleFrameError
-from microtac_farm.recordings import load_frame, read_recording, write_recording
-from microtac_farm.sources.replay import ReplaySource
-from microtac_farm.sources.simulated import SimulatedSource, load_renderer
+from microtac_farm.common.errors import CorruptFrameError, FrameError, SourceClosedError, StaleFrameError
+from microtac_farm.common.recordings import load_frame, read_recording, write_recording
+from microtac_farm.node.sources.replay import ReplaySource
+from microtac_farm.node.sources.simulated import SimulatedSource, load_renderer
 from tests.conftest import CR_TRAIN, needs_real_data, synthetic_frames
 
 

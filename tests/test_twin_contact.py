@@ -3,14 +3,14 @@
 import numpy as np
 import pytest
 
-from microtac_farm.twin.contact import (
+from microtac_farm.sim.twin.contact import (
     ContactParams,
     ContactPose,
     hertz_profiles,
     skin_displacement,
     solve_contact,
 )
-from microtac_farm.twin.geometry import MicroTacDesign, lattice_to_dome, make_sensor_params, pin_rings
+from microtac_farm.sim.twin.geometry import MicroTacDesign, lattice_to_dome, make_sensor_params, pin_rings
 
 P = ContactParams()
 

@@ -9,12 +9,12 @@ from dataclasses import astuple
 import numpy as np
 import pytest
 
-from microtac_farm.config import ProcessingConfig
-from microtac_farm.errors import ConfigError
-from microtac_farm.processing import SSIMReference, process_frame
-from microtac_farm.sources.simulated import SimulatedSource, load_renderer
-from microtac_farm.twin.contact import ContactParams, ContactPose, solve_contact
-from microtac_farm.twin.live import SCRIPTS, ContactStateProvider, ScriptedContact, make_renderer
+from microtac_farm.common.errors import ConfigError
+from microtac_farm.node.config import ProcessingConfig
+from microtac_farm.node.processing import SSIMReference, process_frame
+from microtac_farm.node.sources.simulated import SimulatedSource, load_renderer
+from microtac_farm.sim.twin.contact import ContactParams, ContactPose, solve_contact
+from microtac_farm.sim.twin.live import SCRIPTS, ContactStateProvider, ScriptedContact, make_renderer
 
 SMALL = ProcessingConfig(size=(240, 135))
 
@@ -45,7 +45,7 @@ def test_tap_shear_presses_then_shears_round_a_circle():
 
 
 def test_renderer_is_deterministic_in_time_and_loadable_by_name():
-    r = load_renderer("microtac_farm.twin.live:make_renderer", finger="index", script="tap_shear",
+    r = load_renderer("microtac_farm.sim.twin.live:make_renderer", finger="index", script="tap_shear",
                       time_origin_s=0.0)
     frame = r.render(1.6)
     assert frame.shape == (720, 1280) and frame.dtype == np.uint8

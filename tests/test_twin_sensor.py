@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from microtac_farm.config import ProcessingConfig
-from microtac_farm.processing import SSIMReference, process_frame
-from microtac_farm.twin import ContactPose, TwinSensor, make_sensor_params
+from microtac_farm.node.config import ProcessingConfig
+from microtac_farm.node.processing import SSIMReference, process_frame
+from microtac_farm.sim.twin import ContactPose, TwinSensor, make_sensor_params
 
 FINGERS = ("thumb", "index", "middle", "ring", "little")
 
@@ -103,7 +103,7 @@ def test_camera_noise_added_in_uint8_parts_is_the_clipped_int16_sum_bit_for_bit(
     # walk the same stream of fields and offsets as next().
     import cv2
 
-    from microtac_farm.twin.sensor import CameraNoise
+    from microtac_farm.sim.twin.sensor import CameraNoise
 
     shape = (72, 128)
     frame = np.tile(np.array([0, 1, 2, 3, 128, 252, 253, 254, 255], dtype=np.uint8), 1024)[:72 * 128]

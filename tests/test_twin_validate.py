@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from microtac_farm import FINGERS
-from microtac_farm.recordings import load_frame, read_recording
-from microtac_farm.twin import validate as v
-from microtac_farm.twin.geometry import make_sensor_params
-from microtac_farm.twin.sensor import TwinSensor
+from microtac_farm.common.recordings import load_frame, read_recording
+from microtac_farm.sim.twin import validate as v
+from microtac_farm.sim.twin.geometry import make_sensor_params
+from microtac_farm.sim.twin.sensor import TwinSensor
 
 REPO = Path(__file__).resolve().parents[1]
 REAL = Path(__file__).resolve().parents[2] / "shared" / "data" / "tactip_real"
@@ -138,7 +138,7 @@ def test_committed_recordings_exist_and_read(finger):
 
 
 def test_total_size_of_the_recordings_stays_small():
-    from microtac_farm.twin.recordings import folder_size_bytes
+    from microtac_farm.sim.twin.recordings import folder_size_bytes
 
     assert folder_size_bytes(RECORDINGS) < 8.5e6
 

@@ -14,13 +14,13 @@ import pytest
 from control_pc.control.adapters import ForceFeedbackStep, GentleGraspStep, HoldStep
 from control_pc.control.lockstep import LockstepFingertips, LockstepRig
 from control_pc.controllers import ForceFeedback, GentleGrasp, load_gains
-from control_pc.world.api import WorldAPI, contact_from_state
-from control_pc.world.params import WorldParams, load_world_params
-from control_pc.world.world import World
 from microtac_farm import FINGERS
-from microtac_farm.config import ProcessingConfig
-from microtac_farm.errors import ConfigError
-from microtac_farm.twin.contact import ContactParams, ContactPose, solve_contact
+from microtac_farm.common.errors import ConfigError
+from microtac_farm.node.config import ProcessingConfig
+from microtac_farm.sim.twin.contact import ContactParams, ContactPose, solve_contact
+from microtac_farm.sim.world.api import WorldAPI, contact_from_state
+from microtac_farm.sim.world.params import WorldParams, load_world_params
+from microtac_farm.sim.world.world import World
 
 GAINS = load_gains()
 # The true forces (oracle) read all of the shear the shipped models read 0.75-0.8 of: they take the

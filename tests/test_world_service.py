@@ -12,9 +12,9 @@ import pytest
 from control_pc.farm.client import SensorFarm
 from control_pc.hardware.mock import MockArm, MockHand
 from control_pc.launcher import LocalFarm, free_port
-from control_pc.world.service import find_world, world_proxy
 from microtac_farm import FINGERS
 from microtac_farm.node.daemon import SENSOR_KIND  # noqa: F401  (the metadata the farm looks for)
+from microtac_farm.sim.world.service import find_world, world_proxy
 from tests.conftest import REPO
 
 
@@ -76,7 +76,7 @@ def test_hand_closing_on_the_world_shows_in_the_live_fingertips(live_rig):
 def test_the_world_service_advances_speed_simulated_seconds_a_wall_clock_second():
     import time
 
-    from control_pc.world.service import RealTimeRunner
+    from microtac_farm.sim.world.service import RealTimeRunner
 
     class Counting:
         advanced = 0.0

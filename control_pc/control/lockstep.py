@@ -28,14 +28,14 @@ import numpy as np
 from control_pc.control.loop import Controller, ControlLoop, LoopConfig, TickRecord
 from control_pc.farm.reading import Reading
 from control_pc.hardware.mock import MockArm, MockHand
-from control_pc.world.api import WorldAPI
 from microtac_farm import FINGERS
-from microtac_farm.config import ProcessingConfig, SensorConfig, load_sensor_config
-from microtac_farm.errors import StaleReadingError
-from microtac_farm.processing import process_frame
-from microtac_farm.processing.ssim import SSIMReference
-from microtac_farm.twin.geometry import make_sensor_params
-from microtac_farm.twin.sensor import TwinSensor
+from microtac_farm.common.errors import StaleReadingError
+from microtac_farm.node.config import ProcessingConfig, SensorConfig, load_sensor_config
+from microtac_farm.node.processing import process_frame
+from microtac_farm.node.processing.ssim import SSIMReference
+from microtac_farm.sim.twin.geometry import make_sensor_params
+from microtac_farm.sim.twin.sensor import TwinSensor
+from microtac_farm.sim.world.api import WorldAPI
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -43,7 +43,7 @@ REPO = Path(__file__).resolve().parents[2]
 class _Fingertip:
     def __init__(self, finger: str, config: Optional[SensorConfig], seed: int, render: bool, oracle: bool,
                  processing: Optional[ProcessingConfig] = None):
-        from microtac_farm.sensor import VirtualSensor
+        from microtac_farm.node.sensor import VirtualSensor
 
         self.finger = finger
         self.twin = TwinSensor(make_sensor_params(finger, seed)) if render else None

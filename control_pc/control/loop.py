@@ -30,8 +30,8 @@ import numpy as np
 from control_pc.farm.reading import Reading
 from control_pc.hardware.base import Arm, Hand, HardwareError
 from microtac_farm import FINGERS
-from microtac_farm.errors import StaleReadingError
-from microtac_farm.timing import CycleTimer
+from microtac_farm.common.errors import StaleReadingError
+from microtac_farm.common.timing import CycleTimer
 
 log = logging.getLogger(__name__)
 

@@ -41,8 +41,8 @@ from control_pc.experiments.rig import (
 )
 from control_pc.experiments.summary import summarise_run, timing_warning, write_summary
 from microtac_farm import FINGERS
-from microtac_farm.errors import ConfigError, FarmError
-from microtac_farm.runs import run_folder
+from microtac_farm.common.errors import ConfigError, FarmError
+from microtac_farm.common.runs import run_folder
 
 log = logging.getLogger(__name__)
 REPO = Path(__file__).resolve().parents[2]
@@ -60,7 +60,7 @@ class _Embedded:
         from control_pc.farm.client import SensorFarm
         from control_pc.hardware.mock import MockArm, MockHand
         from control_pc.launcher import LocalFarm, free_port
-        from control_pc.world.service import WorldClient, find_world
+        from microtac_farm.sim.world.service import WorldClient, find_world
 
         self.local = LocalFarm(ns_port=free_port(), log_dir=folder / "processes")
         self.local.start_name_server()
@@ -94,9 +94,9 @@ def build_rig(args, folder: Path, ticklog: TickLog):
     loop_cfg = LoopConfig(rate_hz=args.rate_hz, max_reading_age_s=args.max_age_ms / 1000.0)
     if args.rig == "lockstep":
         from control_pc.control.lockstep import LockstepFingertips, LockstepRig, sensor_configs
-        from control_pc.world.api import WorldAPI
-        from control_pc.world.params import load_world_params
-        from control_pc.world.world import World
+        from microtac_farm.sim.world.api import WorldAPI
+        from microtac_farm.sim.world.params import load_world_params
+        from microtac_farm.sim.world.world import World
 
         api = WorldAPI(World(load_world_params(args.world_config)))
         live = sensor_configs(REPO / "configs" / "sensors" / "live")
@@ -183,7 +183,7 @@ def with_shipped_models(configs: dict, runtime: str) -> dict:
 
 
 def _model_config(finger: str, runtime: str):
-    from microtac_farm.config import ModelConfig
+    from microtac_farm.node.config import ModelConfig
 
     weights = REPO / "weights" / finger / "model.pt"
     if not weights.is_file():
@@ -195,7 +195,7 @@ def _model_config(finger: str, runtime: str):
 def _hardware(args, ns_host: str, ns_port: int):
     if args.hand is None and args.arm is None:
         from control_pc.hardware.mock import MockArm, MockHand
-        from control_pc.world.service import WorldClient, find_world
+        from microtac_farm.sim.world.service import WorldClient, find_world
 
         world = WorldClient(find_world(ns_host, ns_port))
         return MockHand(world), MockArm(world), WorldExperimenter(world)

@@ -28,7 +28,7 @@ import Pyro5.errors
 from control_pc.farm.cache import NodeStatus, ReadingCache
 from control_pc.farm.reading import Reading
 from microtac_farm import FINGERS
-from microtac_farm.errors import FarmError, NodeUnreachableError, StaleReadingError
+from microtac_farm.common.errors import FarmError, NodeUnreachableError, StaleReadingError
 from microtac_farm.node import wire
 from microtac_farm.node.daemon import SENSOR_KIND, name_server_proxy
 

@@ -12,7 +12,7 @@ import time
 from dataclasses import dataclass
 from typing import Optional
 
-from microtac_farm.errors import NoPredictionsError
+from microtac_farm.common.errors import NoPredictionsError
 
 FORCE_KEYS = ("fx_n", "fy_n", "fz_n")
 POSE_KEYS = ("z_mm", "alpha_deg", "beta_deg")

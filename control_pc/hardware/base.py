@@ -21,7 +21,7 @@ from collections.abc import Sequence
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from microtac_farm.errors import FarmError
+from microtac_farm.common.errors import FarmError
 
 
 class HardwareError(FarmError):

@@ -26,7 +26,7 @@ from typing import Optional, Union
 import cv2
 import numpy as np
 
-from microtac_farm.errors import CorruptFrameError, FrameError
+from microtac_farm.common.errors import CorruptFrameError, FrameError
 
 CSV_NAMES = ("targets.csv", "frames.csv")
 _NUMBER = re.compile(r"(\d+)")

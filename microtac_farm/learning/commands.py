@@ -21,8 +21,8 @@ import time
 from pathlib import Path
 
 from microtac_farm import FINGERS
-from microtac_farm.errors import FarmError
-from microtac_farm.runs import run_folder
+from microtac_farm.common.errors import FarmError
+from microtac_farm.common.runs import run_folder
 
 log = logging.getLogger(__name__)
 
@@ -32,7 +32,7 @@ def _ints(text: str) -> tuple[int, ...]:
 
 
 def _image_params(size: str):
-    from microtac_farm.config import ProcessingConfig
+    from microtac_farm.node.config import ProcessingConfig
 
     w, h = _ints(size)
     return ProcessingConfig(size=(w, h), interpolation="area" if w < 240 else "bilinear")
@@ -103,7 +103,7 @@ def run_compare(args) -> int:
     from microtac_farm.learning.compare import compare, format_tables, per_sensor_table
     from microtac_farm.learning.evaluate import plot_scatter
     from microtac_farm.learning.training import TrainConfig
-    from microtac_farm.model.cnn import CNNArchitecture
+    from microtac_farm.node.model.cnn import CNNArchitecture
 
     sensors = [s for s in args.sensors.split(",") if s]
     strategies = tuple(s for s in args.strategies.split(",") if s)
@@ -152,8 +152,8 @@ def run_compare(args) -> int:
         for name in ["tables.md", "summary.json"] + [p.name for p in folder.glob("scatter_*.png")]:
             shutil.copy(folder / name, docs / name)
     if args.save_weights and "transfer" in result.results:
-        from microtac_farm.model.onnx_runtime import export_onnx
-        from microtac_farm.model.weights import WeightsMetadata, save_weights
+        from microtac_farm.node.model.onnx_runtime import export_onnx
+        from microtac_farm.node.model.weights import WeightsMetadata, save_weights
 
         labels = next(iter(result.results["transfer"].scores.values())).labels
         for sensor, m in result.results["transfer"].models.items():
@@ -173,8 +173,8 @@ def run_compare(args) -> int:
 def run_export(args) -> int:
     import numpy as np
 
-    from microtac_farm.model.onnx_runtime import OnnxPredictor, export_onnx
-    from microtac_farm.model.predictor import TorchPredictor
+    from microtac_farm.node.model.onnx_runtime import OnnxPredictor, export_onnx
+    from microtac_farm.node.model.predictor import TorchPredictor
 
     for weights in args.weights:
         out = export_onnx(weights)
@@ -192,8 +192,8 @@ def run_train(args) -> int:
     from microtac_farm.learning.datasets import load_dataset
     from microtac_farm.learning.strategies import run_strategy
     from microtac_farm.learning.training import TrainConfig
-    from microtac_farm.model.cnn import CNNArchitecture
-    from microtac_farm.model.weights import WeightsMetadata, load_weights, save_weights
+    from microtac_farm.node.model.cnn import CNNArchitecture
+    from microtac_farm.node.model.weights import WeightsMetadata, load_weights, save_weights
 
     root = Path(args.data)
     sensors = [s for s in args.sensors.split(",") if s]
@@ -234,7 +234,7 @@ def run_train(args) -> int:
 def run_eval(args) -> int:
     from microtac_farm.learning.datasets import load_dataset
     from microtac_farm.learning.evaluate import evaluate, plot_scatter
-    from microtac_farm.model.predictor import TorchPredictor
+    from microtac_farm.node.model.predictor import TorchPredictor
 
     pred = TorchPredictor(args.weights)
     preset = args.preset or ("microtac" if pred.output_keys[-1] == "fz_n" else "tactip_real")

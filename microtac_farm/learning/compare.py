@@ -19,12 +19,12 @@ from typing import Optional
 
 import numpy as np
 
-from microtac_farm.config import ProcessingConfig
 from microtac_farm.learning.datasets import TactileDataset, load_dataset
 from microtac_farm.learning.evaluate import Scores, evaluate
 from microtac_farm.learning.strategies import STRATEGIES, TrainedModel, run_strategy
 from microtac_farm.learning.training import TrainConfig
-from microtac_farm.model.cnn import CNNArchitecture, PoseForceCNN
+from microtac_farm.node.config import ProcessingConfig
+from microtac_farm.node.model.cnn import CNNArchitecture, PoseForceCNN
 
 #: the paper's standard-transfer MAEs (Table "Average MAEs"), for the summary
 PAPER_TRANSFER_MAE = {"z_mm": 0.014, "alpha_deg": 0.245, "beta_deg": 0.245, "fx_n": 0.032,
@@ -40,7 +40,7 @@ class _StateModel:
     def __init__(self, arch: CNNArchitecture, state: dict, labels, image: ProcessingConfig):
         import torch
 
-        from microtac_farm.model.weights import WeightsMetadata
+        from microtac_farm.node.model.weights import WeightsMetadata
 
         self.metadata = WeightsMetadata(architecture=arch, image=image, labels=labels)
         self.net = PoseForceCNN(arch)
@@ -49,7 +49,7 @@ class _StateModel:
         self._torch = torch
 
     def predict_batch(self, images: np.ndarray) -> np.ndarray:
-        from microtac_farm.model.labels import from_unit_range
+        from microtac_farm.node.model.labels import from_unit_range
 
         with self._torch.inference_mode():
             x = self._torch.from_numpy(np.ascontiguousarray(images)).unsqueeze(1).float() / 255.0

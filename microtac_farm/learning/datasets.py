@@ -28,11 +28,11 @@ from typing import Optional
 
 import numpy as np
 
-from microtac_farm.config import ProcessingConfig
-from microtac_farm.errors import FrameError
-from microtac_farm.model.labels import MICROTAC_LABELS, LabelSpec, to_unit_range
-from microtac_farm.processing import process_frame
-from microtac_farm.recordings import load_frame, read_recording
+from microtac_farm.common.errors import FrameError
+from microtac_farm.common.recordings import load_frame, read_recording
+from microtac_farm.node.config import ProcessingConfig
+from microtac_farm.node.model.labels import MICROTAC_LABELS, LabelSpec, to_unit_range
+from microtac_farm.node.processing import process_frame
 
 
 @dataclass(frozen=True)

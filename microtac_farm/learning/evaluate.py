@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from microtac_farm.learning.datasets import TactileDataset
-from microtac_farm.model.labels import output_keys
+from microtac_farm.node.model.labels import output_keys
 
 
 @dataclass

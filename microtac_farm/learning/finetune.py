@@ -1,7 +1,7 @@
 """Fine-tune each sensor's shipped model on data from its working range, keeping what it knew.
 
 The paper's standard transfer ends with each sensor's model fine-tuned on that sensor's data; this
-continues it with a second set from the range the grasps use (``control_pc.experiments.grasp_data``)
+continues it with a second set from the range the grasps use (``microtac_farm.sim.grasp_data``)
 mixed with as many of the sensor's original tap-and-shear samples, so the model stays good over
 the paper's whole range. The label scaling is the model's own (the microtac preset's fixed
 ranges), so the result drops in where the old weights were.
@@ -24,9 +24,9 @@ from microtac_farm import FINGERS
 from microtac_farm.learning.datasets import concat, load_dataset, split
 from microtac_farm.learning.evaluate import evaluate
 from microtac_farm.learning.training import TrainConfig, train
-from microtac_farm.model.cnn import PoseForceCNN
-from microtac_farm.model.predictor import TorchPredictor
-from microtac_farm.model.weights import load_weights, save_weights
+from microtac_farm.node.model.cnn import PoseForceCNN
+from microtac_farm.node.model.predictor import TorchPredictor
+from microtac_farm.node.model.weights import load_weights, save_weights
 
 
 def finetune_sensor(weights: Path, grasp, base_train: Path, base_val: Path, out: Path,

@@ -24,7 +24,7 @@ from typing import Optional
 
 from microtac_farm.learning.datasets import TactileDataset, concat
 from microtac_farm.learning.training import TrainConfig, TrainResult, train
-from microtac_farm.model.cnn import CNNArchitecture, PoseForceCNN
+from microtac_farm.node.model.cnn import CNNArchitecture, PoseForceCNN
 
 log = logging.getLogger(__name__)
 

@@ -2,7 +2,7 @@
 
 Example::
 
-    from microtac_farm.config import load_sensor_config
+    from microtac_farm.node.config import load_sensor_config
     cfg = load_sensor_config("configs/sensors/index.yaml")
     cfg.finger, cfg.node.port, cfg.processing.size
 
@@ -22,12 +22,12 @@ from typing import Any, Optional, Union
 import yaml
 
 from microtac_farm import FINGERS
-from microtac_farm.errors import ConfigError
+from microtac_farm.common.errors import ConfigError
 
 
 @dataclass(frozen=True)
 class ProcessingConfig:
-    """Parameters of the per-frame image pipeline (see ``microtac_farm.processing.pipeline``)."""
+    """Parameters of the per-frame image pipeline (see ``microtac_farm.node.processing.pipeline``)."""
 
     gray: bool = True
     bbox: Optional[tuple[int, int, int, int]] = None  # crop box [x0, y0, x1, y1] in source pixels

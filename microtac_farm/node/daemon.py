@@ -22,10 +22,10 @@ import Pyro5.api
 import Pyro5.errors
 import Pyro5.server
 
-from microtac_farm.config import SensorConfig
-from microtac_farm.errors import FarmError, NodeUnreachableError
+from microtac_farm.common.errors import FarmError, NodeUnreachableError
 from microtac_farm.node import wire  # noqa: F401  (our errors cross the wire typed)
-from microtac_farm.sensor import VirtualSensor
+from microtac_farm.node.config import SensorConfig
+from microtac_farm.node.sensor import VirtualSensor
 
 log = logging.getLogger(__name__)
 
@@ -69,7 +69,7 @@ class SensorService:
 
     def capture_reference(self) -> dict:
         """Take the current frame as the no-contact reference; returns it."""
-        from microtac_farm.sensor import image_payload
+        from microtac_farm.node.sensor import image_payload
 
         return image_payload(self._sensor.capture_reference())
 

@@ -7,7 +7,7 @@ arrives (process -> SSIM -> predict) and keeps the newest ``Reading``, so the co
 
 Example::
 
-    from microtac_farm.config import load_sensor_config
+    from microtac_farm.node.config import load_sensor_config
     with VirtualSensor(load_sensor_config("configs/sensors/index.yaml")) as sensor:
         reading = sensor.read_next(timeout_s=1.0)
         reading["finger"], reading["frame_index"], reading["ssim"], reading["predictions"]
@@ -23,9 +23,7 @@ from typing import Optional
 
 import numpy as np
 
-from microtac_farm.config import SensorConfig
-from microtac_farm.config import _to_plain as _plain
-from microtac_farm.errors import (
+from microtac_farm.common.errors import (
     ConfigError,
     CorruptFrameError,
     FrameError,
@@ -33,9 +31,11 @@ from microtac_farm.errors import (
     StaleFrameError,
     WeightsError,
 )
-from microtac_farm.processing import SSIMReference, process_frame
-from microtac_farm.recordings import load_frame
-from microtac_farm.sources import Frame, FrameSource, build_source
+from microtac_farm.common.recordings import load_frame
+from microtac_farm.node.config import SensorConfig
+from microtac_farm.node.config import _to_plain as _plain
+from microtac_farm.node.processing import SSIMReference, process_frame
+from microtac_farm.node.sources import Frame, FrameSource, build_source
 
 log = logging.getLogger(__name__)
 
@@ -87,7 +87,7 @@ class VirtualSensor:
     def _load_predictor(config: SensorConfig):
         if config.model is None:
             return None
-        from microtac_farm.model.predictor import load_predictor
+        from microtac_farm.node.model.predictor import load_predictor
 
         try:
             return load_predictor(config.model)

@@ -11,7 +11,7 @@ import inspect
 
 from Pyro5.serializers import SerializerBase
 
-from microtac_farm import errors
+from microtac_farm.common import errors
 
 SERIALIZERS = ("msgpack", "serpent", "marshal", "json")
 DEFAULT_SERIALIZER = "msgpack"  # measured fastest for the control-loop call: benchmarks/bench_serializers.py

@@ -20,8 +20,8 @@ independently over the box its grasp frames span (with a margin), at its mount's
 x-shear, labelled by the twin's contact law. In a held grasp the shear follows the grip, so the
 grasp frames teach a model part of that correlation; the slice keeps their range and not it.
 
-    python -m control_pc.experiments.grasp_data --out datasets_grasp --trials 12 [--control models]
-    python -m control_pc.experiments.grasp_data --out datasets_slice --slice 3000 --states datasets_grasp
+    python -m microtac_farm.sim.grasp_data --out datasets_grasp --trials 12 [--control models]
+    python -m microtac_farm.sim.grasp_data --out datasets_slice --slice 3000 --states datasets_grasp
 """
 
 from __future__ import annotations
@@ -41,14 +41,14 @@ from control_pc.experiments import procedures as proc
 from control_pc.experiments.config import load_experiment_config
 from control_pc.experiments.recording import TickLog
 from control_pc.experiments.rig import Idle, LockstepExperimentRig, WorldExperimenter
-from control_pc.world.api import WorldAPI
-from control_pc.world.params import load_world_params
-from control_pc.world.world import World
 from microtac_farm import FINGERS
-from microtac_farm.collection.interfaces import ArmPose, FrameStamp
-from microtac_farm.collection.protocol import Sample
-from microtac_farm.collection.writer import CollectionWriter
-from microtac_farm.twin import ContactPose, TwinSensor, make_sensor_params, solve_contact
+from microtac_farm.sim.collection.interfaces import ArmPose, FrameStamp
+from microtac_farm.sim.collection.protocol import Sample
+from microtac_farm.sim.collection.writer import CollectionWriter
+from microtac_farm.sim.twin import ContactPose, TwinSensor, make_sensor_params, solve_contact
+from microtac_farm.sim.world.api import WorldAPI
+from microtac_farm.sim.world.params import load_world_params
+from microtac_farm.sim.world.world import World
 
 
 class _Saver(TickLog):
@@ -104,7 +104,7 @@ def collect(out: Path, trials: int, seed: int = 50_000, every: int = 4, control:
         configs = with_shipped_models(live, "torch")
     tips = LockstepFingertips(api, configs=configs, oracle=control == "oracle",
                               processing=live["index"].processing)
-    params = {"source": "grasp frames (control_pc.experiments.grasp_data)", "trials": trials,
+    params = {"source": "grasp frames (microtac_farm.sim.grasp_data)", "trials": trials,
               "seed": seed, "every_ticks": every, "control": control}
     saver = _Saver(out / "ticks.csv", out, api, tips, every, params)
     experimenter = WorldExperimenter(api)
@@ -159,7 +159,7 @@ def collect_slice(out: Path, n: int, states: Path, seed: int = 70_000) -> dict:
         for k, f in enumerate(FINGERS):
             box = boxes[f]
             alpha, beta = (float(a) for a in world.params.surface_tilt_deg[f])  # the mount's tilt
-            params = {"source": "grasp-state slice (control_pc.experiments.grasp_data --slice)",
+            params = {"source": "grasp-state slice (microtac_farm.sim.grasp_data --slice)",
                       "states": str(states), "box": {**box, "alpha_deg": alpha, "beta_deg": beta},
                       "n": n, "seed": seed, "sensor": f}
             writer = CollectionWriter(out / f, params)

@@ -5,9 +5,9 @@ finger: ring
 description: "live twin frames of the simulated world's contact"
 source:
   type: simulated
-  renderer: "microtac_farm.twin.live:make_renderer"
+  renderer: "microtac_farm.sim.twin.live:make_renderer"
   renderer_args:
-    provider: "control_pc.world.provider:make_provider"
+    provider: "microtac_farm.sim.world.provider:make_provider"
     provider_args: {ns_host: 127.0.0.1, ns_port: 9090}
   rate_hz: 60
 processing:

@@ -2,7 +2,7 @@
 
 One tactile image in (``N x 1 x H x W`` float, pixels scaled to [0, 1]; H x W = 135 x 240 by
 default), six label-scaled values out (``z, alpha, beta, Fx, Fy, Fz``, each in about [-1, 1]; see
-``microtac_farm.model.labels`` for the physical units).
+``microtac_farm.node.model.labels`` for the physical units).
 
 Structure (Appendix A): 4 convolutional blocks, each ``Conv2d`` (3x3, stride 1, no padding) ->
 ``BatchNorm2d`` -> ``MaxPool2d(2)`` -> ``ReLU`` (the order the appendix states); then flatten,
@@ -16,12 +16,12 @@ number of filters per layer is configurable (``CNNArchitecture.conv_filters``). 
 * ``PAPER_480`` = ``CNNArchitecture(conv_filters=(120, 120, 120, 120))``: 480 kernels in total,
   one reading of the paper's table (about 10x the compute of ``DEFAULT``).
 
-Which one a weights file holds is recorded in its metadata (``microtac_farm.model.weights``).
+Which one a weights file holds is recorded in its metadata (``microtac_farm.node.model.weights``).
 
 Example::
 
     import torch
-    from microtac_farm.model.cnn import CNNArchitecture, PoseForceCNN, flattened_size
+    from microtac_farm.node.model.cnn import CNNArchitecture, PoseForceCNN, flattened_size
     arch = CNNArchitecture()
     flattened_size(arch)                    # 2496 = 32 x 6 x 13
     net = PoseForceCNN(arch).eval()

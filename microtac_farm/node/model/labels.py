@@ -8,7 +8,7 @@ visible.
 Example::
 
     import numpy as np
-    from microtac_farm.model.labels import MICROTAC_LABELS, from_unit_range, to_unit_range
+    from microtac_farm.node.model.labels import MICROTAC_LABELS, from_unit_range, to_unit_range
     to_unit_range(np.array([2.0, -20.0, 0.0, 0.0, 4.0, 12.0]), MICROTAC_LABELS)
     # array([ 0., -1.,  0.,  0.,  1.,  1.])
     from_unit_range(np.zeros(6), MICROTAC_LABELS)  # array([2., 0., 0., 0., 0., 6.])

@@ -22,9 +22,9 @@ from typing import Optional
 
 import numpy as np
 
-from microtac_farm.errors import WeightsError
-from microtac_farm.model.predictor import Predictor
-from microtac_farm.model.weights import WeightsMetadata, load_model
+from microtac_farm.common.errors import WeightsError
+from microtac_farm.node.model.predictor import Predictor
+from microtac_farm.node.model.weights import WeightsMetadata, load_model
 
 METADATA_KEY = "microtac_farm.weights_metadata"
 

@@ -9,8 +9,8 @@ can be added there later).
 Example::
 
     import numpy as np
-    from microtac_farm.model.predictor import TorchPredictor
-    from microtac_farm.model.weights import make_untrained_weights
+    from microtac_farm.node.model.predictor import TorchPredictor
+    from microtac_farm.node.model.weights import make_untrained_weights
     pred = TorchPredictor(make_untrained_weights("/tmp/w.pt"))
     pred.output_keys                         # ('z_mm', 'alpha_deg', ..., 'fz_n')
     pred.predict(np.zeros((135, 240), np.uint8))   # {'z_mm': ..., 'alpha_deg': ..., 'fz_n': ...}
@@ -27,11 +27,11 @@ from typing import Callable
 import numpy as np
 import torch
 
-from microtac_farm.config import ModelConfig
-from microtac_farm.errors import ConfigError, WeightsError
-from microtac_farm.model.cnn import PoseForceCNN
-from microtac_farm.model.labels import from_unit_range, output_keys
-from microtac_farm.model.weights import WeightsMetadata, load_weights
+from microtac_farm.common.errors import ConfigError, WeightsError
+from microtac_farm.node.config import ModelConfig
+from microtac_farm.node.model.cnn import PoseForceCNN
+from microtac_farm.node.model.labels import from_unit_range, output_keys
+from microtac_farm.node.model.weights import WeightsMetadata, load_weights
 
 
 class Predictor(abc.ABC):
@@ -132,7 +132,7 @@ class TorchPredictor(Predictor):
 
 
 def _onnx(cfg: ModelConfig) -> Predictor:
-    from microtac_farm.model.onnx_runtime import OnnxPredictor, onnx_for
+    from microtac_farm.node.model.onnx_runtime import OnnxPredictor, onnx_for
 
     return OnnxPredictor(onnx_for(cfg.weights), threads=cfg.threads)
 
@@ -147,7 +147,7 @@ RUNTIMES: dict[str, Callable[[ModelConfig], Predictor]] = {
 def load_predictor(model_cfg: ModelConfig) -> Predictor:
     """The predictor for a sensor config's ``model:`` section.
 
-    >>> from microtac_farm.model.weights import make_untrained_weights
+    >>> from microtac_farm.node.model.weights import make_untrained_weights
     >>> import tempfile, os
     >>> w = make_untrained_weights(os.path.join(tempfile.mkdtemp(), "w.pt"))
     >>> load_predictor(ModelConfig(weights=str(w))).output_keys[-1]

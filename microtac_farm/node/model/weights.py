@@ -12,7 +12,7 @@ reads only the ``.pt``). Every failure raises ``WeightsError`` naming the file.
 
 Example::
 
-    from microtac_farm.model.weights import load_weights, make_untrained_weights
+    from microtac_farm.node.model.weights import load_weights, make_untrained_weights
     path = make_untrained_weights("/tmp/index.pt", finger="index", seed=0)
     meta, state = load_weights(path)
     meta.architecture.conv_filters, [s.name for s in meta.labels]  # (32, 32, 32, 32), ['z', ...]
@@ -37,10 +37,10 @@ from typing import Any, Union
 import torch
 
 from microtac_farm import FINGERS
-from microtac_farm.config import ProcessingConfig
-from microtac_farm.errors import WeightsError
-from microtac_farm.model.cnn import CNNArchitecture, PoseForceCNN, parameter_count
-from microtac_farm.model.labels import MICROTAC_LABELS, LabelSpec, output_keys
+from microtac_farm.common.errors import WeightsError
+from microtac_farm.node.config import ProcessingConfig
+from microtac_farm.node.model.cnn import CNNArchitecture, PoseForceCNN, parameter_count
+from microtac_farm.node.model.labels import MICROTAC_LABELS, LabelSpec, output_keys
 
 FORMAT = "microtac-farm/weights"
 FORMAT_VERSION = 1
@@ -85,7 +85,7 @@ class WeightsMetadata:
     trained on several fingers; ``sensor`` is free text ("microtac-index", "tactip_real/cr_tactip");
     ``training`` is free, JSON-ready data (epochs, losses, data set names).
 
-    >>> from microtac_farm.model.labels import MICROTAC_LABELS
+    >>> from microtac_farm.node.model.labels import MICROTAC_LABELS
     >>> m = WeightsMetadata(CNNArchitecture(), ProcessingConfig(), MICROTAC_LABELS, finger="index")
     >>> WeightsMetadata.from_dict(m.to_dict()) == m
     True
@@ -290,7 +290,7 @@ def load_weights(path: PathLike) -> tuple[WeightsMetadata, dict[str, torch.Tenso
         raise WeightsError(
             f"weights file {path} is not a torch file ({size} bytes, not the zip archive "
             "torch.save writes: empty, truncated or some other file); copy it again or re-save "
-            "it with microtac_farm.model.weights.save_weights"
+            "it with microtac_farm.node.model.weights.save_weights"
         )
     try:
         with warnings.catch_warnings():
@@ -302,7 +302,7 @@ def load_weights(path: PathLike) -> tuple[WeightsMetadata, dict[str, torch.Tenso
             raise WeightsError(
                 f"weights file {path} holds Python objects other than tensors and plain data, "
                 "so the safe loader (weights_only) refuses it; it was not written by "
-                "save_weights. Re-save the model with microtac_farm.model.weights.save_weights"
+                "save_weights. Re-save the model with microtac_farm.node.model.weights.save_weights"
             ) from exc
         raise WeightsError(
             f"weights file {path} is not a readable torch file (empty, truncated or not written by "

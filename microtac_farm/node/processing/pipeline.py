@@ -5,8 +5,8 @@ circular mask -> resize (bilinear to 240x135 by default).
 
 Example::
 
-    from microtac_farm.config import ProcessingConfig
-    from microtac_farm.processing import process_frame
+    from microtac_farm.node.config import ProcessingConfig
+    from microtac_farm.node.processing import process_frame
     small = process_frame(frame_bgr_1280x720, ProcessingConfig(bbox=(160, 0, 1120, 540)))
     small.shape  # (135, 240), uint8
 """
@@ -16,7 +16,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from microtac_farm.config import ProcessingConfig
+from microtac_farm.node.config import ProcessingConfig
 
 _CV_INTERPOLATION = {
     "bilinear": cv2.INTER_LINEAR,

@@ -1,20 +1,20 @@
 """Frame sources behind one interface (``FrameSource``): camera, replay, simulated."""
 
-from microtac_farm.sources.base import Frame, FrameSource
+from microtac_farm.node.sources.base import Frame, FrameSource
 
 
 def build_source(name: str, cfg) -> FrameSource:
     """Build the backend a ``SourceConfig`` names; heavy or optional backends import lazily."""
     if cfg.type == "replay":
-        from microtac_farm.sources.replay import ReplaySource
+        from microtac_farm.node.sources.replay import ReplaySource
 
         return ReplaySource.from_config(name, cfg)
     if cfg.type == "camera":
-        from microtac_farm.sources.camera import CameraSource
+        from microtac_farm.node.sources.camera import CameraSource
 
         return CameraSource.from_config(name, cfg)
     if cfg.type == "simulated":
-        from microtac_farm.sources.simulated import SimulatedSource
+        from microtac_farm.node.sources.simulated import SimulatedSource
 
         return SimulatedSource.from_config(name, cfg)
     raise ValueError(f"unknown source type {cfg.type!r}")

@@ -24,7 +24,7 @@ from typing import Optional
 
 import numpy as np
 
-from microtac_farm.errors import FrameError, SourceClosedError, StaleFrameError
+from microtac_farm.common.errors import FrameError, SourceClosedError, StaleFrameError
 
 log = logging.getLogger(__name__)
 

@@ -22,8 +22,8 @@ from typing import Any, Callable, Protocol, Union
 import cv2
 import numpy as np
 
-from microtac_farm.errors import CameraError, ConfigError, SourceClosedError, StaleFrameError
-from microtac_farm.sources.base import Frame, FrameSource
+from microtac_farm.common.errors import CameraError, ConfigError, SourceClosedError, StaleFrameError
+from microtac_farm.node.sources.base import Frame, FrameSource
 
 log = logging.getLogger(__name__)
 

@@ -14,10 +14,10 @@ from typing import Optional
 
 import numpy as np
 
-from microtac_farm.errors import FrameError, SourceClosedError
-from microtac_farm.recordings import Recording, load_frame, read_recording
-from microtac_farm.sources.base import FrameSource
-from microtac_farm.timing import CycleTimer
+from microtac_farm.common.errors import FrameError, SourceClosedError
+from microtac_farm.common.recordings import Recording, load_frame, read_recording
+from microtac_farm.common.timing import CycleTimer
+from microtac_farm.node.sources.base import FrameSource
 
 
 class ReplaySource(FrameSource):

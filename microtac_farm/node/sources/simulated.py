@@ -22,10 +22,10 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from microtac_farm.errors import ConfigError, FrameError
+from microtac_farm.common.errors import ConfigError, FrameError
+from microtac_farm.common.timing import CycleTimer
+from microtac_farm.node.sources.base import FrameSource
 from microtac_farm.plugins import import_factory
-from microtac_farm.sources.base import FrameSource
-from microtac_farm.timing import CycleTimer
 
 
 class Renderer(Protocol):

@@ -39,7 +39,7 @@ def _positive(text: str) -> int:
 def cmd_collect(args) -> int:
     from tqdm import tqdm
 
-    from microtac_farm.collection.datasets import collect_split, run_collection
+    from microtac_farm.sim.collection.datasets import collect_split, run_collection
 
     bar = tqdm(total=args.n, unit="sample", desc=f"collect {args.sensor}", disable=args.no_progress)
 
@@ -72,8 +72,8 @@ def _ranges(text: str):
     """``--ranges`` JSON: {"z_mm": [lo, hi], ...}; keys left out keep the paper's ranges."""
     import dataclasses
 
-    from microtac_farm.collection.protocol import DEFAULT_RANGES, POSE_KEYS
-    from microtac_farm.errors import ConfigError
+    from microtac_farm.common.errors import ConfigError
+    from microtac_farm.sim.collection.protocol import DEFAULT_RANGES, POSE_KEYS
 
     try:
         raw = json.loads(text)
@@ -96,8 +96,8 @@ def _ranges(text: str):
 
 
 def cmd_datasets(args) -> int:
-    from microtac_farm.collection.datasets import build_datasets, summary_text
-    from microtac_farm.collection.protocol import DEFAULT_RANGES
+    from microtac_farm.sim.collection.datasets import build_datasets, summary_text
+    from microtac_farm.sim.collection.protocol import DEFAULT_RANGES
 
     summary = build_datasets(args.out, args.sensors, n_train=args.train, n_val=args.val, n_test=args.test,
                              seed=args.seed, split_seed=args.split_seed, workers=args.workers,

@@ -30,9 +30,10 @@ from typing import Callable, Optional, Union
 import numpy as np
 
 import microtac_farm
-from microtac_farm.collection.filtering import DEFAULT_FILTERS, FilterParams
-from microtac_farm.collection.interfaces import CollectionError
-from microtac_farm.collection.protocol import (
+from microtac_farm.node.config import ProcessingConfig
+from microtac_farm.sim.collection.filtering import DEFAULT_FILTERS, FilterParams
+from microtac_farm.sim.collection.interfaces import CollectionError
+from microtac_farm.sim.collection.protocol import (
     DEFAULT_RANGES,
     DEFAULT_TAP,
     PoseRanges,
@@ -40,8 +41,8 @@ from microtac_farm.collection.protocol import (
     capture_reference,
     iter_samples,
 )
-from microtac_farm.collection.simulated import make_simulated_rig, rig_description
-from microtac_farm.collection.writer import (
+from microtac_farm.sim.collection.simulated import make_simulated_rig, rig_description
+from microtac_farm.sim.collection.writer import (
     CSV_FILE,
     DEFAULT_PROCESSING,
     PARAMS_FILE,
@@ -49,7 +50,6 @@ from microtac_farm.collection.writer import (
     check_resumable,
     write_json,
 )
-from microtac_farm.config import ProcessingConfig
 
 log = logging.getLogger(__name__)
 TEST_SEED_OFFSET = 1000  # test collections use seed + 1000: poses unseen by train and val

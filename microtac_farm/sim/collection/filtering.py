@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.signal import butter, sosfiltfilt
 
-from microtac_farm.errors import ConfigError
+from microtac_farm.common.errors import ConfigError
 
 
 @dataclass(frozen=True)

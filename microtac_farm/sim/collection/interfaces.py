@@ -21,7 +21,7 @@ from typing import Optional
 
 import numpy as np
 
-from microtac_farm.errors import FarmError
+from microtac_farm.common.errors import FarmError
 
 
 class CollectionError(FarmError):

@@ -15,7 +15,7 @@ height, known to about 0.1 mm, can no longer leave the sensor in the air.
 
 Example::
 
-    from microtac_farm.collection.simulated import make_simulated_rig
+    from microtac_farm.sim.collection.simulated import make_simulated_rig
     rig = make_simulated_rig("index", seed=1)
     pose = draw_pose(seed=1, index=1)
     sample = collect_sample(rig, 1, pose)
@@ -30,9 +30,9 @@ from typing import Optional
 
 import numpy as np
 
-from microtac_farm.collection.filtering import DEFAULT_FILTERS, FilterParams, filter_tap, interpolate_at
-from microtac_farm.collection.interfaces import ArmPose, ClockSync, CollectionError, FrameStamp, Rig
-from microtac_farm.errors import ConfigError
+from microtac_farm.common.errors import ConfigError
+from microtac_farm.sim.collection.filtering import DEFAULT_FILTERS, FilterParams, filter_tap, interpolate_at
+from microtac_farm.sim.collection.interfaces import ArmPose, ClockSync, CollectionError, FrameStamp, Rig
 
 POSE_KEYS = ("z_mm", "alpha_deg", "beta_deg", "x_mm", "y_mm")
 

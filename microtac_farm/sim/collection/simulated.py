@@ -29,7 +29,7 @@ from typing import Optional
 
 import numpy as np
 
-from microtac_farm.collection.interfaces import (
+from microtac_farm.sim.collection.interfaces import (
     ArmPose,
     Clock,
     CollectionArm,
@@ -39,8 +39,8 @@ from microtac_farm.collection.interfaces import (
     Rig,
     TactileCamera,
 )
-from microtac_farm.twin import ContactPose, TwinSensor, make_sensor_params, solve_contact
-from microtac_farm.twin.sensor import CameraNoise
+from microtac_farm.sim.twin import ContactPose, TwinSensor, make_sensor_params, solve_contact
+from microtac_farm.sim.twin.sensor import CameraNoise
 
 _GOLDEN = 0.6180339887498949
 

@@ -11,9 +11,9 @@ a folder whose ``collect_params.json`` differs (sensor, seed, ranges, streams, f
 
 Example::
 
-    from microtac_farm.collection.datasets import collection_params
-    from microtac_farm.collection.protocol import collect_sample, draw_pose
-    from microtac_farm.collection.simulated import make_simulated_rig
+    from microtac_farm.sim.collection.datasets import collection_params
+    from microtac_farm.sim.collection.protocol import collect_sample, draw_pose
+    from microtac_farm.sim.collection.simulated import make_simulated_rig
 
     rig = make_simulated_rig("index", seed=1)
     params = collection_params("index", 1, 3, rig.description)
@@ -35,11 +35,11 @@ from typing import Optional, Union
 import cv2
 import numpy as np
 
-from microtac_farm.collection.interfaces import CollectionError
-from microtac_farm.collection.protocol import Sample
-from microtac_farm.config import ProcessingConfig
-from microtac_farm.errors import ConfigError
-from microtac_farm.processing.pipeline import process_frame
+from microtac_farm.common.errors import ConfigError
+from microtac_farm.node.config import ProcessingConfig
+from microtac_farm.node.processing.pipeline import process_frame
+from microtac_farm.sim.collection.interfaces import CollectionError
+from microtac_farm.sim.collection.protocol import Sample
 
 log = logging.getLogger(__name__)
 

@@ -5,9 +5,14 @@ Pure logic (arrays and dataclasses): ``geometry`` (pins, dome, each sensor's var
 markers, camera, rendering).
 """
 
-from microtac_farm.twin.contact import Contact, ContactParams, ContactPose, solve_contact
-from microtac_farm.twin.geometry import MicroTacDesign, SensorParams, farm_sensor_params, make_sensor_params
-from microtac_farm.twin.sensor import TwinSensor
+from microtac_farm.sim.twin.contact import Contact, ContactParams, ContactPose, solve_contact
+from microtac_farm.sim.twin.geometry import (
+           MicroTacDesign,
+           SensorParams,
+           farm_sensor_params,
+           make_sensor_params,
+)
+from microtac_farm.sim.twin.sensor import TwinSensor
 
 __all__ = ["Contact", "ContactParams", "ContactPose", "MicroTacDesign", "SensorParams", "TwinSensor",
            "farm_sensor_params", "make_sensor_params", "solve_contact"]

@@ -26,10 +26,10 @@ from typing import Optional
 
 import numpy as np
 
-from microtac_farm.runs import run_folder
+from microtac_farm.common.runs import run_folder
 
 log = logging.getLogger("farm.twin")
-REPO_ROOT = Path(__file__).resolve().parents[2]
+REPO_ROOT = Path(__file__).resolve().parents[3]
 DEFAULT_REAL = "../shared/data/tactip_real"
 # a straight press with a little shear for the "in contact" panels
 TWIN_CONTACT_POSE = {"z_mm": 3.0, "x_mm": 1.0}
@@ -56,7 +56,7 @@ def run_checks(real_root: Path, fingers: list[str], n: int = 300, seed: int = 0,
     ``real_straight``: SSIM of every straight-press frame of each real sensor; ``twin``: per finger
     the grey and the lab-thresholded analyses of ``n`` random poses; ``depth_sweeps``: the same
     for straight presses; ``sweeps``: the shear sweeps past slip."""
-    from microtac_farm.twin import validate as v
+    from microtac_farm.sim.twin import validate as v
 
     def bar(desc, total):
         return (lambda it: _progress(it, desc, total)) if progress else None
@@ -79,7 +79,7 @@ def run_checks(real_root: Path, fingers: list[str], n: int = 300, seed: int = 0,
 
 
 def summarise(results: dict) -> dict:
-    from microtac_farm.twin import validate as v
+    from microtac_farm.sim.twin import validate as v
 
     straight = {name: dict(r) for name, r in results["real_straight"].items()}
     for a in results["depth_sweeps"]:
@@ -187,7 +187,7 @@ def _plt():
 
 def _real_contact_frame(split: Path):
     """A straight deep press of a real sensor: the deepest frame with small tilt and shear."""
-    from microtac_farm.recordings import load_frame, read_recording
+    from microtac_farm.common.recordings import load_frame, read_recording
 
     rec = read_recording(split, check_files=False)
     z, rx, ry = rec.column("pose_z"), rec.column("pose_Rx"), rec.column("pose_Ry")
@@ -201,10 +201,10 @@ def _real_contact_frame(split: Path):
 def plot_real_vs_twin(real_root: Path, fingers: list[str], path: Path, sensor_seed: int = 0) -> None:
     """Real frames (no contact or stand-in, in contact) and, for up to two twin sensors, grey and
     lab-thresholded frames out of and in contact; each titled with its detected marker count."""
-    from microtac_farm.twin import validate as v
-    from microtac_farm.twin.contact import ContactPose
-    from microtac_farm.twin.geometry import make_sensor_params
-    from microtac_farm.twin.sensor import TwinSensor
+    from microtac_farm.sim.twin import validate as v
+    from microtac_farm.sim.twin.contact import ContactPose
+    from microtac_farm.sim.twin.geometry import make_sensor_params
+    from microtac_farm.sim.twin.sensor import TwinSensor
 
     plt = _plt()
 
@@ -363,7 +363,7 @@ def cmd_twin_check(args) -> int:
     fingers = [f.strip() for f in args.fingers.split(",")] if args.fingers else list(FINGERS)
     unknown = [f for f in fingers if f not in FINGERS]
     if unknown:
-        from microtac_farm.errors import ConfigError
+        from microtac_farm.common.errors import ConfigError
 
         raise ConfigError(f"--fingers: {unknown} not among {list(FINGERS)}")
     real_root = resolve_real(args.real)
@@ -431,7 +431,7 @@ def _plain(x):
 
 def cmd_twin_record(args) -> int:
     from microtac_farm import FINGERS
-    from microtac_farm.twin.recordings import folder_size_bytes, write_twin_recordings
+    from microtac_farm.sim.twin.recordings import folder_size_bytes, write_twin_recordings
 
     fingers = [f.strip() for f in args.fingers.split(",")] if args.fingers else list(FINGERS)
     from tqdm import tqdm

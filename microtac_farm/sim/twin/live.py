@@ -2,7 +2,7 @@
 
 A renderer asks a *contact-state provider* where the surface is against its fingertip at a time and
 renders what that fingertip's camera sees with the finger's own ``TwinSensor`` (its manufacturing
-variation fixed by ``seed``). ``microtac_farm.sources.simulated.SimulatedSource`` paces it like a
+variation fixed by ``seed``). ``microtac_farm.node.sources.simulated.SimulatedSource`` paces it like a
 camera and the node processes its frames as it would a camera's.
 
 Providers (``ContactStateProvider``: ``contact_pose(finger, time_s) -> ContactPose``):
@@ -25,7 +25,7 @@ Script time starts at the first ``render`` call (so a node starts out of contact
 
 Example sensor config (``configs/sensors/<finger>.yaml``)::
 
-    source: {type: simulated, renderer: "microtac_farm.twin.live:make_renderer",
+    source: {type: simulated, renderer: "microtac_farm.sim.twin.live:make_renderer",
              renderer_args: {script: tap_shear}, rate_hz: 60}
 
 A live node's SSIM reference should be processed like its frames: take it with the node's
@@ -48,11 +48,11 @@ from typing import Any, Callable, Optional, Protocol, runtime_checkable
 
 import numpy as np
 
-from microtac_farm.errors import ConfigError
+from microtac_farm.common.errors import ConfigError
 from microtac_farm.plugins import import_factory
-from microtac_farm.twin.contact import Contact, ContactPose
-from microtac_farm.twin.geometry import make_sensor_params
-from microtac_farm.twin.sensor import TwinSensor
+from microtac_farm.sim.twin.contact import Contact, ContactPose
+from microtac_farm.sim.twin.geometry import make_sensor_params
+from microtac_farm.sim.twin.sensor import TwinSensor
 
 
 @runtime_checkable
@@ -204,7 +204,7 @@ def make_renderer(finger: str, seed: int = 0, script: str = "tap_shear", period_
                   beta_deg: float = 0.0, phase_s: float = 0.0, noise: bool = True,
                   time_origin_s: Optional[float] = None, provider: Optional[str] = None,
                   provider_args: Optional[dict] = None) -> TwinRenderer:
-    """The factory a ``type: simulated`` source names (``microtac_farm.twin.live:make_renderer``).
+    """The factory a ``type: simulated`` source names (``microtac_farm.sim.twin.live:make_renderer``).
 
     Without ``provider`` the contact follows ``ScriptedContact(script, period_s, depth_mm, ...)``;
     with ``provider="package.module:factory"`` it comes from that provider (the world seam), and the

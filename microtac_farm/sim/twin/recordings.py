@@ -36,10 +36,10 @@ import cv2
 import numpy as np
 
 from microtac_farm import FINGERS
-from microtac_farm.recordings import write_recording
-from microtac_farm.twin.geometry import make_sensor_params
-from microtac_farm.twin.live import ScriptedContact
-from microtac_farm.twin.sensor import TwinSensor
+from microtac_farm.common.recordings import write_recording
+from microtac_farm.sim.twin.geometry import make_sensor_params
+from microtac_farm.sim.twin.live import ScriptedContact
+from microtac_farm.sim.twin.sensor import TwinSensor
 
 STORED_SIZE = (240, 135)  # width, height
 PNG_PARAMS = [cv2.IMWRITE_PNG_COMPRESSION, 9, cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_FILTERED]
@@ -94,7 +94,7 @@ def write_twin_recording(root: Union[str, os.PathLike], finger: str, seed: int =
     cv2.imwrite(str(images / "image_0.png"), reference, PNG_PARAMS)
     meta = {
         "finger": finger,
-        "source": "microTac digital twin (simulated), microtac_farm.twin",
+        "source": "microTac digital twin (simulated), microtac_farm.sim.twin",
         "sensor_seed": seed,
         "script": script.describe(),
         "rate_hz": rate_hz,

@@ -19,14 +19,14 @@ from typing import Optional
 import cv2
 import numpy as np
 
-from microtac_farm.twin.contact import (
+from microtac_farm.sim.twin.contact import (
     Contact,
     ContactParams,
     ContactPose,
     marker_displacement,
     solve_contact,
 )
-from microtac_farm.twin.geometry import SensorParams, lattice_to_dome, make_sensor_params, pin_rings
+from microtac_farm.sim.twin.geometry import SensorParams, lattice_to_dome, make_sensor_params, pin_rings
 
 _SHIFT = 4  # cv2 drawing with 1/16 px precision: sub-pixel marker motion survives down-sampling
 _ONE = 1 << _SHIFT

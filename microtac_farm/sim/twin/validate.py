@@ -48,13 +48,13 @@ import numpy as np
 from scipy.spatial import cKDTree
 from scipy.stats import spearmanr
 
-from microtac_farm.config import ProcessingConfig
-from microtac_farm.processing import SSIMReference, process_frame
-from microtac_farm.processing.pipeline import adaptive_threshold, circle_mask
-from microtac_farm.recordings import load_frame, read_recording
-from microtac_farm.twin.contact import ContactPose, normal_force_n, tangential_stiffness_n_per_mm
-from microtac_farm.twin.geometry import make_sensor_params
-from microtac_farm.twin.sensor import TwinSensor
+from microtac_farm.common.recordings import load_frame, read_recording
+from microtac_farm.node.config import ProcessingConfig
+from microtac_farm.node.processing import SSIMReference, process_frame
+from microtac_farm.node.processing.pipeline import adaptive_threshold, circle_mask
+from microtac_farm.sim.twin.contact import ContactPose, normal_force_n, tangential_stiffness_n_per_mm
+from microtac_farm.sim.twin.geometry import make_sensor_params
+from microtac_farm.sim.twin.sensor import TwinSensor
 
 #: how a sensor node processes frames for SSIM (the paper: grey, bilinear to 240x135)
 NODE_PROCESSING = ProcessingConfig(size=(240, 135), interpolation="bilinear")

@@ -1,6 +1,6 @@
 """The world's interface in plain types: what the mock hand and arm command and the simulated
 fingertips query. The same object serves in-process (lock-step tests) and behind Pyro5
-(``control_pc.world.service``), so the mock adapters cannot tell the two apart.
+(``microtac_farm.sim.world.service``), so the mock adapters cannot tell the two apart.
 
 Example::
 
@@ -17,9 +17,9 @@ from typing import Optional
 
 from scipy.spatial.transform import Rotation
 
-from control_pc.world.params import WorldParams
-from control_pc.world.world import World
 from microtac_farm import FINGERS
+from microtac_farm.sim.world.params import WorldParams
+from microtac_farm.sim.world.world import World
 
 
 def _floats(values) -> list[float]:
@@ -129,7 +129,7 @@ class WorldAPI:
 
 def contact_from_state(state: dict, skin: dict):
     """Rebuild the twin ``Contact`` a fingertip renders from a ``contact_state`` dict."""
-    from microtac_farm.twin.contact import ContactParams, ContactPose, solve_contact
+    from microtac_farm.sim.twin.contact import ContactParams, ContactPose, solve_contact
 
     pose = ContactPose(z_mm=state["z_mm"], alpha_deg=state["alpha_deg"], beta_deg=state["beta_deg"],
                        x_mm=state["x_mm"], y_mm=state["y_mm"])

@@ -36,8 +36,8 @@ def register(subparsers) -> None:
 def run_world(args) -> int:
     import Pyro5
 
-    from control_pc.world.params import load_world_params
-    from control_pc.world.service import WorldServer
+    from microtac_farm.sim.world.params import load_world_params
+    from microtac_farm.sim.world.service import WorldServer
 
     overrides = {}
     if args.seed is not None:

@@ -4,7 +4,7 @@ motor, how the object balances between thumb and fingers, and the tangential (Mi
 The normal path from motor to object is a chain of springs in series: the elastic finger joint
 (linear), the fingertip dome (Hertz, the twin's ``k_n z^1.5``) and the object's wall (linear, plus a
 relaxing Maxwell branch and any permanent dent). The tangential law is the twin's
-(``microtac_farm.twin.contact``): the same stiffness, slip distance and partial-slip force, so the
+(``microtac_farm.sim.twin.contact``): the same stiffness, slip distance and partial-slip force, so the
 forces the world integrates are the ones the fingertips' frames are rendered from.
 
 Example::

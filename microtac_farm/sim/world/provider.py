@@ -1,10 +1,10 @@
 """The contact-state provider a simulated fingertip's renderer uses to ask the world service
-where its object is (the seam of ``microtac_farm.twin.live``).
+where its object is (the seam of ``microtac_farm.sim.twin.live``).
 
 Sensor config of a fingertip on the world::
 
-    source: {type: simulated, renderer: "microtac_farm.twin.live:make_renderer", rate_hz: 60,
-             renderer_args: {provider: "control_pc.world.provider:make_provider",
+    source: {type: simulated, renderer: "microtac_farm.sim.twin.live:make_renderer", rate_hz: 60,
+             renderer_args: {provider: "microtac_farm.sim.world.provider:make_provider",
                              provider_args: {ns_host: 127.0.0.1, ns_port: 9090}}}
 
 The renderer calls ``contact(finger, time_s)`` from its reader thread; this provider owns one proxy
@@ -17,8 +17,8 @@ from __future__ import annotations
 import threading
 from typing import Optional
 
-from control_pc.world.api import contact_from_state
-from control_pc.world.service import find_world, world_proxy
+from microtac_farm.sim.world.api import contact_from_state
+from microtac_farm.sim.world.service import find_world, world_proxy
 
 
 class WorldContactProvider:

@@ -20,12 +20,12 @@ from typing import Optional
 import Pyro5.api
 import Pyro5.server
 
-from control_pc.world.api import WorldAPI
-from control_pc.world.params import WorldParams
-from control_pc.world.world import World
-from microtac_farm.errors import NodeUnreachableError
+from microtac_farm.common.errors import NodeUnreachableError
+from microtac_farm.common.timing import CycleTimer
 from microtac_farm.node.daemon import Registrar
-from microtac_farm.timing import CycleTimer
+from microtac_farm.sim.world.api import WorldAPI
+from microtac_farm.sim.world.params import WorldParams
+from microtac_farm.sim.world.world import World
 
 log = logging.getLogger(__name__)
 

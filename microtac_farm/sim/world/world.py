@@ -32,8 +32,10 @@ from typing import Optional
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from control_pc.world.params import WorldParams
-from control_pc.world.physics import (
+from microtac_farm import FINGERS
+from microtac_farm.sim.twin.contact import Contact, ContactParams, ContactPose, solve_contact
+from microtac_farm.sim.world.params import WorldParams
+from microtac_farm.sim.world.physics import (
     NormalLaw,
     balance_normal,
     hertz_depth_mm,
@@ -41,8 +43,6 @@ from control_pc.world.physics import (
     row_norm,
     slip_distance_mm,
 )
-from microtac_farm import FINGERS
-from microtac_farm.twin.contact import Contact, ContactParams, ContactPose, solve_contact
 
 FINGERS_NOT_THUMB = tuple(f for f in FINGERS if f != "thumb")
 _Y_SENSE = np.array([0.0, -1.0, 0.0])
