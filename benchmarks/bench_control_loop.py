@@ -46,7 +46,7 @@ def main() -> None:
         ports = {}
         for f in FINGERS:
             ports[f] = free_port()
-            overrides = {"source.renderer_args.provider_args.ns_port": ns_port}
+            overrides = {"source.world.ns_port": ns_port}
             if not args.model:
                 overrides["model"] = None
             local.start_node(str(REPO / "configs/sensors/live" / f"{f}.yaml"), port=ports[f], finger=f,

@@ -31,7 +31,7 @@ services:
     <<: *sensor
     command: ["farm", "sensor", "--config", "configs/sensors/live/thumb.yaml", "--host", "172.28.0.11",
               "--port", "9101", "--ns-host", "172.28.0.2", "--ns-port", "9090",
-              "--set", "source.renderer_args.provider_args.ns_host=172.28.0.2",
+              "--set", "source.world.ns_host=172.28.0.2",
               "--set", "model={weights: weights/thumb/model.pt, runtime: onnx}"]
     networks: {farm: {ipv4_address: 172.28.0.11}}
 
@@ -39,7 +39,7 @@ services:
     <<: *sensor
     command: ["farm", "sensor", "--config", "configs/sensors/live/index.yaml", "--host", "172.28.0.12",
               "--port", "9102", "--ns-host", "172.28.0.2", "--ns-port", "9090",
-              "--set", "source.renderer_args.provider_args.ns_host=172.28.0.2",
+              "--set", "source.world.ns_host=172.28.0.2",
               "--set", "model={weights: weights/index/model.pt, runtime: onnx}"]
     networks: {farm: {ipv4_address: 172.28.0.12}}
 
@@ -47,7 +47,7 @@ services:
     <<: *sensor
     command: ["farm", "sensor", "--config", "configs/sensors/live/middle.yaml", "--host", "172.28.0.13",
               "--port", "9103", "--ns-host", "172.28.0.2", "--ns-port", "9090",
-              "--set", "source.renderer_args.provider_args.ns_host=172.28.0.2",
+              "--set", "source.world.ns_host=172.28.0.2",
               "--set", "model={weights: weights/middle/model.pt, runtime: onnx}"]
     networks: {farm: {ipv4_address: 172.28.0.13}}
 
@@ -55,7 +55,7 @@ services:
     <<: *sensor
     command: ["farm", "sensor", "--config", "configs/sensors/live/ring.yaml", "--host", "172.28.0.14",
               "--port", "9104", "--ns-host", "172.28.0.2", "--ns-port", "9090",
-              "--set", "source.renderer_args.provider_args.ns_host=172.28.0.2",
+              "--set", "source.world.ns_host=172.28.0.2",
               "--set", "model={weights: weights/ring/model.pt, runtime: onnx}"]
     networks: {farm: {ipv4_address: 172.28.0.14}}
 
@@ -63,7 +63,7 @@ services:
     <<: *sensor
     command: ["farm", "sensor", "--config", "configs/sensors/live/little.yaml", "--host", "172.28.0.15",
               "--port", "9105", "--ns-host", "172.28.0.2", "--ns-port", "9090",
-              "--set", "source.renderer_args.provider_args.ns_host=172.28.0.2",
+              "--set", "source.world.ns_host=172.28.0.2",
               "--set", "model={weights: weights/little/model.pt, runtime: onnx}"]
     networks: {farm: {ipv4_address: 172.28.0.15}}
 

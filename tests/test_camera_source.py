@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from microtac_farm.common.errors import CameraError, StaleFrameError
-from microtac_farm.node.config import SourceConfig
+from microtac_farm.node.config import CameraSourceConfig
 from microtac_farm.node.sources import camera as camera_mod
 from microtac_farm.node.sources.camera import CameraSource, resolve_device
 
@@ -197,8 +197,8 @@ def test_device_gets_mjpg_and_size_and_a_warning_when_the_size_differs(
 
 
 def test_from_config():
-    cfg = SourceConfig(type="camera", device="/dev/video4", width=640, height=480, fps=60.0,
-                       stale_after_s=0.3, frozen_after_s=2.0)
+    cfg = CameraSourceConfig(device="/dev/video4", width=640, height=480, fps=60.0,
+                             stale_after_s=0.3, frozen_after_s=2.0)
     cam = CameraSource.from_config("thumb", cfg)
     assert (cam.name, cam.device, cam.width, cam.height, cam.fps) == (
         "thumb", "/dev/video4", 640, 480, 60.0)

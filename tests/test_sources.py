@@ -3,8 +3,10 @@ import pytest
 
 from microtac_farm.common.errors import CorruptFrameError, FrameError, SourceClosedError, StaleFrameError
 from microtac_farm.common.recordings import load_frame, read_recording, write_recording
+from microtac_farm.node.config import ScriptContactConfig, SimulatedSourceConfig
+from microtac_farm.node.sources import build_source
 from microtac_farm.node.sources.replay import ReplaySource
-from microtac_farm.node.sources.simulated import SimulatedSource, load_renderer
+from microtac_farm.node.sources.simulated import SimulatedSource
 from tests.conftest import CR_TRAIN, needs_real_data, synthetic_frames
 
 
@@ -122,11 +124,12 @@ def test_simulated_source_paces_a_renderer_and_closes_it():
     assert renderer.closed
 
 
-def test_renderer_entry_point_is_imported_by_name():
-    r = load_renderer("tests.test_sources:make_moving", finger="ring", width=32)
-    assert r.finger == "ring" and r.render(0.0).shape == (36, 32)
-    with pytest.raises(Exception, match="package.module:factory"):
-        load_renderer("no_colon_here")
+def test_a_simulated_source_config_builds_the_twin_renderer():
+    cfg = SimulatedSourceConfig(rate_hz=100.0, script=ScriptContactConfig(script="tap", period_s=1.0))
+    with build_source("ring", cfg) as src:
+        frame = src.next_frame(timeout_s=2)
+    assert frame.image.shape == (720, 1280) and src.renderer.finger == "ring"
+    assert src.renderer.provider.script == "tap" and src.rate_hz == 100.0
 
 
 def test_preloaded_replay_serves_the_same_frames(recording):

@@ -2,19 +2,23 @@
 
 from __future__ import annotations
 
-import sys
-import types
 from dataclasses import astuple
 
 import numpy as np
 import pytest
 
 from microtac_farm.common.errors import ConfigError
-from microtac_farm.node.config import ProcessingConfig
+from microtac_farm.node.config import ProcessingConfig, ScriptContactConfig, SimulatedSourceConfig
 from microtac_farm.node.processing import SSIMReference, process_frame
-from microtac_farm.node.sources.simulated import SimulatedSource, load_renderer
+from microtac_farm.node.sources.simulated import SimulatedSource
 from microtac_farm.sim.twin.contact import ContactParams, ContactPose, solve_contact
-from microtac_farm.sim.twin.live import SCRIPTS, ContactStateProvider, ScriptedContact, make_renderer
+from microtac_farm.sim.twin.live import (
+    SCRIPTS,
+    ContactStateProvider,
+    ScriptedContact,
+    make_renderer,
+    renderer_for,
+)
 
 SMALL = ProcessingConfig(size=(240, 135))
 
@@ -44,9 +48,10 @@ def test_tap_shear_presses_then_shears_round_a_circle():
     assert np.allclose(shifted, astuple(ScriptedContact().contact_pose("index", 1.5)))
 
 
-def test_renderer_is_deterministic_in_time_and_loadable_by_name():
-    r = load_renderer("microtac_farm.sim.twin.live:make_renderer", finger="index", script="tap_shear",
-                      time_origin_s=0.0)
+def test_renderer_is_deterministic_in_time_and_built_from_a_simulated_source_config():
+    cfg = SimulatedSourceConfig(script=ScriptContactConfig(script="tap_shear"))
+    r = renderer_for("index", cfg)
+    r.time_origin_s = 0.0
     frame = r.render(1.6)
     assert frame.shape == (720, 1280) and frame.dtype == np.uint8
     assert r.last_contact.in_contact and r.last_contact.fz_n > 0
@@ -82,12 +87,11 @@ def test_simulated_source_frames_follow_the_script_and_ssim_falls_during_a_press
     assert len({f.image.tobytes() for f in frames}) > 10  # frames change with the script
 
 
-def test_world_seam_renders_the_contacts_the_world_solves(monkeypatch):
+def test_a_provider_given_to_the_renderer_renders_the_contacts_it_solves():
     solved = solve_contact(ContactPose(z_mm=2.0, x_mm=0.5), ContactParams())
 
     class World:
-        def __init__(self, finger, uri):
-            self.finger, self.uri, self.closed = finger, uri, False
+        closed = False
 
         def contact(self, finger, time_s):
             return solved
@@ -95,15 +99,11 @@ def test_world_seam_renders_the_contacts_the_world_solves(monkeypatch):
         def close(self):
             self.closed = True
 
-    module = types.ModuleType("fake_world_for_twin")
-    module.connect = World
-    monkeypatch.setitem(sys.modules, "fake_world_for_twin", module)
-    r = make_renderer("thumb", provider="fake_world_for_twin:connect", provider_args={"uri": "PYRO:x@y:1"},
-                      noise=False)
+    r = make_renderer("thumb", provider=World(), noise=False)
     frame = r.render(0.0)
-    assert r.last_contact is solved and r.provider.uri == "PYRO:x@y:1" and r.provider.finger == "thumb"
+    assert r.last_contact is solved
     assert np.array_equal(frame, r.sensor.render_contact(solved, add_noise=False))
     r.close()
     assert r.provider.closed
-    with pytest.raises(ConfigError, match="package.module:factory"):
-        make_renderer("thumb", provider="nothing")
+    with pytest.raises(ConfigError, match="neither contact_pose"):
+        make_renderer("thumb", provider=object())

@@ -17,8 +17,8 @@ from control_pc.controllers import ForceFeedback, GentleGrasp, load_gains
 from microtac_farm import FINGERS
 from microtac_farm.common.errors import ConfigError
 from microtac_farm.node.config import ProcessingConfig
-from microtac_farm.sim.twin.contact import ContactParams, ContactPose, solve_contact
-from microtac_farm.sim.world.api import WorldAPI, contact_from_state
+from microtac_farm.sim.twin.contact import ContactParams, ContactPose, contact_from_dict, solve_contact
+from microtac_farm.sim.world.api import WorldAPI
 from microtac_farm.sim.world.params import WorldParams, load_world_params
 from microtac_farm.sim.world.world import World
 
@@ -181,9 +181,11 @@ def test_contacts_are_the_twins_solved_contacts():
         again = solve_contact(ContactPose(c.pose.z_mm, c.pose.alpha_deg, c.pose.beta_deg, c.pose.x_mm,
                                           c.pose.y_mm), ContactParams(friction_coefficient=w.friction))
         assert again.fx_n == pytest.approx(c.fx_n) and again.fz_n == pytest.approx(c.fz_n)
-        # what a remote fingertip rebuilds from the service's plain dict is the same contact
-        rebuilt = contact_from_state(api.contact_state(f), api.skin_params())
-        assert rebuilt.fy_n == pytest.approx(c.fy_n) and rebuilt.fz_n == pytest.approx(c.fz_n)
+        # what a remote fingertip rebuilds from the service's plain dict is the same contact, bit for bit
+        rebuilt = contact_from_dict(api.contact_state(f))
+        assert (rebuilt.fx_n, rebuilt.fy_n, rebuilt.fz_n, rebuilt.pose) == (c.fx_n, c.fy_n, c.fz_n, c.pose)
+        assert np.array_equal(rebuilt.rotation, c.rotation)
+        assert np.array_equal(rebuilt.elastic_shear_mm, c.elastic_shear_mm)
     total_fy = sum(w.contact(f).fy_n for f in FINGERS)
     # at rest the shear carries the weight, less what the squeeze on the wedge carries
     cone = w.grasp_force_n() * np.tan(np.radians(w.params.cup.wedge_angle_deg))

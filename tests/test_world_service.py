@@ -30,7 +30,7 @@ def live_rig(tmp_path_factory):
         ports[finger] = free_port()
         local.start_node(str(REPO / "configs" / "sensors" / "live" / f"{finger}.yaml"), port=ports[finger],
                          finger=finger, wait=False,
-                         overrides={"source.renderer_args.provider_args.ns_port": ns_port})
+                         overrides={"source.world.ns_port": ns_port})
     farm = SensorFarm("127.0.0.1", ns_port, stale_after_s=0.2, discovery_period_s=0.2).start()
     try:
         assert farm.wait_for(FINGERS, timeout_s=60), [s.reason for s in farm.status()]

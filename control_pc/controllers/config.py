@@ -28,8 +28,8 @@ from pathlib import Path
 from typing import Optional, Union
 
 from control_pc.controllers.grasp_frame import RATE_METHODS
+from microtac_farm.common.config import build, merge, read_yaml_mapping
 from microtac_farm.common.errors import ConfigError
-from microtac_farm.node.config import build, merge, read_yaml_mapping
 
 DEFAULT_GAINS_PATH = Path(__file__).resolve().parents[2] / "configs" / "gains.yaml"
 

@@ -13,8 +13,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Optional, Union
 
+from microtac_farm.common.config import build, read_yaml_mapping
 from microtac_farm.common.errors import ConfigError
-from microtac_farm.node.config import build, read_yaml_mapping
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs" / "experiments"
 

@@ -71,7 +71,7 @@ class _Embedded:
         self.node_uris = {}
         for f in FINGERS:
             port = free_port()
-            overrides = {"source.renderer_args.provider_args.ns_port": self.local.ns_port,
+            overrides = {"source.world.ns_port": self.local.ns_port,
                          "source.rate_hz": float(rate_hz) * float(speed)}
             if f in models:
                 overrides["model"] = models[f]["model"]

@@ -17,12 +17,10 @@ import os
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Optional, Union
-
-import yaml
+from typing import ClassVar, Optional, Union
 
 from microtac_farm import FINGERS
-from microtac_farm.common.errors import ConfigError
+from microtac_farm.common.config import build, merge, read_yaml_mapping, to_plain
 
 
 @dataclass(frozen=True)
@@ -58,39 +56,98 @@ class ProcessingConfig:
 INTERPOLATIONS = ("bilinear", "area", "nearest", "bicubic")
 
 
-@dataclass(frozen=True)
-class SourceConfig:
-    """Where frames come from. ``type`` selects the backend; unused keys must stay unset."""
+def _check_type(cfg, type_: str) -> None:
+    if cfg.type != type_:
+        raise ValueError(f"type {cfg.type!r} given to the {type_} source's config")
 
-    type: str  # camera | replay | simulated
-    # camera
-    device: Union[int, str, None] = None  # index, /dev/v4l/by-id/... path, or a video file
+
+@dataclass(frozen=True)
+class CameraSourceConfig:
+    """A USB camera read by OpenCV (``microtac_farm.node.sources.camera``)."""
+
+    TYPE: ClassVar[str] = "camera"
+    device: Union[int, str]  # index, /dev/v4l/by-id/... path, or a video file
+    type: str = "camera"
     width: int = 1280
     height: int = 720
     fps: Optional[float] = None
-    stale_after_s: float = 0.5  # no new frame for this long -> the camera counts as dropped
-    frozen_after_s: float = 1.0  # identical frames for this long -> frozen
-    # replay
-    path: Optional[str] = None
+    stale_after_s: float = 0.5  # no new frame for this long: the camera counts as dropped
+    frozen_after_s: float = 1.0  # identical frames for this long: frozen
+
+    def __post_init__(self) -> None:
+        _check_type(self, self.TYPE)
+        if self.width <= 0 or self.height <= 0:
+            raise ValueError(f"width and height must be positive, got {self.width}x{self.height}")
+        if self.fps is not None and self.fps <= 0:
+            raise ValueError("fps must be positive")
+
+
+@dataclass(frozen=True)
+class ReplaySourceConfig:
+    """A recording in the lab layout, replayed in time order (``microtac_farm.node.sources.replay``)."""
+
+    TYPE: ClassVar[str] = "replay"
+    path: str  # a folder with processed_images/ and targets.csv
+    type: str = "replay"
     rate_hz: Optional[float] = None  # None: the recorded timestamps (time_s column)
     loop: bool = True
     start: int = 0
     preload: bool = False  # decode every frame at start (short recordings of large frames)
-    # simulated
-    renderer: Optional[str] = None  # "package.module:factory"
-    renderer_args: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        if self.type not in ("camera", "replay", "simulated"):
-            raise ValueError(f"type {self.type!r} is not one of camera, replay, simulated")
-        if self.type == "camera" and self.device is None:
-            raise ValueError("a camera source needs device (an index or a /dev/v4l/by-id/... path)")
-        if self.type == "replay" and not self.path:
-            raise ValueError("a replay source needs path (a folder with processed_images/ and a CSV)")
-        if self.type == "simulated" and not self.renderer:
-            raise ValueError("a simulated source needs renderer ('package.module:factory')")
+        _check_type(self, self.TYPE)
+        if not self.path:
+            raise ValueError("path must name a folder with processed_images/ and a CSV")
         if self.rate_hz is not None and self.rate_hz <= 0:
             raise ValueError("rate_hz must be positive")
+
+
+@dataclass(frozen=True)
+class WorldContactConfig:
+    """Where the world service is: found through the name server, or at ``uri``."""
+
+    ns_host: str = "127.0.0.1"
+    ns_port: int = 9090
+    uri: Optional[str] = None
+    timeout_s: float = 1.0
+
+
+@dataclass(frozen=True)
+class ScriptContactConfig:
+    """A repeating contact script (``microtac_farm.sim.twin.live.ScriptedContact``)."""
+
+    script: str = "tap_shear"  # tap_shear | tap_shear_line | tap | none
+    period_s: float = 4.0
+    depth_mm: float = 2.0
+    shear_mm: float = 1.0
+    alpha_deg: float = 0.0
+    beta_deg: float = 0.0
+    phase_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class SimulatedSourceConfig:
+    """The microTac twin rendering live (``microtac_farm.node.sources.simulated``): the contact
+    comes from the world service (``world``) or from a script (``script``), exactly one."""
+
+    TYPE: ClassVar[str] = "simulated"
+    type: str = "simulated"
+    rate_hz: float = 60.0
+    world: Optional[WorldContactConfig] = None
+    script: Optional[ScriptContactConfig] = None
+    seed: int = 0  # the twin's manufacturing variation
+    noise: bool = True  # the camera's noise on every frame
+
+    def __post_init__(self) -> None:
+        _check_type(self, self.TYPE)
+        if not self.rate_hz > 0:
+            raise ValueError("rate_hz must be positive")
+        if (self.world is None) == (self.script is None):
+            raise ValueError("a simulated source takes its contact from exactly one of world"
+                             " ({ns_host, ns_port}) and script ({script: tap_shear, ...})")
+
+
+SourceConfig = Union[CameraSourceConfig, ReplaySourceConfig, SimulatedSourceConfig]
 
 
 @dataclass(frozen=True)
@@ -150,15 +207,7 @@ class SensorConfig:
         return self.node.object_id or f"microtac.sensor.{self.finger}"
 
     def to_dict(self) -> dict:
-        return _to_plain(dataclasses.asdict(self))
-
-
-def _to_plain(value: Any) -> Any:
-    if isinstance(value, dict):
-        return {k: _to_plain(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_to_plain(v) for v in value]
-    return value
+        return to_plain(dataclasses.asdict(self))
 
 
 # -- loading -----------------------------------------------------------------------------------
@@ -181,29 +230,6 @@ def load_sensor_config(path: Union[str, os.PathLike], overrides: Optional[dict] 
     return build(SensorConfig, raw, f"sensor config {path}")
 
 
-def read_yaml_mapping(path: Union[str, os.PathLike], what: str, empty_ok: bool = False) -> dict:
-    """A YAML file's top-level mapping; ``ConfigError`` naming ``what``, the file and the line."""
-    path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise ConfigError(f"{what} {path}: cannot read it ({exc.strerror})") from exc
-    try:
-        raw = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        where = ""
-        mark = getattr(exc, "problem_mark", None)
-        if mark is not None:
-            where = f" at line {mark.line + 1}, column {mark.column + 1}"
-        problem = getattr(exc, "problem", None) or str(exc)
-        raise ConfigError(f"{what} {path}: malformed YAML{where}: {problem}") from exc
-    if raw is None and empty_ok:
-        return {}
-    if not isinstance(raw, dict):
-        raise ConfigError(f"{what} {path}: expected a mapping at the top, got {type(raw).__name__}")
-    return raw
-
-
 def _resolve_paths(raw: dict, base: Path) -> None:
     for keys in _PATH_KEYS:
         holder = raw
@@ -214,80 +240,3 @@ def _resolve_paths(raw: dict, base: Path) -> None:
             if not os.path.isabs(value):
                 value = os.path.normpath(str(base / value))
             holder[keys[-1]] = value
-
-
-def merge(base: dict, over: dict) -> dict:
-    """``over`` merged into a copy of ``base``, mappings key by key (config overrides)."""
-    out = dict(base)
-    for key, value in over.items():
-        if isinstance(value, dict) and isinstance(out.get(key), dict):
-            out[key] = merge(out[key], value)
-        else:
-            out[key] = value
-    return out
-
-
-def build(cls: type, raw: Any, where: str) -> Any:
-    """Build dataclass ``cls`` from a plain mapping, checking keys and types; errors name the key."""
-    if not isinstance(raw, dict):
-        raise ConfigError(f"{where}: expected a mapping, got {type(raw).__name__} ({raw!r})")
-    hints = typing.get_type_hints(cls)
-    known = {f.name for f in dataclasses.fields(cls)}
-    unknown = sorted(set(raw) - known)
-    if unknown:
-        raise ConfigError(f"{where}: unknown key(s) {unknown}; known keys are {sorted(known)}")
-    kwargs = {}
-    for f in dataclasses.fields(cls):
-        if f.name not in raw:
-            if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
-                raise ConfigError(f"{where}: missing required key '{f.name}'")
-            continue
-        kwargs[f.name] = _coerce(hints[f.name], raw[f.name], f"{where}: key '{f.name}'")
-    try:
-        return cls(**kwargs)
-    except (ValueError, TypeError) as exc:
-        raise ConfigError(f"{where}: {exc}") from exc
-
-
-def _coerce(hint: Any, value: Any, where: str) -> Any:
-    origin = typing.get_origin(hint)
-    args = typing.get_args(hint)
-    if origin is Union:
-        if value is None and type(None) in args:
-            return None
-        errors = []
-        for arg in args:
-            if arg is type(None):
-                continue
-            try:
-                return _coerce(arg, value, where)
-            except ConfigError as exc:
-                errors.append(str(exc))
-        raise ConfigError(errors[0] if len(errors) == 1 else f"{where}: {value!r} fits none of {args}")
-    if dataclasses.is_dataclass(hint):
-        return build(hint, value, where)
-    if origin is tuple:
-        if not isinstance(value, (list, tuple)) or len(value) != len(args):
-            raise ConfigError(f"{where}: expected a list of {len(args)} values, got {value!r}")
-        return tuple(_coerce(a, v, f"{where}[{i}]") for i, (a, v) in enumerate(zip(args, value)))
-    if hint is dict or origin is dict:
-        if not isinstance(value, dict):
-            raise ConfigError(f"{where}: expected a mapping, got {value!r}")
-        return dict(value)
-    if hint is bool:
-        if not isinstance(value, bool):
-            raise ConfigError(f"{where}: expected true or false, got {value!r}")
-        return value
-    if hint is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{where}: expected an integer, got {value!r}")
-        return value
-    if hint is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{where}: expected a number, got {value!r}")
-        return float(value)
-    if hint is str:
-        if not isinstance(value, str):
-            raise ConfigError(f"{where}: expected a string, got {value!r}")
-        return value
-    return value

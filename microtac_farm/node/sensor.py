@@ -23,6 +23,7 @@ from typing import Optional
 
 import numpy as np
 
+from microtac_farm.common.config import to_plain as _plain
 from microtac_farm.common.errors import (
     ConfigError,
     CorruptFrameError,
@@ -33,7 +34,6 @@ from microtac_farm.common.errors import (
 )
 from microtac_farm.common.recordings import load_frame
 from microtac_farm.node.config import SensorConfig
-from microtac_farm.node.config import _to_plain as _plain
 from microtac_farm.node.processing import SSIMReference, process_frame
 from microtac_farm.node.sources import Frame, FrameSource, build_source
 

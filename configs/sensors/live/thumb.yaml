@@ -1,15 +1,12 @@
 # Sensor node of the thumb fingertip on the simulated world: the microTac twin renders, live, the
 # contact the world service solves for this fingertip (frames are simulated, not a real sensor).
-# Start the world first (`farm world`); the provider finds it through the name server.
+# Start the world first (`farm world`); the node finds it through the name server.
 finger: thumb
 description: "live twin frames of the simulated world's contact"
 source:
   type: simulated
-  renderer: "microtac_farm.sim.twin.live:make_renderer"
-  renderer_args:
-    provider: "microtac_farm.sim.world.provider:make_provider"
-    provider_args: {ns_host: 127.0.0.1, ns_port: 9090}
   rate_hz: 60
+  world: {ns_host: 127.0.0.1, ns_port: 9090}   # the world service, found through this name server
 processing:
   gray: true
   bbox: null

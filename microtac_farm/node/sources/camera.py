@@ -98,7 +98,7 @@ class CameraSource(FrameSource):
 
     @classmethod
     def from_config(cls, name: str, cfg: Any) -> CameraSource:
-        """Build from a ``SourceConfig`` with ``type: camera``."""
+        """Build from a ``CameraSourceConfig``."""
         if cfg.type != "camera" or cfg.device is None:
             raise ConfigError(f"camera '{name}': source config has type {cfg.type!r} and device"
                               f" {cfg.device!r}; a camera needs type: camera and a device")

@@ -2,8 +2,9 @@
 time into the frame its camera would see, and this source paces it like a camera.
 
 A renderer is any object with ``render(time_s) -> np.ndarray`` (uint8, grey or BGR), optionally
-``close()``. The sensor config names a factory, ``renderer: "package.module:factory"``, called with
-``renderer_args`` plus ``finger``; the digital twin provides one.
+``close()``, given to the constructor. From a sensor config (``type: simulated``) the renderer is the
+microTac twin's (``microtac_farm.sim.twin.live.renderer_for``), imported only then: the rest of the
+node runtime runs without the simulation.
 
 Example::
 
@@ -18,26 +19,17 @@ Example::
 from __future__ import annotations
 
 import time
-from typing import Any, Protocol
+from typing import Protocol
 
 import numpy as np
 
-from microtac_farm.common.errors import ConfigError, FrameError
+from microtac_farm.common.errors import FrameError
 from microtac_farm.common.timing import CycleTimer
 from microtac_farm.node.sources.base import FrameSource
-from microtac_farm.plugins import import_factory
 
 
 class Renderer(Protocol):
     def render(self, time_s: float) -> np.ndarray: ...
-
-
-def load_renderer(spec: str, **kwargs: Any) -> Renderer:
-    """Import ``package.module:factory`` and call it with ``kwargs``."""
-    renderer = import_factory(spec, "renderer")(**kwargs)
-    if not callable(getattr(renderer, "render", None)):
-        raise ConfigError(f"renderer {spec!r} returned {renderer!r}, which has no render(time_s)")
-    return renderer
 
 
 class SimulatedSource(FrameSource):
@@ -49,8 +41,9 @@ class SimulatedSource(FrameSource):
 
     @classmethod
     def from_config(cls, name: str, cfg) -> SimulatedSource:
-        renderer = load_renderer(cfg.renderer, finger=name, **cfg.renderer_args)
-        return cls(name, renderer, rate_hz=cfg.rate_hz or 60.0)
+        from microtac_farm.sim.twin.live import renderer_for
+
+        return cls(name, renderer_for(name, cfg), rate_hz=cfg.rate_hz)
 
     def _grab(self) -> tuple[np.ndarray, str, float]:
         self._timer.wait()

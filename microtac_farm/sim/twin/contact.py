@@ -119,6 +119,31 @@ def solve_contact(pose: ContactPose, params: ContactParams) -> Contact:
                    float(fx), float(fy), float(fz))
 
 
+def contact_to_dict(contact: Contact) -> dict:
+    """A solved contact in plain types (floats and lists), for the wire; ``contact_from_dict``
+    rebuilds it exactly, without solving it again."""
+    pose = contact.pose
+    return {"z_mm": float(pose.z_mm), "alpha_deg": float(pose.alpha_deg), "beta_deg": float(pose.beta_deg),
+            "x_mm": float(pose.x_mm), "y_mm": float(pose.y_mm),
+            "normal_axis": [float(v) for v in contact.normal_axis],
+            "rotation": [[float(v) for v in row] for row in contact.rotation],
+            "depth_mm": float(contact.depth_mm), "radius_mm": float(contact.radius_mm),
+            "stick_radius_mm": float(contact.stick_radius_mm),
+            "elastic_shear_mm": [float(v) for v in contact.elastic_shear_mm],
+            "slip_mm": float(contact.slip_mm),
+            "fx_n": float(contact.fx_n), "fy_n": float(contact.fy_n), "fz_n": float(contact.fz_n)}
+
+
+def contact_from_dict(state: dict) -> Contact:
+    """The ``Contact`` that ``contact_to_dict`` wrote (extra keys, such as a time, are ignored)."""
+    pose = ContactPose(z_mm=state["z_mm"], alpha_deg=state["alpha_deg"], beta_deg=state["beta_deg"],
+                       x_mm=state["x_mm"], y_mm=state["y_mm"])
+    return Contact(pose, np.asarray(state["normal_axis"], float), np.asarray(state["rotation"], float),
+                   float(state["depth_mm"]), float(state["radius_mm"]), float(state["stick_radius_mm"]),
+                   np.asarray(state["elastic_shear_mm"], float), float(state["slip_mm"]),
+                   float(state["fx_n"]), float(state["fy_n"]), float(state["fz_n"]))
+
+
 def hertz_profiles(rho: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Normalised Hertz surface displacements at rho = r / a: (radial shape, normal shape).
 

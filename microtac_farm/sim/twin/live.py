@@ -12,21 +12,18 @@ Providers (``ContactStateProvider``: ``contact_pose(finger, time_s) -> ContactPo
   round a circle of radius ``shear_mm``, back to the centre, release, no contact), ``tap_shear_line``
   (press, shear along +x to ``shear_mm`` and back, release: the committed recordings), ``tap``
   (press, hold, release) and ``none`` (never in contact).
-- the seam for a world service (a later issue: a Pyro5 world that solves the contacts of all five
-  fingertips on one object): pass ``provider="package.module:factory"`` (and ``provider_args``) and
-  the renderer calls ``factory(finger=..., **provider_args)`` for its provider. A provider that
-  solves its own contacts may offer ``contact(finger, time_s) -> twin.contact.Contact`` instead of
-  (or as well as) ``contact_pose``; the renderer prefers it and renders that contact as solved
-  (``TwinSensor.render_contact``), so the forces the world reports are the ones the frame shows.
-  A provider's ``close()``, when it has one, is called when the source closes.
+- ``microtac_farm.sim.world.provider.WorldContactProvider``: the world service's solved contact
+  of this fingertip. A provider that solves its own contacts offers ``contact(finger, time_s) ->
+  twin.contact.Contact`` instead of ``contact_pose``; the renderer prefers it and renders that
+  contact as solved (``TwinSensor.render_contact``), so the forces the world reports are the ones
+  the frame shows. A provider's ``close()``, when it has one, is called when the source closes.
 
 Script time starts at the first ``render`` call (so a node starts out of contact) unless
 ``time_origin_s`` is given; ``phase_s`` shifts a finger's script against the others'.
 
-Example sensor config (``configs/sensors/<finger>.yaml``)::
+Example sensor config (``configs/sensors/<finger>.yaml``; ``renderer_for`` builds it)::
 
-    source: {type: simulated, renderer: "microtac_farm.sim.twin.live:make_renderer",
-             renderer_args: {script: tap_shear}, rate_hz: 60}
+    source: {type: simulated, rate_hz: 60, script: {script: tap_shear}}
 
 A live node's SSIM reference should be processed like its frames: take it with the node's
 ``capture_reference()`` while out of contact (every script starts out of contact), or give a
@@ -42,6 +39,7 @@ Example::
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Any, Callable, Optional, Protocol, runtime_checkable
@@ -49,7 +47,6 @@ from typing import Any, Callable, Optional, Protocol, runtime_checkable
 import numpy as np
 
 from microtac_farm.common.errors import ConfigError
-from microtac_farm.plugins import import_factory
 from microtac_farm.sim.twin.contact import Contact, ContactPose
 from microtac_farm.sim.twin.geometry import make_sensor_params
 from microtac_farm.sim.twin.sensor import TwinSensor
@@ -147,15 +144,6 @@ class ScriptedContact:
                 "beta_deg": self.beta_deg, "phase_s": self.phase_s}
 
 
-def load_provider(spec: str, finger: str, **kwargs: Any) -> ContactStateProvider:
-    """Import ``package.module:factory`` and call it with ``finger`` and ``kwargs`` (the world seam)."""
-    provider = import_factory(spec, "contact provider")(finger=finger, **kwargs)
-    if not any(callable(getattr(provider, m, None)) for m in ("contact", "contact_pose")):
-        raise ConfigError(f"contact provider {spec!r} returned {provider!r}, which has neither"
-                          " contact_pose(finger, time_s) nor contact(finger, time_s)")
-    return provider
-
-
 class TwinRenderer:
     """``render(time_s)``: the provider's contact state at that time, rendered by this finger's twin.
 
@@ -202,15 +190,15 @@ class TwinRenderer:
 def make_renderer(finger: str, seed: int = 0, script: str = "tap_shear", period_s: float = 4.0,
                   depth_mm: float = 2.0, shear_mm: float = 1.0, alpha_deg: float = 0.0,
                   beta_deg: float = 0.0, phase_s: float = 0.0, noise: bool = True,
-                  time_origin_s: Optional[float] = None, provider: Optional[str] = None,
-                  provider_args: Optional[dict] = None) -> TwinRenderer:
-    """The factory a ``type: simulated`` source names (``microtac_farm.sim.twin.live:make_renderer``).
-
-    Without ``provider`` the contact follows ``ScriptedContact(script, period_s, depth_mm, ...)``;
-    with ``provider="package.module:factory"`` it comes from that provider (the world seam), and the
-    script arguments are unused."""
+                  time_origin_s: Optional[float] = None, provider: Any = None) -> TwinRenderer:
+    """A renderer of this finger's twin. Without ``provider`` the contact follows
+    ``ScriptedContact(script, period_s, depth_mm, ...)``; a ``provider`` object (``contact`` or
+    ``contact_pose``) replaces the script."""
     if provider is not None:
-        state = load_provider(provider, finger, **(provider_args or {}))
+        if not any(callable(getattr(provider, m, None)) for m in ("contact", "contact_pose")):
+            raise ConfigError(f"twin renderer for '{finger}': contact provider {provider!r} has neither"
+                              " contact_pose(finger, time_s) nor contact(finger, time_s)")
+        state = provider
     else:
         try:
             state = ScriptedContact(script=script, period_s=float(period_s), depth_mm=float(depth_mm),
@@ -219,3 +207,15 @@ def make_renderer(finger: str, seed: int = 0, script: str = "tap_shear", period_
         except ValueError as exc:
             raise ConfigError(f"twin renderer for '{finger}': {exc}") from exc
     return TwinRenderer(finger, state, seed=int(seed), noise=bool(noise), time_origin_s=time_origin_s)
+
+
+def renderer_for(finger: str, cfg) -> TwinRenderer:
+    """The renderer a ``SimulatedSourceConfig`` describes: the world service's contact
+    (``world``) or a script (``script``)."""
+    if cfg.world is not None:
+        from microtac_farm.sim.world.provider import WorldContactProvider  # Pyro5: only on the world
+
+        w = cfg.world
+        provider = WorldContactProvider(finger, w.uri, w.ns_host, w.ns_port, w.timeout_s)
+        return make_renderer(finger, seed=cfg.seed, noise=cfg.noise, provider=provider)
+    return make_renderer(finger, seed=cfg.seed, noise=cfg.noise, **dataclasses.asdict(cfg.script))

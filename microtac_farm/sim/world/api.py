@@ -7,7 +7,7 @@ Example::
     api = WorldAPI(World(WorldParams()))
     api.command_hand(7400)
     api.advance(0.5)              # lock-step only; the service advances in real time
-    api.contact_state("index")    # {'z_mm': ..., 'x_mm': ..., 'friction': 0.6, ...}
+    api.contact_state("index")    # {'time_s': ..., 'z_mm': ..., 'fz_n': ..., ...}
 """
 
 from __future__ import annotations
@@ -18,6 +18,7 @@ from typing import Optional
 from scipy.spatial.transform import Rotation
 
 from microtac_farm import FINGERS
+from microtac_farm.sim.twin.contact import contact_to_dict
 from microtac_farm.sim.world.params import WorldParams
 from microtac_farm.sim.world.world import World
 
@@ -76,20 +77,10 @@ class WorldAPI:
 
     # ---- fingertips -------------------------------------------------------------------------
     def contact_state(self, finger: str) -> dict:
-        """The fingertip's contact as the twin's labels (z, alpha, beta, x, y) plus the friction and
-        the forces it was solved to (the renderer re-solves it with ``solve_contact``)."""
+        """The fingertip's contact as the world solved it, in plain types (``contact_to_dict``), with
+        the world's time; a remote fingertip renders it as it is (``contact_from_dict``)."""
         with self.lock:
-            c = self.world.contact(finger)
-            return {"time_s": float(self.world.time_s), "z_mm": float(c.pose.z_mm),
-                    "alpha_deg": float(c.pose.alpha_deg), "beta_deg": float(c.pose.beta_deg),
-                    "x_mm": float(c.pose.x_mm), "y_mm": float(c.pose.y_mm),
-                    "friction": float(self.world.friction), "fx_n": float(c.fx_n), "fy_n": float(c.fy_n),
-                    "fz_n": float(c.fz_n)}
-
-    def skin_params(self) -> dict:
-        s = self.world.params.skin
-        return {"radius_mm": s.radius_mm, "normal_stiffness_n_per_mm15": s.normal_stiffness_n_per_mm15,
-                "tangential_stiffness_n_per_mm": s.tangential_stiffness_n_per_mm}
+            return {"time_s": float(self.world.time_s), **contact_to_dict(self.world.contact(finger))}
 
     # ---- the experiment's hands on the world ------------------------------------------------
     def add_rice(self, mass_kg: float, duration_s: float = 0.3) -> None:
@@ -127,13 +118,4 @@ class WorldAPI:
         return list(FINGERS)
 
 
-def contact_from_state(state: dict, skin: dict):
-    """Rebuild the twin ``Contact`` a fingertip renders from a ``contact_state`` dict."""
-    from microtac_farm.sim.twin.contact import ContactParams, ContactPose, solve_contact
-
-    pose = ContactPose(z_mm=state["z_mm"], alpha_deg=state["alpha_deg"], beta_deg=state["beta_deg"],
-                       x_mm=state["x_mm"], y_mm=state["y_mm"])
-    return solve_contact(pose, ContactParams(friction_coefficient=state["friction"], **skin))
-
-
-__all__ = ["WorldAPI", "contact_from_state"]
+__all__ = ["WorldAPI"]

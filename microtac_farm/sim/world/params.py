@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from typing import Optional, Union
 
 from microtac_farm import FINGERS
-from microtac_farm.node.config import build, merge, read_yaml_mapping
+from microtac_farm.common.config import build, merge, read_yaml_mapping
 
 
 def _per_finger(values: dict, what: str) -> dict:

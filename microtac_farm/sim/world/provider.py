@@ -1,15 +1,12 @@
-"""The contact-state provider a simulated fingertip's renderer uses to ask the world service
-where its object is (the seam of ``microtac_farm.sim.twin.live``).
+"""The contact-state provider of a simulated fingertip on the world service: its renderer
+(``microtac_farm.sim.twin.live.TwinRenderer``) asks it where its object is.
 
 Sensor config of a fingertip on the world::
 
-    source: {type: simulated, renderer: "microtac_farm.sim.twin.live:make_renderer", rate_hz: 60,
-             renderer_args: {provider: "microtac_farm.sim.world.provider:make_provider",
-                             provider_args: {ns_host: 127.0.0.1, ns_port: 9090}}}
+    source: {type: simulated, rate_hz: 60, world: {ns_host: 127.0.0.1, ns_port: 9090}}
 
 The renderer calls ``contact(finger, time_s)`` from its reader thread; this provider owns one proxy
-per thread. The contact is re-solved here with the twin's ``solve_contact`` from the world's labels
-(elastic shear within the slip distance, so the forces are the world's own).
+per thread. The contact is the one the world solved, rebuilt from plain types, not solved again.
 """
 
 from __future__ import annotations
@@ -17,7 +14,7 @@ from __future__ import annotations
 import threading
 from typing import Optional
 
-from microtac_farm.sim.world.api import contact_from_state
+from microtac_farm.sim.twin.contact import Contact, contact_from_dict
 from microtac_farm.sim.world.service import find_world, world_proxy
 
 
@@ -28,7 +25,6 @@ class WorldContactProvider:
         self.uri = uri
         self.ns_host, self.ns_port, self.timeout_s = ns_host, ns_port, timeout_s
         self._local = threading.local()
-        self._skin: Optional[dict] = None
         self._proxies: list = []
 
     def _proxy(self):
@@ -40,11 +36,8 @@ class WorldContactProvider:
             self._proxies.append(proxy)
         return proxy
 
-    def contact(self, finger: str, time_s: float):
-        proxy = self._proxy()
-        if self._skin is None:
-            self._skin = proxy.skin_params()
-        return contact_from_state(proxy.contact_state(finger), self._skin)
+    def contact(self, finger: str, time_s: float) -> Contact:
+        return contact_from_dict(self._proxy().contact_state(finger))
 
     def close(self) -> None:
         for p in self._proxies:
@@ -53,7 +46,3 @@ class WorldContactProvider:
             except Exception:  # noqa: BLE001 - a proxy of another thread; it goes with that thread
                 pass
 
-
-def make_provider(finger: str, uri: Optional[str] = None, ns_host: str = "127.0.0.1",
-                  ns_port: int = 9090, timeout_s: float = 1.0) -> WorldContactProvider:
-    return WorldContactProvider(finger, uri, ns_host, int(ns_port), timeout_s)
