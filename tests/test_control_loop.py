@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from control_pc.control.adapters import HoldStep, LeaderFollowerStep
-from control_pc.control.lockstep import LockstepFingertips, LockstepRig
+from control_pc.control.lockstep import LockstepFingertips, LockstepRig, sensor_configs
 from control_pc.control.loop import Command, ControlLoop, LoopConfig
 from control_pc.controllers import LeaderFollower, load_gains
 from control_pc.experiments.rig import Idle
@@ -209,3 +209,38 @@ def test_lockstep_oracle_noise_is_white_noise_of_the_given_sd_on_the_true_forces
         LockstepFingertips(api, oracle=False, configs={}, render=False, oracle_noise_n=0.001)
     with pytest.raises(ValueError, match="oracle_noise_n"):
         LockstepFingertips(api, oracle=True, render=False, oracle_noise_n=-0.001)
+
+
+def test_lockstep_fingertips_read_a_frame_as_the_node_does():
+    """One pipeline: the reading a lock-step fingertip makes of its frame is the one a sensor node
+    (VirtualSensor) makes of the same frame, bit for bit."""
+    from microtac_farm.node.sensor import VirtualSensor
+    from microtac_farm.node.sources import Frame
+
+    api = WorldAPI(World(load_world_params()))
+    api.command_hand(7400)
+    api.advance(1.0)
+    config = sensor_configs()["index"]
+    tips = LockstepFingertips(api, configs={"index": config})
+    tip = tips.tips["index"]
+    frames, render = [], tip.twin.render_contact
+
+    def recording_render(contact, add_noise):
+        frames.append(render(contact, add_noise))
+        return frames[-1]
+
+    tip.twin.render_contact = recording_render
+    tips.capture(api.world.time_s)
+    reading = tips.latest("index")
+    assert reading.predictions is not None and reading.predictions["fz_n"] > 0.05  # in contact
+
+    node = VirtualSensor(config, source=tip.sensor.source)
+    node._ssim = tip.ssim  # the twin's reference, as the lock-step fingertip took it
+    ref, _processed = node._make_reading(Frame(frames[0], 1, 0.0, "index"))
+    assert ref["predictions"] == reading.predictions and ref["ssim"] == reading.ssim
+    # without a model the reading carries SSIM only
+    no_model = LockstepFingertips(api, configs={})
+    no_model.capture(api.world.time_s)
+    assert no_model.latest("index").predictions is None and no_model.latest("index").ssim < 1.0
+    with pytest.raises(ValueError, match="render=False"):
+        LockstepFingertips(api, configs={"index": config}, render=False)

@@ -2,8 +2,8 @@
 time (faster than real time, and the same result every run under a seed).
 
 Each tick: the world advances one camera period, every fingertip renders its frame from the world's
-contact with its own twin, processes it and runs its model exactly as a sensor node does
-(``VirtualSensor``'s stages), and the control loop ticks on those readings.
+contact with its own twin and reads it with the node's own pipeline (``microtac_farm.node.reading.
+read_frame``: process, SSIM, predict), and the control loop ticks on those readings.
 
 ``oracle=True`` skips the model and reads the world's true contact forces instead (the frames are
 still rendered for SSIM when ``render=True``): a way to test the plant and the controllers apart
@@ -31,8 +31,8 @@ from control_pc.hardware.mock import MockArm, MockHand
 from microtac_farm import FINGERS
 from microtac_farm.common.errors import StaleReadingError
 from microtac_farm.node.config import ProcessingConfig, SensorConfig, load_sensor_config
-from microtac_farm.node.processing import process_frame
 from microtac_farm.node.processing.ssim import SSIMReference
+from microtac_farm.node.reading import process, read_frame
 from microtac_farm.sim.twin.geometry import make_sensor_params
 from microtac_farm.sim.twin.sensor import TwinSensor
 from microtac_farm.sim.world.api import WorldAPI
@@ -56,7 +56,7 @@ class _Fingertip:
         if self.twin is not None:
             # as a node takes it: one (noisy) frame out of contact
             reference = self.twin.reference_frame(add_noise=True)
-            self.ssim = SSIMReference(process_frame(reference, self.processing))
+            self.ssim = SSIMReference(process(finger, reference, self.processing))
         self.alive = True
         self.latest: Optional[Reading] = None
         self.pending: deque = deque()  # readings captured but not yet delivered (latency_ticks)
@@ -96,6 +96,10 @@ class LockstepFingertips:
             raise ValueError(f"oracle_noise_n must be >= 0 N, got {oracle_noise_n!r}")
         if oracle_noise_n > 0 and not oracle:
             raise ValueError("oracle_noise_n is noise on the true forces: it needs oracle=True")
+        if not render and not oracle and any(c is not None and c.model is not None
+                                             for c in (configs or {}).values()):
+            raise ValueError("render=False leaves the fingertips' models no frames:"
+                             " render, or use oracle=True")
         self.oracle_noise_n = float(oracle_noise_n)
         self._noise_rng = np.random.default_rng([int(seed), 11])
         self.latency_ticks = int(latency_ticks)
@@ -111,22 +115,20 @@ class LockstepFingertips:
             if not tip.alive:
                 continue
             contact = self.api.world.contact(f)
-            ssim = None
-            processed = None
-            if tip.twin is not None and (self.render or tip.sensor is not None):
+            ssim = pred = None
+            predictor = None if tip.sensor is None else tip.sensor.predictor
+            if tip.twin is not None and (self.render or predictor is not None):
                 frame = tip.twin.render_contact(contact, add_noise=True)
-                processed = process_frame(frame, tip.processing)
-                ssim = float(tip.ssim.score(processed))
-            if self.oracle or tip.sensor is None:
+                out = read_frame(f, frame, tip.processing, tip.ssim, predictor)
+                ssim, pred = out.ssim, out.predictions
+            if self.oracle:
                 pred = {"z_mm": contact.pose.z_mm, "alpha_deg": contact.pose.alpha_deg,
                         "beta_deg": contact.pose.beta_deg, "fx_n": contact.fx_n, "fy_n": contact.fy_n,
-                        "fz_n": contact.fz_n} if self.oracle else None
-                if pred is not None and self.oracle_noise_n > 0:
+                        "fz_n": contact.fz_n}
+                if self.oracle_noise_n > 0:
                     for key, noise in zip(("fx_n", "fy_n", "fz_n"),
                                           self._noise_rng.normal(0.0, self.oracle_noise_n, 3)):
                         pred[key] += float(noise)
-            else:
-                pred = tip.sensor.predict(processed)
             tip.index += 1
             tip.pending.append(Reading(f, tip.index, time_s, time_s, 0.0, ssim,
                                        None if pred is None else {k: float(v) for k, v in pred.items()}))
@@ -138,7 +140,7 @@ class LockstepFingertips:
         for tip in self.tips.values():
             if tip.twin is not None:
                 frame = tip.twin.reference_frame(add_noise=True)
-                tip.ssim = SSIMReference(process_frame(frame, tip.processing))
+                tip.ssim = SSIMReference(process(tip.finger, frame, tip.processing))
 
     def kill(self, finger: str) -> None:
         """Fault injection: the fingertip stops delivering (its node died, and the frames it had taken

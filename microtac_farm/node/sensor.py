@@ -35,6 +35,7 @@ from microtac_farm.common.errors import (
 from microtac_farm.common.recordings import load_frame
 from microtac_farm.node.config import SensorConfig
 from microtac_farm.node.processing import SSIMReference, process_frame
+from microtac_farm.node.reading import process, read_frame
 from microtac_farm.node.sources import Frame, FrameSource, build_source
 
 log = logging.getLogger(__name__)
@@ -157,11 +158,7 @@ class VirtualSensor:
     def process(self, frame) -> np.ndarray:
         """Grey, crop, threshold/mask if configured, resize: a (135, 240) uint8 image by default."""
         image = frame.image if isinstance(frame, Frame) else frame
-        try:
-            return process_frame(image, self.config.processing)
-        except ValueError as exc:
-            raise FrameError(
-                f"sensor '{self.finger}': cannot process a {image.shape} frame: {exc}") from exc
+        return process(self.finger, image, self.config.processing)
 
     def predict(self, processed: np.ndarray) -> dict:
         """Named predictions in physical units; ``NoPredictionsError`` on a node without a model."""
@@ -185,25 +182,18 @@ class VirtualSensor:
 
     # -- the control loop's call --------------------------------------------------------------
     def _make_reading(self, frame: Frame) -> tuple[dict, np.ndarray]:
-        t0 = time.perf_counter()
-        processed = self.process(frame)
-        t1 = time.perf_counter()
-        ssim_value = self._ssim.score(processed) if self._ssim is not None else None
-        t2 = time.perf_counter()
-        predictions = self.predictor.predict(processed) if self.predictor is not None else None
-        t3 = time.perf_counter()
-        for key, dt in (("process", t1 - t0), ("ssim", t2 - t1), ("predict", t3 - t2),
-                        ("total", t3 - t0)):
+        out = read_frame(self.finger, frame.image, self.config.processing, self._ssim, self.predictor)
+        for key, dt in out.stage_s.items():
             self._stage_ms[key].append(dt * 1e3)
         reading = {
             "finger": self.finger,
             "frame_index": int(frame.index),
             "capture_time_s": float(frame.capture_time_s),
-            "ssim": None if ssim_value is None else float(ssim_value),
-            "predictions": None if predictions is None else {k: float(v) for k, v in predictions.items()},
-            "has_predictions": predictions is not None,
+            "ssim": out.ssim,
+            "predictions": out.predictions,
+            "has_predictions": out.predictions is not None,
         }
-        return reading, processed
+        return reading, out.processed
 
     def _pipeline(self) -> None:
         index = -1
