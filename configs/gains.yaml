@@ -33,31 +33,23 @@ force_feedback:
     output_limits: null          # not in the paper: [low, high] in ticks/s
     integral_limit: null         # not in the paper: bound on |K_I * integral|
   # Tuned, not the paper's (docs/experiments.md, "Gains and latency"), on the simulated rig with the
-  # shipped models and a frame of latency. The paper's text gives both "one time step" and "50
-  # samples" for the difference; 50 samples (0.83 s at 60 Hz) cannot settle a step within its own
-  # 0.5 s criterion, and a short window differentiates the frames' noise into the settling band.
-  # 15 samples (0.25 s) also puts the difference's first null (60 / 15 = 4 Hz) by the 3-4 Hz at
-  # which the grasp rings after a step: at 14 samples the 200 g step rang past 0.5 s in 3 of 5.
+  # shipped models and a frame of latency.
+  # window_s: the shear rate dFy = (Fy[i] - Fy[j]) / (t[i] - t[j]), j the newest sample at least
+  # window_s old: 15 samples at 60 Hz. The paper's 50 samples (0.83 s) cannot settle a step within
+  # its own 0.5 s; 15 samples put the difference's first null (4 Hz) by the 3-4 Hz at which the grasp
+  # rings after a step. In seconds, the window spans the same time when the loop ticks unevenly.
   # output_scale maps the PID output to SoftHand ticks/s (the paper's hand units are not given):
   # 3, with models that read 0.75-0.8 of the grasp's shear, keeps the 300 g ramp under 0.25 N/s and
-  # the full cup 1.2 N under its crush force. K_D = 10 damps the ringing that one frame of latency
-  # (a reading reaches the loop a tick after its frame; the embedded default's p50 age is 18 ms)
+  # the full cup 1.2 N under its crush force. K_D = 10 damps the ringing that a frame of latency
   # gives the paper's K_D = 0.01, with which the 200 g and 300 g steps ring for 1-2 s.
-  window: 15                     # dFy = (Fy[i] - Fy[i-15]) / (t[i] - t[i-15])
-  # Not in the paper: the window in time, 15 ticks of 60 Hz (the same window in lock-step, tick for
-  # tick). In real time on two loaded cores the loop ticks 5-50 ms apart and 15 samples span 0.1-0.5 s;
-  # there the 300 g step peaked at 7.9-8.0 N with it, 8.5-8.8 N without (docs/experiments.md).
-  # It replaces window on the loop; the loader refuses the two if they disagree at 60 Hz.
   window_s: 0.25
   rate: difference               # the paper's; least_squares fits the window (docs/control.md)
   x_weight: 0.0                  # dFx is taken as 0 with the hand upright
   output_scale: 3.0              # ticks/s per unit of PID output
   # Not in the paper: the derivative term differentiates the shear rate over 10 samples (1/6 s)
-  # instead of the error's own 15. K_D dominates the PID at the 2-3 Hz at which the grasp rang after
-  # a step, and differentiating the 15-sample difference put its lead 0.125 s late: the ring
-  # decayed over 0.5-1 s and, with one frame more of latency, past the 0.5 s criterion. 10 samples
-  # (first null at 6 Hz) settle the 300 g step in about 0.2 s with one or two frames of latency;
-  # 5 and 7 samples ring at higher frequencies (docs/experiments.md, "The derivative's window").
+  # instead of the error's 15: K_D dominates the PID at the 2-3 Hz at which the grasp rings after a
+  # step, and 10 samples (first null at 6 Hz) settle the 300 g step in about 0.2 s with one or two
+  # frames of latency (docs/experiments.md, "The derivative's window").
   derivative_window_s: 0.16667
 
 # Experiment 2, moving robot (column "Experiment 2").
@@ -76,16 +68,14 @@ gravity_scaled:
     derivative_tau_s: 0.0
     output_limits: null
     integral_limit: null
-  # Not the paper's: PID_y is experiment 1's controller (the same gains on the same y-shear), so it
-  # takes experiment 1's tuned K_D, window and output scale (not its derivative window, which came
-  # after exp2's 20 of 20 were measured: the pair differentiates its errors); the window is one for both axes (the same
-  # fingertips, the same noise). PID_x's scale makes K_Px x output_scale_x = K_Py x output_scale
-  # = 330 ticks per newton: both axes are felt by the same fingertips through the same contact law,
-  # so a newton of the cup's weight buys the same grip whichever axis carries it. The paper's
-  # K_Px = 2.7 K_Py raised the normal force through the rotation by another 1-1.3 N here, into the
-  # crush force of the cup as it starts to empty (measured at output scale 2 for both).
-  window: 15                     # dF = (F[i] - F[i-15]) / (t[i] - t[i-15]), x and y
-  window_s: 0.25                 # experiment 1's window in time
+  # Not the paper's: PID_y is experiment 1's controller (the same gains on the same y-shear): it
+  # takes experiment 1's tuned K_D, window and output scale, and differentiates its error (no
+  # derivative window). One window for both axes (the same fingertips, the same noise). PID_x's
+  # scale makes K_Px x output_scale_x = K_Py x output_scale = 330 ticks per newton: both axes are
+  # felt by the same fingertips through the same contact law, so a newton of the cup's weight buys
+  # the same grip whichever axis carries it; the paper's K_Px = 2.7 K_Py raises the normal force
+  # through the rotation by another 1-1.3 N, into the crush force of the cup as it starts to empty.
+  window_s: 0.25                 # experiment 1's window: 15 samples at 60 Hz, x and y
   rate: difference
   output_scale: 3.0              # ticks/s per unit of PID_y output (experiment 1's)
   output_scale_x: 1.1            # ticks/s per unit of PID_x output: 3.0 x 110 / 300

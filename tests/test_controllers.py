@@ -23,6 +23,7 @@ from control_pc.controllers import (
     GentleGrasp,
     GentleGraspConfig,
     GraspFrame,
+    GravityScaledConfig,
     GravityScaledPair,
     LeaderFollower,
     LeaderFollowerConfig,
@@ -251,9 +252,14 @@ def test_shear_rate_over_seconds_keeps_its_span_when_the_ticks_are_uneven():
         ShearRate(window_s=0.0)
     with pytest.raises(ConfigError, match="window_s"):
         load_gains(overrides={"force_feedback.window_s": -0.25})
-    with pytest.raises(ConfigError, match="window is 10 samples: set both"):  # one changed, not the other
+    # the window is one field, in seconds: samples are refused with the conversion
+    with pytest.raises(ConfigError, match=r"'force_feedback.window' \(samples\) is not a gains key.*"
+                                          r"10 samples at 60 Hz is window_s: 0.16667"):
         load_gains(overrides={"force_feedback.window": 10})
-    assert load_gains(overrides={"gravity_scaled.window_s": None}).gravity_scaled.window_s is None
+    with pytest.raises(ConfigError, match="'gravity_scaled.window'"):
+        load_gains(overrides={"gravity_scaled.window": 15, "gravity_scaled.window_s": 0.25})
+    with pytest.raises(ConfigError, match="key 'window_s'"):
+        load_gains(overrides={"gravity_scaled.window_s": None})
 
 
 # -- gravity angles ----------------------------------------------------------------------------------
@@ -393,6 +399,11 @@ def test_gentle_grasp_clamps_to_the_hand_limits():
 # -- force feedback (experiment 1) -------------------------------------------------------------------
 
 
+#: the paper's 50-sample window at these tests' 50 Hz (dt = 0.02 s)
+FF50 = ForceFeedbackConfig(window_s=50 * 0.02)
+PAIR50 = GravityScaledConfig(window_s=50 * 0.02)
+
+
 def _run(controller, fy_of_t, n, dt=0.02, fx_of_t=lambda t: 0.0, position=8000.0):
     outputs = []
     for i in range(n):
@@ -402,7 +413,7 @@ def _run(controller, fy_of_t, n, dt=0.02, fx_of_t=lambda t: 0.0, position=8000.0
 
 
 def test_force_feedback_does_nothing_until_the_window_is_full():
-    ff = ForceFeedback()
+    ff = ForceFeedback(FF50)
     outs = _run(ff, lambda t: 5.0 * t, 50)  # a fast ramp, but only 50 samples
     assert not any(o.ready for o in outs)
     assert all(o.position_ticks == 8000.0 and o.u == 0.0 and o.delta_fy_n_per_s is None for o in outs)
@@ -412,7 +423,7 @@ def test_force_feedback_does_nothing_until_the_window_is_full():
 
 
 def test_force_feedback_hand_computed_step():
-    ff = ForceFeedback()  # Kp 110, Ki 0.05, Kd 0.01, no derivative filter
+    ff = ForceFeedback(FF50)  # Kp 110, Ki 0.05, Kd 0.01, no derivative filter
     outs = _run(ff, lambda t: 0.0 if t < 1.01 else 1.0, 53)  # Fy steps 0 -> 1 N at sample 51 (t = 1.02)
     # sample 50: the window is full, dFy = 0, the PID's first step: no motion
     assert outs[50].ready and outs[50].u == 0.0 and outs[50].position_ticks == 8000.0
@@ -428,7 +439,7 @@ def test_force_feedback_hand_computed_step():
 
 
 def test_force_feedback_constant_shear_gives_no_motion():
-    ff = ForceFeedback()
+    ff = ForceFeedback(FF50)
     outs = _run(ff, lambda t: 2.5, 300)
     assert all(o.position_ticks == 8000.0 for o in outs)
     assert all(o.delta_fy_n_per_s == 0.0 for o in outs[50:])
@@ -445,27 +456,27 @@ def _late_load(t):
 @pytest.mark.parametrize("rate_hz", [30.0, 60.0])
 def test_force_feedback_tightens_in_proportion_to_the_shear_added(rate_hz):
     # P only (and D, which sums to kd * (last error - first error) = 0): the position integrates
-    # kp * dFy dt = kp / 50 * sum(F[k] - F[k-50]), which telescopes to kp * (mean of the last 50 F
-    # - mean of the first 50 F) = 110 * (1 - 0) ticks, at any loop rate (the load starts after the
-    # first 50 samples, 1.67 s at 30 Hz, and is steady for the last 50)
-    config = dataclasses.replace(ForceFeedbackConfig(), pid=PIDGains(kp=110.0, ki=0.0, kd=0.01))
+    # kp * dFy dt = kp / n * sum(F[k] - F[k-n]) over the window's n samples, which telescopes to
+    # kp * (mean of the last n F - mean of the first n F) = 110 * (1 - 0) ticks, at any loop rate
+    # (the load starts after the first 1 s window and is steady for the last)
+    config = dataclasses.replace(FF50, pid=PIDGains(kp=110.0, ki=0.0, kd=0.01))
     outs = _run(ForceFeedback(config), _late_load, int(8 * rate_hz), dt=1 / rate_hz)
     assert outs[-1].delta_fy_n_per_s == pytest.approx(0.0, abs=1e-12)  # the load is steady again ...
     assert outs[-1].position_ticks == pytest.approx(8110.0, abs=1e-6)  # ... and the grasp holds, tighter
 
 
 def test_force_feedback_sign_tightens_on_more_load_and_loosens_on_less():
-    up = _run(ForceFeedback(), lambda t: 0.5 * t, 200)
-    down = _run(ForceFeedback(), lambda t: -0.5 * t, 200)
+    up = _run(ForceFeedback(FF50), lambda t: 0.5 * t, 200)
+    down = _run(ForceFeedback(FF50), lambda t: -0.5 * t, 200)
     assert all(np.diff([o.position_ticks for o in up[50:]]) > 0)
     assert all(np.diff([o.position_ticks for o in down[50:]]) < 0)
     assert up[-1].u > 0 > down[-1].u
 
 
 def test_force_feedback_ignores_x_shear_unless_weighted():
-    ignoring = _run(ForceFeedback(), lambda t: 0.0, 120, fx_of_t=lambda t: 0.5 * t)
+    ignoring = _run(ForceFeedback(FF50), lambda t: 0.0, 120, fx_of_t=lambda t: 0.5 * t)
     assert ignoring[-1].position_ticks == 8000.0 and ignoring[-1].delta_fx_n_per_s == pytest.approx(0.5)
-    weighted = ForceFeedback(dataclasses.replace(ForceFeedbackConfig(), x_weight=1.0))
+    weighted = ForceFeedback(dataclasses.replace(FF50, x_weight=1.0))
     assert _run(weighted, lambda t: 0.0, 120, fx_of_t=lambda t: 0.5 * t)[-1].position_ticks > 8000.0
 
 
@@ -474,8 +485,8 @@ def test_force_feedback_derivative_over_its_own_shorter_window():
     the load starts to rise it acts over the short window's ticks, where the paper's PID
     differentiates its error over the whole window's; P and I, and the error logged, are unchanged."""
     pid = PIDGains(kp=0.0, ki=0.0, kd=1.0)
-    paper = ForceFeedback(ForceFeedbackConfig(pid=pid, window=10))
-    short = ForceFeedback(ForceFeedbackConfig(pid=pid, window=10, derivative_window_s=3 * 0.02))
+    paper = ForceFeedback(ForceFeedbackConfig(pid=pid, window_s=10 * 0.02))
+    short = ForceFeedback(ForceFeedbackConfig(pid=pid, window_s=10 * 0.02, derivative_window_s=3 * 0.02))
     load = lambda t: 0.0 if t < 0.5 else 2.0 * (t - 0.5)  # noqa: E731 - a ramp of 2 N/s from t = 0.5 s
     a, b = _run(paper, load, 60), _run(short, load, 60)
     assert [o.delta_fy_n_per_s for o in a] == [o.delta_fy_n_per_s for o in b]
@@ -512,9 +523,9 @@ def _fy_load(t):
 
 
 def test_pair_upright_reduces_to_the_y_controller():
-    pair = GravityScaledPair()
+    pair = GravityScaledPair(PAIR50)
     outs = _run_pair(pair, upright_rotation(), _fx_wiggle, _fy_load)
-    y_only = ForceFeedback(ForceFeedbackConfig(pid=pair.config.pid_y))  # Kp 110, Ki 0.05, Kd 0.01
+    y_only = ForceFeedback(dataclasses.replace(FF50, pid=pair.config.pid_y))  # Kp 110, Ki 0.05, Kd 0.01
     reference = _run(y_only, _fy_load, 200, fx_of_t=_fx_wiggle)
     assert [o.position_ticks for o in outs] == pytest.approx([r.position_ticks for r in reference], abs=1e-9)
     assert max(abs(o.u_x) for o in outs if o.ready) < 1e-12  # S_x = 0: the x-shear has no say
@@ -522,7 +533,7 @@ def test_pair_upright_reduces_to_the_y_controller():
 
 
 def test_pair_on_its_side_reduces_to_the_x_controller():
-    pair = GravityScaledPair()
+    pair = GravityScaledPair(PAIR50)
     side = rotate_about_grasp_z(upright_rotation(), -90 * DEG)
     outs = _run_pair(pair, side, _fy_load, _fx_wiggle)  # the load now pulls along x; y wiggles
     pid_x, rate, position = PID(300.0, 1.0, 0.1), ShearRate(50), 8000.0  # Appendix C, experiment 2 x gains
@@ -537,21 +548,21 @@ def test_pair_on_its_side_reduces_to_the_x_controller():
 
 
 def test_pair_upside_down_inverts_the_y_input():
-    upright = _run_pair(GravityScaledPair(), upright_rotation(), lambda t: 0.0, _fy_load)
-    inverted = _run_pair(GravityScaledPair(), rotate_about_grasp_z(upright_rotation(), math.pi),
+    upright = _run_pair(GravityScaledPair(PAIR50), upright_rotation(), lambda t: 0.0, _fy_load)
+    inverted = _run_pair(GravityScaledPair(PAIR50), rotate_about_grasp_z(upright_rotation(), math.pi),
                          lambda t: 0.0, _fy_load)
     for up, down in zip(upright[50:], inverted[50:]):
         assert down.u_y == pytest.approx(-down.delta_fy_n_per_s)  # S_y = -1
         assert down.position_ticks - 8000.0 == pytest.approx(-(up.position_ticks - 8000.0), abs=1e-6)
     # upside down the load pulls along +y and lowers Fy: the inverted input then tightens the grasp
-    tightening = _run_pair(GravityScaledPair(), rotate_about_grasp_z(upright_rotation(), math.pi),
+    tightening = _run_pair(GravityScaledPair(PAIR50), rotate_about_grasp_z(upright_rotation(), math.pi),
                            lambda t: 0.0, lambda t: -_fy_load(t))
     assert tightening[-1].position_ticks > 8200.0
 
 
 def test_pair_record_at_the_pour_angle():
     pour = rotate_about_grasp_z(upright_rotation(), -120 * DEG)
-    outs = _run_pair(GravityScaledPair(), pour, lambda t: 0.4 * t, lambda t: 0.9 * t, n=60)
+    outs = _run_pair(GravityScaledPair(PAIR50), pour, lambda t: 0.4 * t, lambda t: 0.9 * t, n=60)
     assert not outs[49].ready and outs[49].u_x is None and outs[49].position_ticks == 8000.0
     assert degrees((outs[0].theta_x_rad, outs[0].theta_y_rad)) == pytest.approx((30.0, 120.0), abs=1e-6)
     last = outs[-1]
@@ -563,11 +574,11 @@ def test_pair_record_at_the_pour_angle():
 
 def test_pair_output_scales_apply_to_their_own_pid():
     side = rotate_about_grasp_z(upright_rotation(), -90 * DEG)  # S_x = 1, S_y = 0: only PID_x acts
-    base = _run_pair(GravityScaledPair(), side, _fy_load, lambda t: 0.0)[-1].position_ticks - 8000.0
-    config = dataclasses.replace(GravityScaledPair().config, output_scale=2.0, output_scale_x=0.5)
+    base = _run_pair(GravityScaledPair(PAIR50), side, _fy_load, lambda t: 0.0)[-1].position_ticks - 8000.0
+    config = dataclasses.replace(GravityScaledPair(PAIR50).config, output_scale=2.0, output_scale_x=0.5)
     scaled = _run_pair(GravityScaledPair(config), side, _fy_load, lambda t: 0.0)[-1].position_ticks - 8000.0
     assert base > 500.0 and scaled == pytest.approx(0.5 * base)  # PID_x's scale, not PID_y's
-    up = _run_pair(GravityScaledPair(), upright_rotation(), lambda t: 0.0, _fy_load)[-1].position_ticks
+    up = _run_pair(GravityScaledPair(PAIR50), upright_rotation(), lambda t: 0.0, _fy_load)[-1].position_ticks
     up_scaled = _run_pair(GravityScaledPair(config), upright_rotation(), lambda t: 0.0, _fy_load)
     assert up_scaled[-1].position_ticks - 8000.0 == pytest.approx(2.0 * (up - 8000.0))  # PID_y's scale
 
@@ -578,9 +589,9 @@ def _unloading(t):
 
 def test_pair_floor_at_start_never_opens_past_the_gentle_grasp():
     side = rotate_about_grasp_z(upright_rotation(), -90 * DEG)
-    free = _run_pair(GravityScaledPair(), side, _unloading, lambda t: 0.0)
+    free = _run_pair(GravityScaledPair(PAIR50), side, _unloading, lambda t: 0.0)
     assert free[-1].position_ticks < 7500.0  # the paper's pair opens by K_Px per newton unloaded
-    config = dataclasses.replace(GravityScaledPair().config, floor_at_start=True)
+    config = dataclasses.replace(GravityScaledPair(PAIR50).config, floor_at_start=True)
     pair = GravityScaledPair(config)
     floored = _run_pair(pair, side, _unloading, lambda t: 0.0)
     assert pair.floor_ticks == 8000.0  # where it started: the seed on its first full window
@@ -685,21 +696,21 @@ def test_gains_file_holds_the_papers_table():
     # exp1's shear-rate window, output scale and K_D are tuned to the paper's criteria with a frame
     # of latency (docs/experiments.md)
     paper_kd = dataclasses.replace(gains.force_feedback.pid, kd=0.01)
-    assert dataclasses.replace(gains.force_feedback, window=50, window_s=None, output_scale=1.0,
+    assert dataclasses.replace(gains.force_feedback, window_s=50 / 60, output_scale=1.0,
                                pid=paper_kd, derivative_window_s=None) == defaults.force_feedback
-    assert (gains.force_feedback.window, gains.force_feedback.output_scale) == (15, 3.0)
+    assert (gains.force_feedback.window_s, gains.force_feedback.output_scale) == (0.25, 3.0)
     # ... and its derivative differentiates the shear rate over 10 samples of 60 Hz, not 15
     assert gains.force_feedback.derivative_window_s == pytest.approx(10 / 60.0, abs=1e-4)
     assert defaults.force_feedback.derivative_window_s is None
-    # the window in time is the window in samples at 60 Hz (the camera's rate, lock-step's ticks)
-    assert gains.force_feedback.window_s == pytest.approx(gains.force_feedback.window / 60.0)
+    # the window is 15 samples at 60 Hz (the camera's rate, lock-step's ticks)
+    assert gains.force_feedback.window_s * 60 == pytest.approx(15)
     # exp2's pair: PID_y takes exp1's K_D, window and output scale, PID_x the scale that gives it
     # PID_y's ticks per newton, and the hand does not open past the gentle grasp (configs/gains.yaml)
     pair_tuned = gains.gravity_scaled
-    assert dataclasses.replace(pair_tuned, window=50, window_s=None, output_scale=1.0, output_scale_x=1.0,
+    assert dataclasses.replace(pair_tuned, window_s=50 / 60, output_scale=1.0, output_scale_x=1.0,
                                floor_at_start=False, pid_y=dataclasses.replace(pair_tuned.pid_y, kd=0.01)
                                ) == defaults.gravity_scaled
-    assert (pair_tuned.window, pair_tuned.window_s, pair_tuned.output_scale) == (15, 0.25, 3.0)
+    assert (pair_tuned.window_s, pair_tuned.output_scale) == (0.25, 3.0)
     assert pair_tuned.pid_y == gains.force_feedback.pid
     assert pair_tuned.pid_x.kp * pair_tuned.output_scale_x == pytest.approx(
         pair_tuned.pid_y.kp * pair_tuned.output_scale, rel=1e-3)

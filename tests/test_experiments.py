@@ -184,17 +184,19 @@ def test_backward_rate_differences_the_truth_over_the_controllers_window_in_seco
     x = np.sin(3.0 * t) + 0.01 * rng.normal(size=t.size)
     loop = ShearRate(15, "difference", 0.25)
     expected = [np.nan if (r := loop.push(ti, 0.0, xi)) is None else r[1] for ti, xi in zip(t, x)]
-    got = m.backward_rate(t, x, 15, "difference", 0.25)
+    got = m.backward_rate(t, x, method="difference", window_s=0.25)
     assert np.array_equal(np.isnan(got), np.isnan(expected))
     assert np.array_equal(got[~np.isnan(got)], np.asarray(expected)[~np.isnan(got)])
     assert not np.allclose(np.nan_to_num(got), np.nan_to_num(m.backward_rate(t, x, 15)))  # 15 ticks differ
     fit = ShearRate(15, "least_squares", 0.25)
     expected = [np.nan if (r := fit.push(ti, 0.0, xi)) is None else r[1] for ti, xi in zip(t, x)]
-    got = m.backward_rate(t, x, 15, "least_squares", 0.25)
+    got = m.backward_rate(t, x, method="least_squares", window_s=0.25)
     assert np.array_equal(np.isnan(got), np.isnan(expected)) and np.isfinite(got[-1])
     assert np.array_equal(got[~np.isnan(got)], np.asarray(expected)[~np.isnan(got)])
     with pytest.raises(ValueError, match="rate method"):
         m.backward_rate(t, x, 15, "median")
+    with pytest.raises(ValueError, match="give one of window"):
+        m.backward_rate(t, x, 15, "difference", 0.25)
 
 
 def test_tail_copies_only_the_newest_rows(tmp_path):

@@ -25,8 +25,8 @@ from microtac_farm.sim.world.world import World
 GAINS = load_gains()
 # The true forces (oracle) read all of the shear the shipped models read 0.75-0.8 of: they take the
 # gains tuned for them (docs/experiments.md), with which the shipped output scale of 3 is too much
-ORACLE_GAINS = load_gains(overrides={"force_feedback.output_scale": 2.5, "force_feedback.window": 10,
-                                     "force_feedback.window_s": 10 / 60, "force_feedback.pid.kd": 3.0})
+ORACLE_GAINS = load_gains(overrides={"force_feedback.output_scale": 2.5, "force_feedback.window_s": 10 / 60,
+                                     "force_feedback.pid.kd": 3.0})
 SMALL = ProcessingConfig(size=(160, 90), interpolation="area")
 
 

@@ -2,8 +2,9 @@
 
 ``configs/gains.yaml`` holds the same PID and leader-follower numbers with comments naming the
 paper's table, and the shear-rate window, output scale and K_D tuned to the paper's criteria on the
-simulated rig (the defaults here are the paper's 50 samples, 1 tick/s per unit and K_D 0.01); the loader
-rejects unknown keys and non-numeric values with a ``ConfigError`` that names the file and the key.
+simulated rig (the defaults here are the paper's: 50 samples at 60 Hz, 1 tick/s per unit, K_D 0.01);
+the loader rejects unknown keys and non-numeric values with a ``ConfigError`` that names the file and
+the key. The shear-rate window is one field, ``window_s``, in seconds.
 
 Example:
 
@@ -15,8 +16,10 @@ Example:
 120.0
 >>> load_gains().force_feedback.pid.kp == ControlGains().force_feedback.pid.kp  # the paper's K_P
 True
->>> load_gains().force_feedback.window, ControlGains().force_feedback.window  # tuned, the paper's
-(15, 50)
+>>> load_gains().force_feedback.window_s  # tuned: 15 samples at 60 Hz
+0.25
+>>> round(ControlGains().force_feedback.window_s * 60)  # the paper's 50 samples
+50
 """
 
 from __future__ import annotations
@@ -114,25 +117,11 @@ class GentleGraspConfig:
         _positive("max_contact_step_ticks", self.max_contact_step_ticks)
 
 
-def _check_window(window: int) -> None:
-    if window < 1:
-        raise ValueError(f"window must be >= 1 sample, got {window}")
-
-
 #: the microTac camera's frame rate, the control loop's nominal rate (``LoopConfig.rate_hz``)
 CAMERA_RATE_HZ = 60.0
 
-
-def _check_window_s(window_s: Optional[float], window: int) -> None:
-    """``window_s`` replaces ``window`` on the loop, so the two must name the same window at the
-    camera's rate: a file that changes one and not the other would run the one it did not mean."""
-    if window_s is None:
-        return
-    _positive("window_s", window_s)
-    if round(window_s * CAMERA_RATE_HZ) != window:
-        raise ValueError(
-            f"window_s {window_s} s is {window_s * CAMERA_RATE_HZ:g} ticks at {CAMERA_RATE_HZ:g} Hz but"
-            f" window is {window} samples: set both (window_s replaces window), or window_s to null")
+#: the paper's shear-rate window: 50 samples at the camera's rate
+PAPER_WINDOW_S = 50 / CAMERA_RATE_HZ
 
 
 def _check_rate(rate: str) -> None:
@@ -145,9 +134,9 @@ class ForceFeedbackConfig:
     """Experiment 1 (static robot): PID on the rate of change of summed y-shear (Appendix C)."""
 
     pid: PIDGains = field(default_factory=lambda: PIDGains(kp=110.0, ki=0.05, kd=0.01))
-    window: int = 50  # backward difference over this many samples
+    # the shear rate's window: back to the newest sample at least this old (60 Hz: window_s x 60 samples)
+    window_s: float = PAPER_WINDOW_S
     rate: str = "difference"  # the paper's two-point difference, or "least_squares" over the window
-    window_s: Optional[float] = None  # not the paper's: a window of this many seconds instead of samples
     x_weight: float = 0.0  # error = dFy + x_weight * dFx; the paper takes dFx = 0 with the hand upright
     output_scale: float = 1.0  # position rate in ticks/s per unit of PID output
     # not the paper's: the derivative term differentiates the shear rate over this shorter window
@@ -155,9 +144,8 @@ class ForceFeedbackConfig:
     derivative_window_s: Optional[float] = None
 
     def __post_init__(self) -> None:
-        _check_window(self.window)
+        _positive("window_s", self.window_s)
         _check_rate(self.rate)
-        _check_window_s(self.window_s, self.window)
         _finite("x_weight", self.x_weight)
         _positive("output_scale", self.output_scale)
         if self.derivative_window_s is not None:
@@ -168,15 +156,14 @@ class ForceFeedbackConfig:
 class GravityScaledConfig:
     """Experiment 2 (moving robot): two PIDs on the gravity-scaled shear rates (Appendix C).
 
-    The defaults are the paper's: one 50-sample window, both PID outputs in ticks/s as they are, and
-    no floor; ``configs/gains.yaml`` holds the values used on the simulated rig.
+    The defaults are the paper's: one window of 50 samples at 60 Hz, both PID outputs in ticks/s as
+    they are, and no floor; ``configs/gains.yaml`` holds the values used on the simulated rig.
     """
 
     pid_x: PIDGains = field(default_factory=lambda: PIDGains(kp=300.0, ki=1.0, kd=0.1))
     pid_y: PIDGains = field(default_factory=lambda: PIDGains(kp=110.0, ki=0.05, kd=0.01))
-    window: int = 50  # backward difference over this many samples (both axes: the same fingertips)
+    window_s: float = PAPER_WINDOW_S  # the shear rates' window (both axes: the same fingertips)
     rate: str = "difference"  # the paper's two-point difference, or "least_squares" over the window
-    window_s: Optional[float] = None  # not the paper's: a window of this many seconds instead of samples
     output_scale: float = 1.0  # position rate in ticks/s per unit of PID_y output
     output_scale_x: float = 1.0  # ... and per unit of PID_x output
     # true: the command never opens past the position the pair started from (the gentle grasp, the
@@ -185,9 +172,8 @@ class GravityScaledConfig:
     gravity_scaling: bool = True  # false: S_x = S_y = 1 (the baseline that shows why it is there)
 
     def __post_init__(self) -> None:
-        _check_window(self.window)
+        _positive("window_s", self.window_s)
         _check_rate(self.rate)
-        _check_window_s(self.window_s, self.window)
         _positive("output_scale", self.output_scale)
         _positive("output_scale_x", self.output_scale_x)
 
@@ -244,6 +230,13 @@ def load_gains(path: Union[str, os.PathLike] = DEFAULT_GAINS_PATH,
     if overrides:
         raw = merge(raw, _expand_dotted(overrides, where))
         where = f"{where} (with overrides)"
+    for section in ("force_feedback", "gravity_scaled"):
+        if isinstance(raw.get(section), dict) and "window" in raw[section]:
+            n = raw[section]["window"]
+            hint = (f"; {n} samples at {CAMERA_RATE_HZ:g} Hz is window_s: {n / CAMERA_RATE_HZ:.5g}"
+                    if isinstance(n, (int, float)) and not isinstance(n, bool) else "")
+            raise ConfigError(f"{where}: key '{section}.window' (samples) is not a gains key: the window"
+                              f" is '{section}.window_s', in seconds{hint}")
     return build(ControlGains, raw, where)
 
 

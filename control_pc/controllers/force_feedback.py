@@ -1,9 +1,9 @@
 """Experiment 1's force-feedback controller: a PID on the rate of change of summed y-shear.
 
-**Error.** ``error = dFy + x_weight * dFx`` in N/s (``ShearRate``: backward difference over 50
-samples, divided by the time it spans), set point 0. The paper takes dFx = 0 with the hand upright,
-so ``x_weight`` defaults to 0. Nothing happens until the window is full (the algorithm's
-``doNothing()``), and the PID starts from rest on the first full-window tick.
+**Error.** ``error = dFy + x_weight * dFx`` in N/s (``ShearRate``: backward difference over
+``window_s``, the paper's 50 samples at 60 Hz, divided by the time it spans), set point 0. The paper
+takes dFx = 0 with the hand upright, so ``x_weight`` defaults to 0. Nothing happens until the window
+is full (the algorithm's ``doNothing()``), and the PID starts from rest on the first full-window tick.
 
 **Incremental output (velocity form).** The error is a rate of change of shear: it returns to zero
 once the load stops changing, however much load was added. An absolute ``position = PID(dFy)`` would
@@ -21,7 +21,7 @@ window is full. The command is clamped to the hand's limits.
 
 **Derivative window** (``derivative_window_s``, not the paper's). The PID's derivative term
 differentiates the shear rate over this shorter window instead of its error (the rate over
-``window``): the same quantity, with less lag. P and I, and the error returned, keep the window.
+``window_s``): the same quantity, with less lag. P and I, and the error returned, keep the window.
 
 **Sign.** A positive dFy (the load pulling the object along gravity, i.e. along the grasp frame's
 -y, increasing) gives a positive ``u`` and tightens the grasp (more ticks = more closed); a load
@@ -31,8 +31,9 @@ Example:
 
 >>> from control_pc.controllers.force_feedback import ForceFeedback
 >>> from control_pc.controllers.grasp_frame import GraspFrame
->>> ff = ForceFeedback()
->>> for i in range(51):  # 51 samples at 50 Hz, constant shear: the window fills, no motion
+>>> from control_pc.controllers.config import ForceFeedbackConfig
+>>> ff = ForceFeedback(ForceFeedbackConfig(window_s=1.0))
+>>> for i in range(51):  # 51 samples at 50 Hz, constant shear: the 1 s window fills, no motion
 ...     out = ff.step(i * 0.02, GraspFrame(0.0, 1.0, 3.0), position_ticks=8000.0)
 >>> out.ready, out.delta_fy_n_per_s, out.position_ticks
 (True, 0.0, 8000.0)
@@ -68,7 +69,7 @@ class ForceFeedback:
         self.config = config or ForceFeedbackConfig()
         self.position_limits_ticks = check_position_limits(position_limits_ticks)
         self.pid = PID.from_gains(self.config.pid)
-        self.shear_rate = ShearRate(self.config.window, self.config.rate, self.config.window_s)
+        self.shear_rate = ShearRate(method=self.config.rate, window_s=self.config.window_s)
         d_window_s = self.config.derivative_window_s
         self.derivative_rate = None if d_window_s is None else ShearRate(1, self.config.rate, d_window_s)
         self.reset()

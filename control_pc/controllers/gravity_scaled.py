@@ -85,7 +85,7 @@ class GravityScaledPair:
         self.position_limits_ticks = check_position_limits(position_limits_ticks)
         self.pid_x = PID.from_gains(self.config.pid_x)
         self.pid_y = PID.from_gains(self.config.pid_y)
-        self.shear_rate = ShearRate(self.config.window, self.config.rate, self.config.window_s)
+        self.shear_rate = ShearRate(method=self.config.rate, window_s=self.config.window_s)
         self.reset()
 
     def reset(self) -> None:

@@ -92,15 +92,18 @@ def slope_per_s(t: Sequence[float], x: Sequence[float]) -> float:
     return float(np.polyfit(t[ok], x[ok], 1)[0])
 
 
-def backward_rate(t: Sequence[float], x: Sequence[float], window: int,
+def backward_rate(t: Sequence[float], x: Sequence[float], window: Optional[int] = None,
                   method: str = "difference", window_s: Optional[float] = None) -> np.ndarray:
     """The controller's shear rate of ``x`` at every sample, offline: ``ShearRate`` itself (the
-    same window, in samples or with ``window_s`` in seconds, and the same method) run over the
-    samples, so the truth is differenced exactly as the loop differenced the reading. nan until the
-    window is full, and from a nan sample until it has filled again."""
+    same window, ``window`` samples or ``window_s`` seconds, exactly one, and the same method) run
+    over the samples, so the truth is differenced exactly as the loop differenced the reading. nan
+    until the window is full, and from a nan sample until it has filled again."""
     if method not in RATE_METHODS:  # ShearRate says the same; checked before any sample
         raise ValueError(f"rate method must be one of {RATE_METHODS}, got {method!r}")
-    rate = ShearRate(int(window), method, window_s)
+    if (window is None) == (window_s is None):
+        raise ValueError(f"give one of window (samples) and window_s (seconds),"
+                         f" got {window!r} and {window_s!r}")
+    rate = ShearRate(1 if window is None else int(window), method, window_s)
     t, x = np.asarray(t, float), np.asarray(x, float)
     out = np.full(x.shape, np.nan)
     for i, (ti, xi) in enumerate(zip(t.tolist(), x.tolist())):

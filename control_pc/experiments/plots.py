@@ -21,6 +21,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from control_pc.controllers.config import CAMERA_RATE_HZ  # noqa: E402
 from control_pc.experiments.metrics import backward_rate  # noqa: E402
 from control_pc.experiments.recording import read_ticks  # noqa: E402
 
@@ -44,11 +45,10 @@ def _first_trials(df, prefix: str) -> dict:
     return out
 
 
-def plot_exp1(df, out: Path, window: Optional[int] = None, rate: str = "difference",
-              window_s: Optional[float] = None) -> list[Path]:
-    """``window``, ``rate``, ``window_s``: the controller's shear-rate window (samples), method and
-    window in seconds; with them and the world's truth in the ticks, the true shear's rate is drawn
-    dotted beside the error the fingertips read."""
+def plot_exp1(df, out: Path, rate: str = "difference", window_s: Optional[float] = None) -> list[Path]:
+    """``rate``, ``window_s``: the controller's shear-rate method and window (seconds); with them and
+    the world's truth in the ticks, the true shear's rate is drawn dotted beside the error the
+    fingertips read."""
     fig, axes = plt.subplots(3, 2, figsize=(12, 9), sharex="col")
     for col, kind in enumerate(("step", "ramp")):
         trials = _first_trials(df, kind)
@@ -67,8 +67,9 @@ def plot_exp1(df, out: Path, window: Optional[int] = None, rate: str = "differen
                 lo, hi = axes[1, col].get_ylim() if mass != min(trials) else (np.inf, -np.inf)
                 axes[1, col].set_ylim(min(lo, shown.min() - 20), max(hi, shown.max() + 20))
             axes[2, col].plot(t, rows["delta_fy_n_per_s"], color=c, label=f"{mass} g")
-            if window and np.any(np.isfinite(rows["true_fy_sum_n"])):
-                true_rate = backward_rate(rows["time_s"], rows["true_fy_sum_n"], window, rate, window_s)
+            if window_s and np.any(np.isfinite(rows["true_fy_sum_n"])):
+                true_rate = backward_rate(rows["time_s"], rows["true_fy_sum_n"], method=rate,
+                                          window_s=window_s)
                 axes[2, col].plot(t, true_rate, color=c, ls=":", lw=1, label=f"{mass} g, true shear")
         axes[0, col].axhline(9.0, color="k", ls="--", lw=0.8, label="crush force (full cup)")
         axes[0, col].set_ylabel("grasp force Fz (N)")
@@ -161,13 +162,14 @@ def plot_run(exp: str, ticks_csv: Path, out: Path) -> list[Path]:
     return {"exp2": plot_exp2, "exp3": plot_exp3}[exp](df, Path(out))
 
 
-def _shear_rate(config_json: Path) -> tuple[Optional[int], str, Optional[float]]:
-    """The run's force-feedback window, rate method and window in seconds from its resolved config,
-    if it wrote one (runs from before the method or the seconds were settings had neither)."""
+def _shear_rate(config_json: Path) -> tuple[str, Optional[float]]:
+    """The run's force-feedback rate method and window (seconds) from its resolved config; a run
+    whose config gave the window in samples only is read at the camera's 60 Hz."""
     try:
         ff = json.loads(config_json.read_text())["gains"]["force_feedback"]
         window_s = ff.get("window_s")
-        return int(ff["window"]), str(ff.get("rate", "difference")), (
-            None if window_s is None else float(window_s))
+        if window_s is None:
+            window_s = int(ff["window"]) / CAMERA_RATE_HZ
+        return str(ff.get("rate", "difference")), float(window_s)
     except (OSError, ValueError, KeyError, TypeError):
-        return None, "difference", None
+        return "difference", None

@@ -157,7 +157,7 @@ def exp1_trial(rig: ExperimentRig, ticklog: TickLog, cfg: Exp1Config, gains: Con
         "stale_ticks": sum(1 for r in rows if r.get("stale")),
     }
     ff = gains.force_feedback
-    out.update(_true_shear_metrics(rows, t, t_start, t_end, ff.window, ff.rate, ff.window_s))
+    out.update(_true_shear_metrics(rows, t, t_start, t_end, ff.window_s, ff.rate))
     if kind == "step":
         out["passed"] = bool(grasped and settle <= 0.5 and not out["dropped"] and not out["crushed"])
     else:
@@ -169,8 +169,8 @@ def exp1_trial(rig: ExperimentRig, ticklog: TickLog, cfg: Exp1Config, gains: Con
     return out
 
 
-def _true_shear_metrics(rows: list, t: np.ndarray, t_start: float, t_end: float, window: int,
-                        rate_method: str = "difference", window_s: Optional[float] = None) -> dict:
+def _true_shear_metrics(rows: list, t: np.ndarray, t_start: float, t_end: float, window_s: float,
+                        rate_method: str = "difference") -> dict:
     """The same criteria on the world's true summed shear (simulated rigs; None on the real one): a
     fingertip model that reads only part of the shear shows a smaller error than the grasp has, and
     ``shear_read_over_true`` says how much of it the fingertips read while the rice went in."""
@@ -178,7 +178,7 @@ def _true_shear_metrics(rows: list, t: np.ndarray, t_start: float, t_end: float,
     if not np.any(np.isfinite(true_fy)):
         return {"settling_time_true_s": None, "max_error_during_input_true_n_per_s": None,
                 "shear_read_over_true": None}
-    rate = m.backward_rate(t, true_fy, window, rate_method, window_s)
+    rate = m.backward_rate(t, true_fy, method=rate_method, window_s=window_s)
     return {"settling_time_true_s": m.settling_time_s(t, rate, t_end, 0.05),
             "max_error_during_input_true_n_per_s": m.max_abs_between(t, rate, t_start, t_end),
             # from just before the rice to the end of the trial, the grasp at rest at both ends
