@@ -1,38 +1,14 @@
-"""Shared fixtures: synthetic recordings, sensor configs, and the real TacTip data when present."""
+"""Fixtures shared by the tests (helpers the tests import are in tests/helpers.py)."""
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import cv2
-import numpy as np
 import pytest
-import yaml
 
 from microtac_farm.recordings import write_recording
-
-REPO = Path(__file__).resolve().parents[1]
-TACTIP_REAL = REPO.parent / "shared" / "data" / "tactip_real"
-CR_TRAIN = TACTIP_REAL / "cr_tactip" / "train"
-PYTHON = sys.executable
-
-
-def needs_real_data():
-    return pytest.mark.skipif(not CR_TRAIN.is_dir(), reason=f"real TacTip data not at {TACTIP_REAL}")
-
-
-def synthetic_frames(n: int, width: int = 320, height: int = 180, seed: int = 0) -> list[np.ndarray]:
-    """Dots on a dark skin that drift with the frame number (a stand-in for marker frames)."""
-    rng = np.random.default_rng(seed)
-    pins = rng.uniform([10, 10], [width - 10, height - 10], size=(60, 2))
-    frames = []
-    for i in range(n):
-        img = np.full((height, width, 3), 30, np.uint8)
-        for x, y in pins + [3 * np.sin(i / 5), 2 * np.cos(i / 7)]:
-            cv2.circle(img, (int(x), int(y)), 3, (230, 230, 230), -1)
-        frames.append(img)
-    return frames
+from tests.helpers import synthetic_frames
 
 
 @pytest.fixture(scope="session")
@@ -43,20 +19,3 @@ def recording(tmp_path_factory) -> Path:
     write_recording(root, frames[1:], labels={"pose_z": [i / 100 for i in range(120)]})
     cv2.imwrite(str(root / "processed_images" / "image_0.png"), frames[0])
     return root
-
-
-def write_sensor_config(path: Path, finger: str, recording: Path, port: int, ns_port: int,
-                        **extra) -> Path:
-    raw = {
-        "finger": finger,
-        "source": {"type": "replay", "path": str(recording), "rate_hz": 60.0, "loop": True},
-        "processing": {"size": [240, 135]},
-        "reference": str(recording / "processed_images" / "image_0.png"),
-        "model": None,
-        "node": {"host": "127.0.0.1", "port": port,
-                 "name_server": {"host": "127.0.0.1", "port": ns_port}, "register_retry_s": 0.2},
-    }
-    for key, value in extra.items():
-        raw[key] = value if not isinstance(value, dict) else {**(raw.get(key) or {}), **value}
-    path.write_text(yaml.safe_dump(raw))
-    return path

@@ -11,7 +11,7 @@ def _write(tmp_path, text):
 
 
 def test_shipped_configs_load_and_resolve_paths_against_their_folder():
-    from tests.conftest import REPO
+    from tests.helpers import REPO
 
     for finger in ("thumb", "index", "middle", "ring", "little"):
         cfg = load_sensor_config(REPO / "configs" / "sensors" / f"{finger}.yaml")

@@ -13,7 +13,7 @@ import yaml
 from control_pc.cli import build_parser
 from microtac_farm import FINGERS
 from microtac_farm.config import load_sensor_config
-from tests.conftest import REPO
+from tests.helpers import REPO
 
 COMPOSE = REPO / "docker" / "compose.yaml"
 RIG = REPO / "docker" / "compose.rig.yaml"

@@ -18,7 +18,7 @@ from control_pc.control.loop import LoopConfig
 from control_pc.experiments import metrics as m
 from control_pc.experiments.recording import COLUMNS, read_ticks
 from microtac_farm import FINGERS
-from tests.conftest import REPO
+from tests.helpers import REPO
 
 
 def test_settling_time_and_steady_state_error_by_hand():

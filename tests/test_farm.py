@@ -14,7 +14,7 @@ from control_pc.launcher import LocalFarm, free_port, wait_port
 from microtac_farm import FINGERS
 from microtac_farm.errors import NoPredictionsError, StaleReadingError
 from microtac_farm.sensor import image_from_payload
-from tests.conftest import PYTHON, REPO, write_sensor_config
+from tests.helpers import PYTHON, REPO, write_sensor_config
 
 REPLAY_HZ = 60.0
 
@@ -180,7 +180,7 @@ def test_missing_weights_fail_at_start_naming_the_file(tmp_path, recording):
 
 def test_corrupt_frame_is_reported_by_name_and_the_node_carries_on(tmp_path):
     from microtac_farm.recordings import write_recording
-    from tests.conftest import synthetic_frames
+    from tests.helpers import synthetic_frames
 
     rec = tmp_path / "rec"
     write_recording(rec, synthetic_frames(6))

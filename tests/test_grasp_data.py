@@ -5,7 +5,6 @@ import json
 
 import numpy as np
 import pytest
-from conftest import REPO
 
 from control_pc.experiments.grasp_data import collect, collect_slice, state_box
 from control_pc.world.params import load_world_params
@@ -16,6 +15,7 @@ from microtac_farm.learning.finetune import finetune_sensor
 from microtac_farm.learning.training import TrainConfig
 from microtac_farm.model.weights import load_weights
 from microtac_farm.twin import ContactPose, solve_contact
+from tests.helpers import REPO
 
 
 @pytest.fixture(scope="module")

@@ -10,7 +10,7 @@ from microtac_farm.learning.torch_data import TorchTactileDataset, random_shift
 from microtac_farm.learning.training import TrainConfig, train
 from microtac_farm.model.cnn import CNNArchitecture, PoseForceCNN
 from microtac_farm.recordings import write_recording
-from tests.conftest import CR_TRAIN, needs_real_data
+from tests.helpers import CR_TRAIN, needs_real_data
 
 SMALL = ProcessingConfig(size=(64, 36))
 ARCH = CNNArchitecture(conv_filters=(4, 4, 4), dense_units=(16,), input_shape=(36, 64))
@@ -202,7 +202,7 @@ def test_each_strategy_trains_a_model_per_sensor(two_sensors, strategy):
 def test_farm_train_then_eval_end_to_end(two_sensors, tmp_path):
     import subprocess
 
-    from tests.conftest import PYTHON, REPO
+    from tests.helpers import PYTHON, REPO
 
     out = subprocess.run([PYTHON, "-m", "control_pc.cli", "--log-level", "WARNING", "train",
                           "--strategy", "individual", "--data", str(two_sensors), "--sensors", "index",
@@ -226,7 +226,7 @@ def test_farm_compare_reduced_runs_all_four_strategies(two_sensors, tmp_path):
     import shutil
     import subprocess
 
-    from tests.conftest import PYTHON, REPO
+    from tests.helpers import PYTHON, REPO
 
     for finger in ("index", "ring"):  # a test set per sensor, as `farm datasets` writes
         shutil.copytree(two_sensors / finger / "val", tmp_path / "data" / finger / "test")

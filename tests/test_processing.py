@@ -6,7 +6,7 @@ from microtac_farm.config import ProcessingConfig
 from microtac_farm.processing import SSIMReference, process_frame, ssim
 from microtac_farm.processing.pipeline import circle_mask, crop
 from microtac_farm.recordings import load_frame
-from tests.conftest import CR_TRAIN, TACTIP_REAL, needs_real_data, synthetic_frames
+from tests.helpers import CR_TRAIN, TACTIP_REAL, needs_real_data, synthetic_frames
 
 
 def test_default_pipeline_gives_240x135_grey():

@@ -6,7 +6,7 @@ import pytest
 from microtac_farm.config import load_sensor_config
 from microtac_farm.errors import ConfigError, NoPredictionsError
 from microtac_farm.sensor import VirtualSensor, image_from_payload
-from tests.conftest import write_sensor_config
+from tests.helpers import write_sensor_config
 
 
 @pytest.fixture

@@ -9,10 +9,10 @@ from microtac_farm.learning.datasets import load_dataset
 from microtac_farm.learning.evaluate import evaluate
 from microtac_farm.model.onnx_runtime import OnnxPredictor
 from microtac_farm.model.predictor import TorchPredictor
-from tests.conftest import REPO, TACTIP_REAL
+from tests.helpers import REAL_DATA_SKIP_REASON, REPO, TACTIP_REAL
 
 WEIGHTS = REPO / "weights" / "tactip_real"
-# the lab's simple_cnn on its validation sets (../shared/data/tactip_real/README.md)
+# the lab's simple_cnn on its validation sets (the data's README.md)
 LAB_MAE = {
     "cr_tactip": {"z_mm": 0.127, "rx_deg": 1.09, "ry_deg": 1.07, "shear_x_mm": 0.72, "shear_y_mm": 0.69},
     "franka_tactip_1": {"z_mm": 0.168, "rx_deg": 1.36, "ry_deg": 1.43, "shear_x_mm": 0.55,
@@ -31,7 +31,7 @@ def test_shipped_model_loads_with_its_metadata_and_onnx_twin(sensor):
     assert meta["metadata"]["sensor"] == sensor
 
 
-@pytest.mark.skipif(not TACTIP_REAL.is_dir(), reason=f"real TacTip data not at {TACTIP_REAL}")
+@pytest.mark.skipif(not TACTIP_REAL.is_dir(), reason=REAL_DATA_SKIP_REASON)
 @pytest.mark.parametrize("sensor", sorted(LAB_MAE))
 def test_shipped_model_is_at_or_below_the_labs_mae_on_real_frames(sensor):
     pred = TorchPredictor(WEIGHTS / sensor / "model.pt")

@@ -5,7 +5,7 @@ from microtac_farm.errors import CorruptFrameError, FrameError, SourceClosedErro
 from microtac_farm.recordings import load_frame, read_recording, write_recording
 from microtac_farm.sources.replay import ReplaySource
 from microtac_farm.sources.simulated import SimulatedSource, load_renderer
-from tests.conftest import CR_TRAIN, needs_real_data, synthetic_frames
+from tests.helpers import CR_TRAIN, needs_real_data, synthetic_frames
 
 
 def test_replay_reads_lab_layout_in_collection_order(recording):

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,12 +12,11 @@ from microtac_farm.recordings import load_frame, read_recording
 from microtac_farm.twin import validate as v
 from microtac_farm.twin.geometry import make_sensor_params
 from microtac_farm.twin.sensor import TwinSensor
+from tests.helpers import REPO, needs_real_data
+from tests.helpers import TACTIP_REAL as REAL
 
-REPO = Path(__file__).resolve().parents[1]
-REAL = Path(__file__).resolve().parents[2] / "shared" / "data" / "tactip_real"
 RECORDINGS = REPO / "recordings"
-needs_real = pytest.mark.skipif(not (REAL / "cr_tactip" / "train").is_dir(),
-                                reason=f"real TacTip data not at {REAL}")
+needs_real = needs_real_data()
 
 
 # -- markers ------------------------------------------------------------------------------------
@@ -143,7 +141,9 @@ def test_total_size_of_the_recordings_stays_small():
     assert folder_size_bytes(RECORDINGS) < 8.5e6
 
 
-def test_twin_record_regenerates_a_recording_byte_identically(tmp_path):
+def test_twin_record_regenerates_a_recording_identically(tmp_path):
+    import cv2
+
     from control_pc.cli import main
 
     assert main(["twin-record", "--out", str(tmp_path), "--fingers", "middle"]) == 0
@@ -151,7 +151,11 @@ def test_twin_record_regenerates_a_recording_byte_identically(tmp_path):
     files = sorted(p.relative_to(committed) for p in committed.rglob("*") if p.is_file())
     assert files == sorted(p.relative_to(mine) for p in mine.rglob("*") if p.is_file())
     for rel in files:
-        assert (mine / rel).read_bytes() == (committed / rel).read_bytes(), rel
+        if rel.suffix == ".png":  # the pixels, not the bytes: PNG encoders differ across OpenCV/zlib builds
+            a, b = (cv2.imread(str(root / rel), cv2.IMREAD_UNCHANGED) for root in (mine, committed))
+            assert a is not None and b is not None and a.dtype == b.dtype and np.array_equal(a, b), rel
+        else:
+            assert (mine / rel).read_bytes() == (committed / rel).read_bytes(), rel
 
 
 def test_twin_check_command_writes_its_run_folder(tmp_path):

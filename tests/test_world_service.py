@@ -15,7 +15,7 @@ from control_pc.launcher import LocalFarm, free_port
 from control_pc.world.service import find_world, world_proxy
 from microtac_farm import FINGERS
 from microtac_farm.node.daemon import SENSOR_KIND  # noqa: F401  (the metadata the farm looks for)
-from tests.conftest import REPO
+from tests.helpers import REPO
 
 
 @pytest.fixture(scope="module")

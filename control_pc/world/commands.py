@@ -3,7 +3,7 @@
 Example::
 
     farm ns &
-    farm world --config configs/world.yaml --port 9110
+    farm world --config my_world.yaml --port 9110           # overrides of the built-in parameters
     farm sensor --config configs/sensors/live/index.yaml     # a fingertip rendering the world
 """
 
@@ -18,7 +18,7 @@ log = logging.getLogger(__name__)
 def register(subparsers) -> None:
     w = subparsers.add_parser("world", help="run the simulated world (cup, rice, hand, arm, leader)"
                                             " as a real-time service")
-    w.add_argument("--config", default=None, help="configs/world.yaml (default: built-in parameters)")
+    w.add_argument("--config", default=None, help="YAML overrides of the built-in world parameters")
     w.add_argument("--host", default="127.0.0.1")
     w.add_argument("--port", type=int, default=9110)
     w.add_argument("--ns-host", default="127.0.0.1")

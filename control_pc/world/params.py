@@ -1,4 +1,5 @@
-"""Parameters of the simulated world, read from ``configs/world.yaml`` (every number has a unit).
+"""Parameters of the simulated world (every number has a unit): the defaults below, and a YAML file of
+overrides where one is given (``farm world --config FILE``, ``farm run --rig lockstep --world-config FILE``).
 
 The values are chosen so the world shows what the paper reports of the real rig: the gentle grasp
 slips after about 20 g of rice, a constant grasp of about 2 N crushes the empty cup, a full cup
@@ -7,7 +8,7 @@ number is what it is: ``docs/world.md``.
 
 Example::
 
-    params = load_world_params("configs/world.yaml", overrides={"cup": {"friction": 0.7}})
+    params = load_world_params(overrides={"cup": {"friction": 0.7}})   # or load_world_params("my_world.yaml")
     params.cup.crush_force_n(0.3)   # 9.0
 """
 
@@ -210,7 +211,7 @@ class WorldParams:
 
 def load_world_params(path: Optional[Union[str, os.PathLike]] = None,
                       overrides: Optional[dict] = None) -> WorldParams:
-    """``configs/world.yaml`` (or the defaults) with ``overrides`` merged over it."""
+    """The defaults, with the YAML file at ``path`` (if given) and then ``overrides`` merged over them."""
     raw = read_yaml_mapping(path, "world config", empty_ok=True) if path is not None else {}
     where = f"world config {path}" if path is not None else "world defaults"
     return build(WorldParams, merge(raw, overrides or {}), where)
