@@ -138,6 +138,7 @@ def test_lab_layout_readable_by_read_recording(tmp_path):
     assert rec.column("pose_z").tolist() == pytest.approx(expected_z, abs=1e-6)
 
 
+@pytest.mark.slow
 def test_resume_after_interruption_matches_an_uninterrupted_run(tmp_path):
     whole, cut = tmp_path / "whole", tmp_path / "cut"
     run_collection(whole, "index", 20, seed=5)
@@ -179,6 +180,7 @@ def test_resume_refuses_a_folder_with_other_settings(tmp_path):
     assert params_diff({"n": 1, "a": {"b": 1}}, {"n": 2, "a": {"b": 2}}) == ["a.b"]
 
 
+@pytest.mark.slow
 def test_split_and_datasets(tmp_path):
     assert [len(s) for s in split_indices(3000, 0.2, 0)] == [2400, 600]
     train, val = split_indices(50, 0.2, 1)
@@ -201,6 +203,7 @@ def test_split_and_datasets(tmp_path):
 
 
 # -- CLI ----------------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_farm_collect_cli_end_to_end(tmp_path):
     out = tmp_path / "cli"
     cmd = [sys.executable, "-m", "control_pc.cli", "collect", "--sensor", "index", "--n", "5",
@@ -213,6 +216,7 @@ def test_farm_collect_cli_end_to_end(tmp_path):
     assert refused.returncode == 2 and "refusing to resume" in refused.stderr and str(out) in refused.stderr
 
 
+@pytest.mark.slow
 def test_farm_datasets_samples_a_narrower_working_range(tmp_path):
     out = tmp_path / "light"
     cmd = [sys.executable, "-m", "control_pc.cli", "datasets", "--out", str(out), "--sensors", "index",
@@ -232,6 +236,7 @@ def test_farm_datasets_samples_a_narrower_working_range(tmp_path):
                                              ('{"z_mm": [1.0, 0.5]}', "low <= high"),
                                              ('{"z_mm": 1.0}', "z_mm must be [low, high]"),
                                              ("[0.1, 1]", "JSON object")])
+@pytest.mark.slow
 def test_farm_datasets_refuses_bad_ranges_by_name(tmp_path, ranges, message):
     cmd = [sys.executable, "-m", "control_pc.cli", "datasets", "--out", str(tmp_path / "x"),
            "--ranges", ranges]

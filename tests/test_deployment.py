@@ -87,6 +87,8 @@ def _loopback(command: list, out_dir) -> list:
     return [c.replace("172.28.0.", "127.0.0.") if isinstance(c, str) else c for c in command]
 
 
+@pytest.mark.slow
+@pytest.mark.timeout(600)
 @pytest.mark.skipif(not (REPO / "weights" / "index" / "model.pt").is_file(), reason="no shipped models")
 def test_compose_topology_runs_as_processes_on_distinct_loopback_addresses(tmp_path):
     import json

@@ -219,6 +219,7 @@ def _run(tmp_path, *args) -> tuple[int, object]:
     return code, folder
 
 
+@pytest.mark.slow
 def test_exp1_reduced_run_writes_its_folder(tmp_path):
     code, folder = _run(tmp_path, "exp1", "--trials", "1", "--masses", "100", "--inputs", "step",
                         "--no-baselines")
@@ -262,6 +263,8 @@ def test_exp1_reduced_run_writes_its_folder(tmp_path):
     assert code in (0, 1) and (code == 0) == summary["passed"]
 
 
+@pytest.mark.slow
+@pytest.mark.timeout(600)
 def test_exp2_one_pour_neither_drops_nor_crushes_the_cup(tmp_path):
     code, folder = _run(tmp_path, "exp2", "--trials", "1", "--no-baselines")
     trial = json.loads((folder / "trials.jsonl").read_text().splitlines()[0])
@@ -287,6 +290,8 @@ def test_exp2_one_pour_neither_drops_nor_crushes_the_cup(tmp_path):
     assert (code == 0) == json.loads((folder / "summary.json").read_text())["passed"]
 
 
+@pytest.mark.slow
+@pytest.mark.timeout(600)
 def test_exp3_leader_reaches_a_short_path(tmp_path):
     code, folder = _run(tmp_path, "exp3", "--path", "[[0,0,0],[60,0,0],[0,0,0]]", "--no-baselines")
     trial = json.loads((folder / "trials.jsonl").read_text().splitlines()[0])
@@ -306,6 +311,7 @@ def test_latency_is_a_lockstep_option_only(tmp_path, caplog):
     assert "--latency-ms" in caplog.text and not any(tmp_path.iterdir())
 
 
+@pytest.mark.slow
 def test_a_run_killed_part_way_keeps_every_tick_written(tmp_path):
     proc = subprocess.Popen([sys.executable, "-m", "control_pc.cli", "run", "exp1", "--rig", "lockstep",
                              "--oracle", "--trials", "1", "--masses", "100", "--no-baselines",

@@ -16,6 +16,8 @@ from microtac_farm.errors import NoPredictionsError, StaleReadingError
 from microtac_farm.sensor import image_from_payload
 from tests.helpers import PYTHON, REPO, write_sensor_config
 
+pytestmark = pytest.mark.slow  # every test here starts a name server, nodes or a `farm` command as processes
+
 REPLAY_HZ = 60.0
 
 

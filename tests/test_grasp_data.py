@@ -17,6 +17,8 @@ from microtac_farm.model.weights import load_weights
 from microtac_farm.twin import ContactPose, solve_contact
 from tests.helpers import REPO
 
+pytestmark = pytest.mark.slow  # its fixture runs lock-step grasps; the tests run models or training
+
 
 @pytest.fixture(scope="module")
 def grasp_frames(tmp_path_factory):

@@ -199,6 +199,7 @@ def test_each_strategy_trains_a_model_per_sensor(two_sensors, strategy):
         assert not torch.equal(a.state["head.output.bias"], b.state["head.output.bias"])
 
 
+@pytest.mark.slow
 def test_farm_train_then_eval_end_to_end(two_sensors, tmp_path):
     import subprocess
 
@@ -220,6 +221,8 @@ def test_farm_train_then_eval_end_to_end(two_sensors, tmp_path):
     assert list((tmp_path / "o" / "eval").glob("*/scatter.png"))
 
 
+@pytest.mark.slow
+@pytest.mark.timeout(600)
 def test_farm_compare_reduced_runs_all_four_strategies(two_sensors, tmp_path):
     """The reduced comparison: two sensors, tiny data, one epoch (the full one is `farm compare`)."""
     import json

@@ -162,6 +162,7 @@ def test_label_scaling_rejects_a_wrong_number_of_values_and_bad_specs():
         output_keys([LabelSpec("z", "mm", 0, 1), LabelSpec("Z", "MM", 0, 1)])
 
 
+@pytest.mark.slow
 def test_labels_and_the_model_package_do_not_import_torch():
     code = ("import sys, microtac_farm.model, microtac_farm.model.labels; "
             "assert 'torch' not in sys.modules, 'torch imported'")

@@ -67,6 +67,7 @@ def _dataset(twin, n, seed):
     return np.asarray(x), np.asarray(y)
 
 
+@pytest.mark.slow
 def test_a_model_fitted_on_one_sensor_is_worse_on_another(twins):
     """The reason for the paper's transfer learning, with a ridge regression as the model."""
     xa, ya = _dataset(twins["index"], 500, 0)

@@ -141,6 +141,7 @@ def test_total_size_of_the_recordings_stays_small():
     assert folder_size_bytes(RECORDINGS) < 8.5e6
 
 
+@pytest.mark.slow
 def test_twin_record_regenerates_a_recording_identically(tmp_path):
     import cv2
 
@@ -158,6 +159,7 @@ def test_twin_record_regenerates_a_recording_identically(tmp_path):
             assert (mine / rel).read_bytes() == (committed / rel).read_bytes(), rel
 
 
+@pytest.mark.slow
 def test_twin_check_command_writes_its_run_folder(tmp_path):
     from control_pc.cli import main
 

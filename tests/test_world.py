@@ -52,6 +52,7 @@ def gentle_grasp(api: WorldAPI) -> LockstepRig:
     return rig
 
 
+@pytest.mark.slow
 def test_gentle_grasp_without_control_slips_after_about_20_g_of_rice():
     api = WorldAPI(World(WorldParams()))
     rig = gentle_grasp(api)
@@ -98,6 +99,7 @@ def _holds(mass_kg: float, hand_ticks: float, max_slip_mm: float = 2.0) -> bool:
     return not w.dropped and w.slid_mm < max_slip_mm
 
 
+@pytest.mark.slow
 def test_holding_300_g_needs_a_grasp_that_would_crush_the_empty_cup():
     lo, hi = 7200.0, 7700.0  # bisect for the lightest grasp (hand position) that holds 300 g still
     assert not _holds(0.3, lo) and _holds(0.3, hi)
@@ -118,6 +120,7 @@ def test_holding_300_g_needs_a_grasp_that_would_crush_the_empty_cup():
     assert empty.crushed
 
 
+@pytest.mark.slow
 def test_hand_position_settles_later_than_delta_fy_after_a_step():
     api = WorldAPI(World(WorldParams()))
     tips = LockstepFingertips(api, oracle=True, render=False)
@@ -190,6 +193,7 @@ def test_contacts_are_the_twins_solved_contacts():
     assert total_fy == pytest.approx(w.load_n[1] - cone, rel=0.05)
 
 
+@pytest.mark.slow
 def test_rice_pours_out_past_the_pour_angle_and_its_centre_of_mass_moves():
     from scipy.spatial.transform import Rotation
 
@@ -235,6 +239,7 @@ def test_arm_speed_command_lapses_and_pose_moves_arrive():
     assert np.linalg.norm(w.arm.velocity_command[:3]) == pytest.approx(WorldParams().arm.max_speed_m_s)
 
 
+@pytest.mark.slow
 def test_deterministic_under_a_seed():
     def run(seed):
         w = _bar_world(seed)

@@ -17,6 +17,8 @@ from microtac_farm import FINGERS
 from microtac_farm.node.daemon import SENSOR_KIND  # noqa: F401  (the metadata the farm looks for)
 from tests.helpers import REPO
 
+pytestmark = pytest.mark.slow  # the world service and live nodes run as processes
+
 
 @pytest.fixture(scope="module")
 def live_rig(tmp_path_factory):
