@@ -58,8 +58,9 @@ def test_missing_reference_is_named(tmp_path, recording):
 
 
 def test_info_reports_source_and_stage_timings(sensor):
-    for i in range(5):
-        sensor.read_next(i - 1, timeout_s=2)
+    last = -1
+    for _ in range(5):  # five distinct readings: a loaded machine may skip frames between calls
+        last = sensor.read_next(last, timeout_s=2)["frame_index"]
     info = sensor.info()
     assert info["finger"] == "index" and info["has_model"] is False and info["has_reference"]
     assert info["stages"]["process"]["n"] >= 5
