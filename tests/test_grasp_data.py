@@ -5,7 +5,6 @@ import json
 
 import numpy as np
 import pytest
-from conftest import REPO
 
 from microtac_farm import FINGERS
 from microtac_farm.learning.datasets import load_dataset
@@ -16,6 +15,9 @@ from microtac_farm.sim.grasp_data import collect, collect_slice, state_box
 from microtac_farm.sim.twin import ContactPose, solve_contact
 from microtac_farm.sim.world.params import load_world_params
 from microtac_farm.sim.world.world import World
+from tests.helpers import REPO
+
+pytestmark = pytest.mark.slow  # its fixture runs lock-step grasps; the tests run models or training
 
 
 @pytest.fixture(scope="module")

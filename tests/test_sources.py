@@ -7,7 +7,7 @@ from microtac_farm.node.config import ScriptContactConfig, SimulatedSourceConfig
 from microtac_farm.node.sources import build_source
 from microtac_farm.node.sources.replay import ReplaySource
 from microtac_farm.node.sources.simulated import SimulatedSource
-from tests.conftest import CR_TRAIN, needs_real_data, synthetic_frames
+from tests.helpers import CR_TRAIN, needs_real_data, synthetic_frames
 
 
 def test_replay_reads_lab_layout_in_collection_order(recording):
