@@ -17,7 +17,7 @@ RUN pip install --no-cache-dir "${TORCH_SPEC}"
 COPY pyproject.toml README.md ./
 COPY microtac_farm ./microtac_farm
 COPY control_pc ./control_pc
-RUN pip install --no-cache-dir .
+RUN pip install --no-cache-dir ".[torch]"
 COPY configs ./configs
 COPY weights ./weights
 ENTRYPOINT []

@@ -39,6 +39,7 @@ from microtac_farm.node.model.weights import (
     make_untrained_weights,
     save_weights,
 )
+from tests.helpers import REPO
 
 KEYS = ("z_mm", "alpha_deg", "beta_deg", "fx_n", "fy_n", "fz_n")
 
@@ -162,10 +163,43 @@ def test_label_scaling_rejects_a_wrong_number_of_values_and_bad_specs():
         output_keys([LabelSpec("z", "mm", 0, 1), LabelSpec("Z", "MM", 0, 1)])
 
 
+NODE_RUNTIME = [
+    "microtac_farm.node", "microtac_farm.node.config", "microtac_farm.node.daemon", "microtac_farm.node.wire",
+    "microtac_farm.node.sensor", "microtac_farm.node.reading", "microtac_farm.node.processing",
+    "microtac_farm.node.sources.camera", "microtac_farm.node.sources.replay",
+    "microtac_farm.node.sources.simulated", "microtac_farm.node.model.labels",
+    "microtac_farm.node.model.architecture", "microtac_farm.node.model.weights",
+    "microtac_farm.node.model.predictor", "microtac_farm.node.model.onnx_runtime",
+]
+
+
 @pytest.mark.slow
-def test_labels_and_the_model_package_do_not_import_torch():
-    code = ("import sys, microtac_farm.node.model, microtac_farm.node.model.labels; "
-            "assert 'torch' not in sys.modules, 'torch imported'")
+def test_the_node_runtime_imports_neither_torch_nor_the_simulation_nor_learning():
+    code = ("import sys\n"
+            f"for m in {NODE_RUNTIME!r}: __import__(m)\n"
+            "bad = sorted(m for m in sys.modules if m == 'torch' or m.startswith(('torch.', 'control_pc',"
+            " 'microtac_farm.sim', 'microtac_farm.learning')))\n"
+            "assert not bad, bad")
+    subprocess.run([sys.executable, "-c", code], check=True)
+
+
+@pytest.mark.slow
+def test_an_onnx_model_predicts_where_torch_cannot_be_imported():
+    onnx_model = REPO / "weights" / "tactip_real" / "cr_tactip" / "model.onnx"
+    code = ("import sys; sys.modules['torch'] = None\n"  # every import of torch now fails
+            "import numpy as np\n"
+            "from microtac_farm.node.config import ModelConfig\n"
+            "from microtac_farm.node.model.predictor import load_predictor\n"
+            f"p = load_predictor(ModelConfig(weights={str(onnx_model)!r}, runtime='onnx'))\n"
+            "h, w = p.metadata.architecture.input_shape\n"
+            "out = p.predict(np.full((h, w), 90, np.uint8))\n"
+            "assert set(out) == set(p.output_keys) and all(np.isfinite(v) for v in out.values()), out\n"
+            "try:\n"
+            "    load_predictor(ModelConfig(weights='w.pt', runtime='torch'))\n"
+            "except ImportError:\n"
+            "    pass\n"
+            "else:\n"
+            "    raise AssertionError('the torch runtime loaded without torch')\n")
     subprocess.run([sys.executable, "-c", code], check=True)
 
 

@@ -25,11 +25,9 @@ from pathlib import Path
 from typing import Callable
 
 import numpy as np
-import torch
 
 from microtac_farm.common.errors import ConfigError, WeightsError
 from microtac_farm.node.config import ModelConfig
-from microtac_farm.node.model.cnn import PoseForceCNN
 from microtac_farm.node.model.labels import from_unit_range, output_keys
 from microtac_farm.node.model.weights import WeightsMetadata, load_weights
 
@@ -98,6 +96,10 @@ class TorchPredictor(Predictor):
 
     def __init__(self, weights_path: str | os.PathLike, device: str = "cpu",
                  threads: int = 1) -> None:
+        import torch  # the torch runtime only: an ONNX node runs without it
+
+        from microtac_farm.node.model.cnn import PoseForceCNN
+
         path = Path(weights_path)
         metadata, state_dict = load_weights(path)
         super().__init__(metadata, f"weights file {path}")
@@ -121,6 +123,8 @@ class TorchPredictor(Predictor):
                               "set model.device: cpu in the sensor config") from exc
 
     def _run(self, images: np.ndarray) -> np.ndarray:
+        import torch
+
         with torch.inference_mode():
             x = torch.from_numpy(np.ascontiguousarray(images)).to(self.device)
             x = x.unsqueeze(1).float().div_(255.0)

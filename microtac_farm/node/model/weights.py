@@ -32,15 +32,18 @@ import zipfile
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Union
-
-import torch
+from typing import TYPE_CHECKING, Any, Union
 
 from microtac_farm import FINGERS
 from microtac_farm.common.errors import WeightsError
 from microtac_farm.node.config import ProcessingConfig
-from microtac_farm.node.model.cnn import CNNArchitecture, PoseForceCNN, parameter_count
+from microtac_farm.node.model.architecture import CNNArchitecture, parameter_count
 from microtac_farm.node.model.labels import MICROTAC_LABELS, LabelSpec, output_keys
+
+if TYPE_CHECKING:  # torch is imported by the functions that read or write tensors
+    import torch
+
+    from microtac_farm.node.model.cnn import PoseForceCNN
 
 FORMAT = "microtac-farm/weights"
 FORMAT_VERSION = 1
@@ -186,6 +189,10 @@ def expected_state_shapes(arch: CNNArchitecture) -> dict[str, tuple[int, ...]]:
 
 @functools.lru_cache(maxsize=16)
 def _expected_state_shapes(arch: CNNArchitecture) -> tuple[tuple[str, tuple[int, ...]], ...]:
+    import torch
+
+    from microtac_farm.node.model.cnn import PoseForceCNN
+
     with torch.device("meta"):
         net = PoseForceCNN(arch)
     return tuple((k, tuple(v.shape)) for k, v in net.state_dict().items())
@@ -193,6 +200,8 @@ def _expected_state_shapes(arch: CNNArchitecture) -> tuple[tuple[str, tuple[int,
 
 def state_dict_mismatch(state_dict: Mapping[str, Any], arch: CNNArchitecture) -> str | None:
     """None if ``state_dict`` fits ``arch``, else a sentence naming the first mismatching key."""
+    import torch
+
     expected = expected_state_shapes(arch)
     problems = []
     for key, shape in expected.items():
@@ -216,6 +225,8 @@ def state_dict_mismatch(state_dict: Mapping[str, Any], arch: CNNArchitecture) ->
 
 
 def _non_finite_key(state_dict: Mapping[str, torch.Tensor]) -> str | None:
+    import torch
+
     for key, value in state_dict.items():
         if value.is_floating_point() and not bool(torch.isfinite(value).all()):
             return key
@@ -232,6 +243,8 @@ def save_weights(path: PathLike, model_state_dict: Mapping[str, torch.Tensor],
     The state dict is checked against ``metadata.architecture`` first, and the file is written to
     a temporary name and renamed, so a crash never leaves a half-written weights file.
     """
+    import torch
+
     path = Path(path)
     if not isinstance(metadata, WeightsMetadata):
         raise WeightsError(
@@ -277,6 +290,8 @@ def save_weights(path: PathLike, model_state_dict: Mapping[str, torch.Tensor],
 
 def load_weights(path: PathLike) -> tuple[WeightsMetadata, dict[str, torch.Tensor]]:
     """Read and check a file written by ``save_weights``: ``(metadata, state_dict)`` on the CPU."""
+    import torch
+
     path = Path(path)
     if not path.exists():
         raise WeightsError(
@@ -349,6 +364,8 @@ def load_weights(path: PathLike) -> tuple[WeightsMetadata, dict[str, torch.Tenso
 
 def load_model(path: PathLike) -> tuple[WeightsMetadata, PoseForceCNN]:
     """``load_weights`` then build the net on the CPU, in eval mode (for tools and fine-tuning)."""
+    from microtac_farm.node.model.cnn import PoseForceCNN
+
     metadata, state_dict = load_weights(path)
     net = PoseForceCNN(metadata.architecture)
     net.load_state_dict(state_dict, strict=True)
@@ -371,6 +388,10 @@ def make_untrained_weights(path: PathLike, finger: str | None = None,
     >>> load_weights(p)[0].training["untrained"]
     True
     """
+    import torch
+
+    from microtac_farm.node.model.cnn import PoseForceCNN
+
     arch = architecture if architecture is not None else CNNArchitecture(n_outputs=len(labels))
     if image is None:
         height, width = arch.input_shape
