@@ -211,6 +211,7 @@ def test_lockstep_oracle_noise_is_white_noise_of_the_given_sd_on_the_true_forces
         LockstepFingertips(api, oracle=True, render=False, oracle_noise_n=-0.001)
 
 
+@pytest.mark.slow
 def test_lockstep_fingertips_read_a_frame_as_the_node_does():
     """One pipeline: the reading a lock-step fingertip makes of its frame is the one a sensor node
     (VirtualSensor) makes of the same frame, bit for bit."""
