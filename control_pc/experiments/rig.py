@@ -5,7 +5,8 @@ experimenter's hands (who adds the rice, takes the stand away, leads the bar).
   clock (tests, quick studies).
 - ``LiveExperimentRig``: a running farm (the embedded default starts it: name server, world service,
   five sensor nodes on the twin) and the control loop in its thread at the camera rate; the world
-  (or, on the real rig, a person prompted on the console) is the experimenter.
+  (``microtac_farm.sim.world.experimenter``, or on the real rig a person prompted on the console)
+  is the experimenter.
 
 Both offer the same calls, so a procedure is written once.
 """
@@ -14,13 +15,16 @@ from __future__ import annotations
 
 import logging
 import time
-from typing import Callable, Optional
+from typing import TYPE_CHECKING, Callable, Optional
 
 import Pyro5.api
 
 from control_pc.control.loop import Command, ControlLoop, LoopConfig, TickInputs, TickRecord
 from control_pc.hardware.base import Arm, Hand
 from microtac_farm import FINGERS
+
+if TYPE_CHECKING:
+    from microtac_farm.sim.world.experimenter import WorldExperimenter
 
 log = logging.getLogger(__name__)
 
@@ -55,30 +59,6 @@ class ConsoleExperimenter:
 
     def truth(self) -> dict:
         return {}
-
-
-class WorldExperimenter:
-    """The simulated world does what the person would (through ``WorldAPI``, local or a proxy)."""
-
-    has_truth = True
-
-    def __init__(self, api):
-        self.api = api
-
-    def add_rice(self, mass_kg: float, duration_s: float) -> None:
-        self.api.add_rice(float(mass_kg), float(duration_s))
-
-    def remove_support(self) -> None:
-        self.api.remove_support()
-
-    def start_leader(self, waypoints_mm: Optional[list] = None) -> None:
-        self.api.start_leader(waypoints_mm)
-
-    def reset(self, seed: int, obj: str) -> None:
-        self.api.reset_world(int(seed), obj)
-
-    def truth(self) -> dict:
-        return self.api.truth()
 
 
 class ExperimentRig:

@@ -37,12 +37,12 @@ from control_pc.experiments.rig import (
     ConsoleExperimenter,
     LiveExperimentRig,
     LockstepExperimentRig,
-    WorldExperimenter,
 )
 from control_pc.experiments.summary import summarise_run, timing_warning, write_summary
 from microtac_farm import FINGERS
 from microtac_farm.common.errors import ConfigError, FarmError
 from microtac_farm.common.runs import run_folder
+from microtac_farm.sim.world.experimenter import WorldExperimenter
 
 log = logging.getLogger(__name__)
 REPO = Path(__file__).resolve().parents[2]

@@ -40,13 +40,14 @@ from control_pc.controllers import load_gains
 from control_pc.experiments import procedures as proc
 from control_pc.experiments.config import load_experiment_config
 from control_pc.experiments.recording import TickLog
-from control_pc.experiments.rig import Idle, LockstepExperimentRig, WorldExperimenter
+from control_pc.experiments.rig import Idle, LockstepExperimentRig
 from microtac_farm import FINGERS
 from microtac_farm.sim.collection.interfaces import ArmPose, FrameStamp
 from microtac_farm.sim.collection.protocol import Sample
 from microtac_farm.sim.collection.writer import CollectionWriter
 from microtac_farm.sim.twin import ContactPose, TwinSensor, make_sensor_params, solve_contact
 from microtac_farm.sim.world.api import WorldAPI
+from microtac_farm.sim.world.experimenter import WorldExperimenter
 from microtac_farm.sim.world.params import load_world_params
 from microtac_farm.sim.world.world import World
 
