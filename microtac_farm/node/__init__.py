@@ -1,3 +1,4 @@
 """The sensor node runtime: frame sources, processing, model inference, the sensor, the Pyro5 daemon.
 
-Importing it needs neither torch (only the torch runtime of ``model`` loads it) nor the simulation."""
+It imports neither the simulation nor learning; torch only where a torch model is built or read
+(``model.cnn``, the torch predictor, the ``.pt`` file), so a node on an ONNX model runs without it."""
