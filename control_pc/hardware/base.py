@@ -114,6 +114,15 @@ class Arm(abc.ABC):
     def fault(self) -> str:
         """'' when the arm accepts motion, otherwise what is wrong (protective stop, ...)."""
 
+    @abc.abstractmethod
+    def moving(self) -> bool:
+        """Whether the arm is moving: an asynchronous ``move_l`` under way, or not yet at rest."""
+
+    def describe(self) -> dict:
+        """What a bring-up prints about the arm; backends add their own state (modes, stops)."""
+        return {"name": self.name, "tcp_pose": [round(float(v), 5) for v in self.tcp_pose()],
+                "moving": self.moving(), "fault": self.fault()}
+
     def close(self) -> None:  # noqa: B027 - a backend without a connection has nothing to release
         """Stop and release the connection."""
 

@@ -92,3 +92,9 @@ class MockArm(Arm):
 
     def moving(self) -> bool:
         return bool(self.world.arm_state()["moving"])
+
+    def describe(self) -> dict:
+        state = self.world.arm_state()
+        return {"name": self.name, "tcp_pose": [round(float(v), 5) for v in state["pose"]],
+                "tcp_speed": [round(float(v), 5) for v in state["velocity"]],
+                "moving": bool(state["moving"]), "fault": str(state["fault"])}
