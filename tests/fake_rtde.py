@@ -50,7 +50,7 @@ from collections.abc import Iterator, Sequence
 from typing import Callable, Optional
 
 import numpy as np
-from scipy.spatial.transform import Rotation
+from scipy.spatial.transform import Rotation, Slerp
 
 SAFETY_NORMAL, SAFETY_PROTECTIVE_STOP, SAFETY_ROBOT_EMERGENCY_STOP = 1, 3, 7
 ROBOT_POWER_OFF, ROBOT_IDLE, ROBOT_RUNNING = 3, 5, 7
@@ -186,11 +186,16 @@ class FakeUR:
         self._stop_motion(self.program_stop_deceleration)
 
     # ---- what the operator or the world does ----------------------------------------------
-    def protective_stop(self) -> None:
+    def protective_stop(self, ends_program: bool = True) -> None:
+        """A protective stop; ``ends_program=False`` for a controller whose program outlives it."""
         with self.lock:
             self.advance()
             self.protective_stopped, self.safety_mode = True, SAFETY_PROTECTIVE_STOP
-            self._program_stop("protective stop")
+            if ends_program:
+                self._program_stop("protective stop")
+            else:
+                self._mode = "idle" if self._mode == "speed" else self._mode
+                self._stop_motion(10.0)
             self._stop_decel = 10.0
 
     def unlock_protective_stop(self) -> None:
@@ -240,8 +245,6 @@ class FakeUR:
             angle = float((r1 * r0.inv()).magnitude())
             # moveL's speed is the tool speed; a move that is only a rotation goes at speed rad/s
             duration = max(distance / speed if distance > 1e-9 else angle / speed, self.cycle_s)
-            from scipy.spatial.transform import Slerp
-
             slerp = Slerp([0.0, 1.0], Rotation.concatenate([r0, r1]))
             self._move = {"p0": self.pose[:3].copy(), "p1": target[:3].copy(), "s": 0.0,
                           "rate": 1.0 / duration, "slerp": lambda s: slerp([s])[0]}

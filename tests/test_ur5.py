@@ -210,6 +210,17 @@ def test_the_script_is_reuploaded_after_a_protective_stop_the_operator_cleared(r
     assert robot.program_stops == ["protective stop"]
 
 
+def test_a_script_that_outlives_a_protective_stop_is_not_reuploaded(rig):
+    arm, _, robot = rig
+    robot.protective_stop(ends_program=False)
+    assert "protective stop" in arm.fault()
+    robot.unlock_protective_stop()
+    assert arm.fault() == "" and robot.uploads == 1
+    arm.speed_l([0.01, 0, 0, 0, 0, 0])
+    assert wait_for(lambda: not robot.program_running)  # a later stall: the watchdog's, not re-uploaded
+    assert "reupload_script()" in arm.fault() and robot.uploads == 1
+
+
 def test_a_script_the_watchdog_stopped_is_reuploaded_only_when_asked(rig):
     arm, control, robot = rig
     arm.speed_l([0.05, 0, 0, 0, 0, 0])

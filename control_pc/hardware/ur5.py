@@ -535,6 +535,8 @@ class UR5Arm(Arm):
             if not self._control.isConnected():
                 return "the RTDE control connection is lost (reconnect the arm)"
             if self._control.isProgramRunning():
+                if self._saw_protective_stop and not self._safety_fault():
+                    self._saw_protective_stop = False  # the script outlived the stop: nothing to re-upload
                 return ""
         except RuntimeError as exc:
             return f"cannot read the control script's state ({exc})"
