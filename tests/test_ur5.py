@@ -17,7 +17,7 @@ from scipy.spatial.transform import Rotation
 from control_pc.hardware.base import ArmFaultError, HardwareError
 from control_pc.hardware.mock import MockArm
 from control_pc.hardware.ur5 import UR5Arm, UR5Config, WorkspaceError
-from control_pc.world.api import WorldAPI
+from microtac_farm.sim.world.api import WorldAPI
 
 IP = "10.0.0.5"
 START = [0.4, 0.0, 0.3, 0.0, 3.14, 0.0]
