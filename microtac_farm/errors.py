@@ -43,3 +43,7 @@ class StaleReadingError(FarmError):
 
 class NodeUnreachableError(FarmError):
     """A sensor node or the name server could not be reached."""
+
+
+class ImageFormatError(FrameError, ValueError):
+    """An image sent to a node has the wrong shape, dtype or byte count for what was asked."""

@@ -63,7 +63,7 @@ class VirtualSensor:
     """Capture, process, predict and compare one fingertip's frames. Thread-safe for readers."""
 
     def __init__(self, config: SensorConfig, source: Optional[FrameSource] = None,
-                 predictor=None, stage_history: int = 600):
+                 predictor=None, stage_history: int = 600, recent_frames: int = 240):
         self.config = config
         self.finger = config.finger
         self.predictor = predictor if predictor is not None else self._load_predictor(config)
@@ -81,6 +81,8 @@ class VirtualSensor:
         self._stage_ms = {k: collections.deque(maxlen=stage_history)
                           for k in ("process", "ssim", "predict", "total")}
         self.pipeline_error: Optional[str] = None
+        # the newest processed frames, (frame index, capture time, image), for a recorder to fetch
+        self._recent: collections.deque = collections.deque(maxlen=recent_frames)
 
     # -- construction checks ------------------------------------------------------------------
     @staticmethod
@@ -169,6 +171,10 @@ class VirtualSensor:
             raise NoPredictionsError(f"sensor '{self.finger}' runs no model: it has no predictions")
         return self.predictor.predict(processed)
 
+    @property
+    def has_reference(self) -> bool:
+        return self._ssim is not None
+
     def similarity(self, processed: np.ndarray) -> float:
         """SSIM of a processed frame against the no-contact reference (1.0 = undeformed)."""
         if self._ssim is None:
@@ -228,6 +234,7 @@ class VirtualSensor:
                 self._latest_reading = reading
                 self._latest_frame = frame
                 self._latest_processed = processed
+                self._recent.append((int(frame.index), float(frame.capture_time_s), processed))
                 self._cond.notify_all()
 
     def _stamp(self, reading: dict) -> dict:
@@ -273,6 +280,22 @@ class VirtualSensor:
         if frame is None:
             raise StaleFrameError(f"sensor '{self.finger}' has no frame yet")
         return image_payload(frame.image if stage == "raw" else processed, frame.index)
+
+    def newest(self) -> tuple[Frame, np.ndarray]:
+        """The newest frame the pipeline processed and its processed image."""
+        with self._cond:
+            frame, processed = self._latest_frame, self._latest_processed
+        if frame is None:
+            raise StaleFrameError(f"sensor '{self.finger}' has no frame yet"
+                                  + (f": {self.pipeline_error}" if self.pipeline_error else ""))
+        return frame, processed
+
+    def recent_processed(self, after_index: int = -1, max_n: int = 60) -> list[tuple[int, float, np.ndarray]]:
+        """The processed frames newer than ``after_index`` still held (oldest first, at most ``max_n``):
+        (frame index, capture time on this node's clock, image)."""
+        with self._cond:
+            newer = [item for item in self._recent if item[0] > after_index]
+        return newer[:max_n]
 
     def stage_stats(self) -> dict:
         out = {}

@@ -13,7 +13,9 @@ Run a node::
 
 from __future__ import annotations
 
+import functools
 import logging
+import math
 import signal
 import threading
 from typing import Optional
@@ -23,9 +25,10 @@ import Pyro5.errors
 import Pyro5.server
 
 from microtac_farm.config import SensorConfig
-from microtac_farm.errors import FarmError, NodeUnreachableError
+from microtac_farm.errors import FarmError, ImageFormatError, NodeUnreachableError
 from microtac_farm.node import wire  # noqa: F401  (our errors cross the wire typed)
-from microtac_farm.sensor import VirtualSensor
+from microtac_farm.node.images import decode_image
+from microtac_farm.sensor import VirtualSensor, image_payload
 
 log = logging.getLogger(__name__)
 
@@ -44,6 +47,21 @@ def name_server_proxy(host: str, port: int, timeout_s: float = 1.0) -> Pyro5.api
     return proxy
 
 
+def _plain_errors(method):
+    """Re-raise this project's errors as the builtin a plain Pyro5 client can rebuild."""
+
+    @functools.wraps(method)
+    def call(*args, **kwargs):
+        try:
+            return method(*args, **kwargs)
+        except ImageFormatError as exc:
+            raise ValueError(f"{type(exc).__name__}: {exc}") from None
+        except FarmError as exc:
+            raise RuntimeError(f"{type(exc).__name__}: {exc}") from None
+
+    return call
+
+
 @Pyro5.api.expose
 @Pyro5.api.behavior(instance_mode="single")
 class SensorService:
@@ -51,6 +69,7 @@ class SensorService:
 
     def __init__(self, sensor: VirtualSensor):
         self._sensor = sensor
+        self._stage_lock = threading.Lock()
 
     def ping(self) -> str:
         return self._sensor.finger
@@ -69,12 +88,81 @@ class SensorService:
 
     def capture_reference(self) -> dict:
         """Take the current frame as the no-contact reference; returns it."""
-        from microtac_farm.sensor import image_payload
-
         return image_payload(self._sensor.capture_reference())
 
     def info(self) -> dict:
         return self._sensor.info()
+
+    # -- the design card's remote face: capture, process, predict, one stage at a time --------
+    # Each takes plain types and answers with plain types; ``process`` and ``predict`` act on the
+    # image the caller sends or, given none, on the node's newest frame. One call at a time: a
+    # client can cost the node at most one frame's work at once, beside the pipeline. Errors are
+    # builtin ValueError (bad argument) or RuntimeError (the node cannot), named in the message, so
+    # a client that knows nothing of this project still reads why.
+    @_plain_errors
+    def capture(self, timeout_s: float = 1.0) -> dict:
+        """The camera's next new frame, as it came (``image_payload`` plus ``capture_time_s``)."""
+        timeout_s = _bounded_seconds(timeout_s, "capture: timeout_s", MAX_WAIT_S)
+        with self._stage_lock:
+            frame = self._sensor.capture(timeout_s)
+        out = image_payload(frame.image, frame.index)
+        out["capture_time_s"] = float(frame.capture_time_s)
+        return out
+
+    @_plain_errors
+    def process(self, image: Optional[dict] = None) -> dict:
+        """Grey, crop, resize: ``image`` (a raw frame's ``image_payload``) or the newest frame."""
+        with self._stage_lock:
+            if image is None:
+                frame, processed = self._sensor.newest()
+                return image_payload(processed, frame.index)
+            raw = decode_image(image, f"sensor '{self._sensor.finger}': process")
+            return image_payload(self._sensor.process(raw))
+
+    @_plain_errors
+    def predict(self, image: Optional[dict] = None) -> dict:
+        """The model's named predictions and the SSIM for a processed image (the model's input
+        shape exactly) or for the newest processed frame: ``{predictions, ssim, frame_index}``."""
+        with self._stage_lock:
+            if image is None:
+                frame, processed = self._sensor.newest()
+                index = frame.index
+            else:
+                size = self._sensor.config.processing.size  # (width, height)
+                processed = decode_image(image, f"sensor '{self._sensor.finger}': predict",
+                                         shape=(int(size[1]), int(size[0])))
+                index = -1
+            predictions = self._sensor.predict(processed)
+            ssim = self._sensor.similarity(processed) if self._sensor.has_reference else None
+        return {"predictions": {k: float(v) for k, v in predictions.items()},
+                "ssim": None if ssim is None else float(ssim), "frame_index": int(index)}
+
+    def frames(self, after_index: int = -1, max_n: int = 30) -> list:
+        """The processed frames newer than ``after_index`` the node still holds (about 4 s), oldest
+        first, at most ``max_n`` (1-120): each ``image_payload`` plus ``capture_time_s``. A recorder
+        that calls this more often than the buffer turns over misses no frame."""
+        if isinstance(after_index, bool) or not isinstance(after_index, int):
+            raise ValueError(f"frames: after_index must be an int, got {type(after_index).__name__}")
+        if isinstance(max_n, bool) or not isinstance(max_n, int) or not 1 <= max_n <= 120:
+            raise ValueError(f"frames: max_n must be an int in 1-120, got {str(max_n)[:20]}")
+        out = []
+        for index, capture_time_s, processed in self._sensor.recent_processed(after_index, max_n):
+            payload = image_payload(processed, index)
+            payload["capture_time_s"] = capture_time_s
+            out.append(payload)
+        return out
+
+
+#: the longest a remote call may block the caller's server thread
+MAX_WAIT_S = 5.0
+
+
+def _bounded_seconds(value, what: str, limit_s: float) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ValueError(f"{what} must be a finite number of seconds, got {str(value)[:20]}")
+    if not 0 <= value <= limit_s:
+        raise ValueError(f"{what} must be within 0-{limit_s:g} s, got {value:g}")
+    return float(value)
 
 
 class Registrar(threading.Thread):
