@@ -131,13 +131,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     # the twin's and the data collection's commands live beside their code
     from control_pc.experiments import runner as experiment_commands
+    from control_pc.replay import replay as replay_commands
     from control_pc.world import commands as world_commands
     from microtac_farm.collection import commands as collection_commands
     from microtac_farm.learning import commands as learning_commands
     from microtac_farm.twin import commands as twin_commands
 
     for module in (collection_commands, twin_commands, learning_commands, world_commands,
-                   experiment_commands):
+                   experiment_commands, replay_commands):
         module.register(sub)
 
     d = sub.add_parser("demo", help="embedded default: name server + five replay nodes + client")

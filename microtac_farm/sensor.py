@@ -81,8 +81,10 @@ class VirtualSensor:
         self._stage_ms = {k: collections.deque(maxlen=stage_history)
                           for k in ("process", "ssim", "predict", "total")}
         self.pipeline_error: Optional[str] = None
-        # the newest processed frames, (frame index, capture time, image), for a recorder to fetch
+        # the newest readings and their processed frames, (frame index, reading, image), for a
+        # recorder to fetch; ``processed_n`` counts every frame processed, so a gap shows a loss
         self._recent: collections.deque = collections.deque(maxlen=recent_frames)
+        self.processed_n = 0
 
     # -- construction checks ------------------------------------------------------------------
     @staticmethod
@@ -234,7 +236,9 @@ class VirtualSensor:
                 self._latest_reading = reading
                 self._latest_frame = frame
                 self._latest_processed = processed
-                self._recent.append((int(frame.index), float(frame.capture_time_s), processed))
+                self.processed_n += 1
+                reading["processed_n"] = self.processed_n
+                self._recent.append((int(frame.index), reading, processed))
                 self._cond.notify_all()
 
     def _stamp(self, reading: dict) -> dict:
@@ -290,9 +294,9 @@ class VirtualSensor:
                                   + (f": {self.pipeline_error}" if self.pipeline_error else ""))
         return frame, processed
 
-    def recent_processed(self, after_index: int = -1, max_n: int = 60) -> list[tuple[int, float, np.ndarray]]:
-        """The processed frames newer than ``after_index`` still held (oldest first, at most ``max_n``):
-        (frame index, capture time on this node's clock, image)."""
+    def recent(self, after_index: int = -1, max_n: int = 60) -> list[tuple[int, dict, np.ndarray]]:
+        """The readings newer than ``after_index`` still held (oldest first, at most ``max_n``), each
+        with its processed frame: (frame index, reading, image)."""
         with self._cond:
             newer = [item for item in self._recent if item[0] > after_index]
         return newer[:max_n]

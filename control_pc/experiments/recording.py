@@ -27,7 +27,7 @@ TRUTH_KEYS = ("fx_sum_n", "fy_sum_n", "fz_sum_n", "mass_kg", "rice_kg", "poured_
               *(f"{f}_{k}" for f in FINGERS for k in ("fy_n", "fz_n")))  # each fingertip's true forces
 
 COLUMNS = (["time_s", "trial", "phase", "controller", "stale"]
-           + [f"{f}_{k}" for f in FINGERS for k in (*PRED_KEYS, "ssim", "age_ms")]
+           + [f"{f}_{k}" for f in FINGERS for k in (*PRED_KEYS, "ssim", "age_ms", "frame")]
            + list(CONTROL_KEYS)
            + ["hand_command_ticks", "hand_position_ticks"]
            + [f"arm_{k}" for k in ("x_m", "y_m", "z_m", "rx", "ry", "rz")]
@@ -89,6 +89,7 @@ class TickLog:
         if record.inputs is not None:
             for f, r in record.inputs.readings.items():
                 row[f"{f}_ssim"] = r.ssim
+                row[f"{f}_frame"] = r.frame_index
                 wall_now = record.time_s / self.time_scale
                 row[f"{f}_age_ms"] = age = r.age_s(wall_now) * self.time_scale * 1e3
                 ages.append(age)

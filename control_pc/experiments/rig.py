@@ -140,6 +140,8 @@ class LiveExperimentRig(ExperimentRig):
         self.time_scale = float(time_scale)
         self.loop = ControlLoop(farm, hand, arm, Idle(), loop_config, on_tick, clock=self.now)
         self.node_uris = node_uris or {}
+        # called with {finger: reference image payload} after each capture (``--record`` keeps them)
+        self.on_references: Optional[Callable[[dict], None]] = None
         self.loop.start()
 
     def now(self) -> float:
@@ -164,10 +166,22 @@ class LiveExperimentRig(ExperimentRig):
             with name_server_proxy(self.farm.ns_host, self.farm.ns_port) as ns:
                 for f in FINGERS:
                     uris[f] = str(ns.lookup(f"microtac.sensor.{f}"))
-        for uri in uris.values():
+        references = {}
+        for finger, uri in uris.items():
             with Pyro5.api.Proxy(uri) as node:
                 node._pyroTimeout = 2.0
-                node.capture_reference()
+                references[finger] = node.capture_reference()
+        if self.on_references is not None:
+            self.on_references(references)
+
+    def sensor_uris(self) -> dict:
+        """Each finger's node URI: as given, or as the name server has it."""
+        from microtac_farm.node.daemon import name_server_proxy
+
+        if self.node_uris:
+            return dict(self.node_uris)
+        with name_server_proxy(self.farm.ns_host, self.farm.ns_port) as ns:
+            return {f: str(ns.lookup(f"microtac.sensor.{f}")) for f in FINGERS}
 
     def close(self) -> None:
         self.loop.stop()

@@ -90,7 +90,7 @@ class _Embedded:
         self.local.close()
 
 
-def build_rig(args, folder: Path, ticklog: TickLog):
+def build_rig(args, folder: Path, ticklog: TickLog, recording=None):
     loop_cfg = LoopConfig(rate_hz=args.rate_hz, max_reading_age_s=args.max_age_ms / 1000.0)
     if args.rig == "lockstep":
         from control_pc.control.lockstep import LockstepFingertips, LockstepRig, sensor_configs
@@ -121,7 +121,8 @@ def build_rig(args, folder: Path, ticklog: TickLog):
         # simulated time: on the wall clock both are stretched by 1 / speed
         wall_cfg = dataclasses.replace(loop_cfg, rate_hz=args.rate_hz * speed,
                                        max_reading_age_s=loop_cfg.max_reading_age_s / speed)
-        rig = LiveExperimentRig(emb.farm, emb.hand, emb.arm, experimenter, wall_cfg, ticklog, emb.node_uris,
+        hand, arm = recording.wrap(emb.hand, emb.arm) if recording else (emb.hand, emb.arm)
+        rig = LiveExperimentRig(emb.farm, hand, arm, experimenter, wall_cfg, ticklog, emb.node_uris,
                                 time_scale=speed)
         return rig, emb
     # an existing farm
@@ -133,6 +134,8 @@ def build_rig(args, folder: Path, ticklog: TickLog):
         raise FarmError(f"the farm at {args.farm} did not deliver all five fingers within 30 s")
     hand, arm, experimenter = _hardware(args, host, int(port))
     ticklog.experimenter = experimenter
+    if recording:
+        hand, arm = recording.wrap(hand, arm)
     rig = LiveExperimentRig(farm, hand, arm, experimenter, loop_cfg, ticklog)
 
     class _Farm:
@@ -236,6 +239,9 @@ def run_experiment(args) -> int:
     if args.oracle_noise_mn < 0:
         raise ConfigError(f"--oracle-noise-mn must be >= 0, got {args.oracle_noise_mn}")
     args.speed = _speed(args)
+    if args.record and args.rig == "lockstep" and not args.farm:
+        raise ConfigError("--record keeps the frames the sensor nodes processed; the lock-step rig runs no"
+                          " nodes: record on the embedded default or a farm (--farm)")
     if args.latency_ms and (args.rig != "lockstep" or args.farm):
         raise ConfigError("--latency-ms delays the lock-step rig's readings; a live farm has its own latency"
                           " (each reading's age is in the tick log)")
@@ -256,11 +262,19 @@ def run_experiment(args) -> int:
                                     if args.rig == "lockstep" else None)}, indent=2, default=str))
     print(f"{args.exp}: writing {folder}/")
     ticklog = TickLog(folder / "ticks.csv")
-    rig = owner = None
+    rig = owner = recording = None
     results: list[dict] = []
     t0 = time.monotonic()
     try:
-        rig, owner = build_rig(args, folder, ticklog)
+        if args.record:
+            from control_pc.replay.record import RunRecording, save_references
+
+            clock = (lambda: args.speed * time.monotonic()) if args.speed != 1 else time.monotonic
+            recording = RunRecording(folder, clock)
+        rig, owner = build_rig(args, folder, ticklog, recording)
+        if recording:
+            recording.start_frames(rig.sensor_uris(), lambda: (ticklog.trial, ticklog.phase))
+            rig.on_references = lambda refs: save_references(recording.folder, ticklog.trial, refs)
         plan = _plan(args.exp, cfg)
         bar = tqdm(plan, desc=args.exp, unit="trial")
         warned = None
@@ -279,6 +293,10 @@ def run_experiment(args) -> int:
     finally:
         if rig is not None:
             rig.close()
+        if recording is not None:
+            kept = recording.close()
+            print(f"recorded {sum(k['frames'] for k in kept['frames'].values())} frames and"
+                  f" {kept['commands']} commands in {recording.folder}/")
         if owner is not None:
             owner.close()
         ticklog.close()
@@ -384,5 +402,8 @@ def register(subparsers) -> None:
                         " cameras and the loop together (1: real time). Default: 1 with 4 cores or"
                         " more, else 0.5 (two cores cannot keep five 60 Hz cameras, their models, the"
                         " world and the loop in real time)")
+    r.add_argument("--record", action="store_true",
+                   help="keep every frame each node processed and every hand and arm command in the run"
+                        " folder's record/ (for `farm replay`); live rigs only")
     r.add_argument("--out", default="outputs")
     r.set_defaults(func=run_experiment)

@@ -139,18 +139,30 @@ class SensorService:
 
     def frames(self, after_index: int = -1, max_n: int = 30) -> list:
         """The processed frames newer than ``after_index`` the node still holds (about 4 s), oldest
-        first, at most ``max_n`` (1-120): each ``image_payload`` plus ``capture_time_s``. A recorder
-        that calls this more often than the buffer turns over misses no frame."""
-        if isinstance(after_index, bool) or not isinstance(after_index, int):
-            raise ValueError(f"frames: after_index must be an int, got {type(after_index).__name__}")
-        if isinstance(max_n, bool) or not isinstance(max_n, int) or not 1 <= max_n <= 120:
-            raise ValueError(f"frames: max_n must be an int in 1-120, got {str(max_n)[:20]}")
+        first, at most ``max_n`` (1-120): each ``image_payload`` plus ``capture_time_s`` and
+        ``processed_n`` (the node's count of processed frames: a gap is a frame this caller missed).
+        A recorder that calls this more often than the buffer turns over misses no frame."""
         out = []
-        for index, capture_time_s, processed in self._sensor.recent_processed(after_index, max_n):
+        for index, reading, processed in self._sensor.recent(*_recent_args("frames", after_index, max_n)):
             payload = image_payload(processed, index)
-            payload["capture_time_s"] = capture_time_s
+            payload["capture_time_s"] = reading["capture_time_s"]
+            payload["processed_n"] = reading["processed_n"]
             out.append(payload)
         return out
+
+    def readings(self, after_index: int = -1, max_n: int = 30) -> list:
+        """Every reading newer than ``after_index`` the node still holds (about 4 s), oldest first,
+        at most ``max_n`` (1-120): a reader that may not skip one (a replay) calls this."""
+        return [dict(reading, node_time_s=reading["capture_time_s"])
+                for _i, reading, _p in self._sensor.recent(*_recent_args("readings", after_index, max_n))]
+
+
+def _recent_args(what: str, after_index, max_n) -> tuple[int, int]:
+    if isinstance(after_index, bool) or not isinstance(after_index, int):
+        raise ValueError(f"{what}: after_index must be an int, got {type(after_index).__name__}")
+    if isinstance(max_n, bool) or not isinstance(max_n, int) or not 1 <= max_n <= 120:
+        raise ValueError(f"{what}: max_n must be an int in 1-120, got {str(max_n)[:20]}")
+    return after_index, max_n
 
 
 #: the longest a remote call may block the caller's server thread
