@@ -29,7 +29,7 @@ TRUTH_KEYS = ("fx_sum_n", "fy_sum_n", "fz_sum_n", "mass_kg", "rice_kg", "poured_
 COLUMNS = (["time_s", "trial", "phase", "controller", "stale"]
            + [f"{f}_{k}" for f in FINGERS for k in (*PRED_KEYS, "ssim", "age_ms", "frame")]
            + list(CONTROL_KEYS)
-           + ["hand_command_ticks", "hand_position_ticks"]
+           + ["hand_command_ticks", "hand_position_ticks", "tick_ms"]
            + [f"arm_{k}" for k in ("x_m", "y_m", "z_m", "rx", "ry", "rz")]
            + [f"arm_v{k}" for k in ("x", "y", "z")]
            + [f"v_cmd_{k}" for k in ("x", "y", "z")]
@@ -84,7 +84,7 @@ class TickLog:
             return self.rows[-int(n):] if n > 0 else []
 
     def __call__(self, record: TickRecord) -> None:
-        row: dict = {"time_s": record.time_s, "stale": record.stale[:200]}
+        row: dict = {"time_s": record.time_s, "stale": record.stale[:200], "tick_ms": record.compute_ms}
         ages = []
         if record.inputs is not None:
             for f, r in record.inputs.readings.items():

@@ -149,10 +149,18 @@ class _FingerRecorder(threading.Thread):
         self.last_n = None
         self.written = 0
         self.missed = 0  # frames the node processed and dropped from its buffer before we fetched them
+        self.cpu_s = 0.0  # this thread's CPU time: fetching, decoding, encoding and writing
         self.error: Optional[str] = None
         self.halt = threading.Event()
 
     def _fetch(self, node) -> int:
+        t0 = time.thread_time()
+        try:
+            return self._fetch_and_write(node)
+        finally:
+            self.cpu_s += time.thread_time() - t0
+
+    def _fetch_and_write(self, node) -> int:
         items = node.frames(self.last_index, 120)
         trial, phase = self.context()
         for item in items:
@@ -212,7 +220,8 @@ class FrameRecorder:
             t.halt.set()
         for t in self._threads.values():
             t.join(5.0)
-        return {f: {"frames": t.written, "missed": t.missed, "last_error": t.error}
+        return {f: {"frames": t.written, "missed": t.missed, "last_error": t.error,
+                    "cpu_ms_per_frame": 1e3 * t.cpu_s / t.written if t.written else None}
                 for f, t in self._threads.items()}
 
     def __enter__(self) -> FrameRecorder:
