@@ -17,7 +17,7 @@ from control_pc.replay.replay import ReplayArm, ReplayHand
 from microtac_farm.config import load_sensor_config
 from microtac_farm.processing import process_frame
 from microtac_farm.recordings import load_frame, read_recording
-from tests.conftest import write_sensor_config
+from tests.helpers import write_sensor_config
 
 
 @pytest.mark.slow

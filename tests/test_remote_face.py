@@ -14,7 +14,7 @@ import pytest
 
 from control_pc.launcher import LocalFarm, free_port
 from microtac_farm.node import images
-from tests.conftest import REPO, write_sensor_config
+from tests.helpers import REPO, write_sensor_config
 
 pytestmark = pytest.mark.slow
 

@@ -19,7 +19,7 @@ from control_pc.launcher import LocalFarm, free_port, wait_port
 from control_pc.replay.replay import RunReplay, replay_run
 from microtac_farm.learning.datasets import load_dataset
 from microtac_farm.model.predictor import TorchPredictor
-from tests.conftest import REPO, TACTIP_REAL, write_sensor_config
+from tests.helpers import REPO, TACTIP_REAL, write_sensor_config
 
 pytestmark = pytest.mark.slow
 
