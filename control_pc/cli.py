@@ -7,6 +7,7 @@ Examples::
     farm sensor --config configs/sensors/index.yaml --set source.rate_hz=30
     farm status --ns 127.0.0.1:9090                            # what a running farm is doing
     farm demo --duration 20                                    # the embedded default, all local
+    farm hand /dev/ttyUSB0                                     # what the SoftHand reports
 """
 
 from __future__ import annotations
@@ -139,6 +140,9 @@ def build_parser() -> argparse.ArgumentParser:
     for module in (collection_commands, twin_commands, learning_commands, world_commands,
                    experiment_commands):
         module.register(sub)
+    from control_pc.hardware import commands as hand_commands
+
+    hand_commands.register(sub)
 
     d = sub.add_parser("demo", help="embedded default: name server + five replay nodes + client")
     d.add_argument("--duration", type=float, default=20.0, help="seconds to run (0: until Ctrl-C)")

@@ -65,6 +65,11 @@ class Hand(abc.ABC):
     def current_ma(self) -> int:
         """The measured motor current."""
 
+    def describe(self) -> dict:
+        """What a bring-up prints: which device this is, its limits, position and current."""
+        return {"device": self.name, "limits_ticks": list(self.limits_ticks),
+                "position_ticks": int(self.position_ticks()), "current_ma": int(self.current_ma())}
+
     def clamp(self, position_ticks: float) -> int:
         lo, hi = self.limits_ticks
         return int(round(min(max(float(position_ticks), lo), hi)))

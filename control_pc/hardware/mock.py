@@ -44,6 +44,12 @@ class MockHand(Hand):
     def current_ma(self) -> int:
         return int(self.world.hand_state()["current_ma"])
 
+    def describe(self) -> dict:
+        state = self.world.hand_state()
+        return {"device": self.name, "identity": "the simulated world's hand",
+                "limits_ticks": list(self._limits), "position_ticks": int(state["position_ticks"]),
+                "current_ma": int(state["current_ma"])}
+
 
 class MockArm(Arm):
     name = "mock UR5"

@@ -292,9 +292,8 @@ def find_param(slots: dict[str, ParamSlot], name_prefix: str) -> Optional[ParamS
     return min(found, key=lambda slot: slot.index) if found else None
 
 
-def limits_from_table(slots: dict[str, ParamSlot], *,
-                      port: str = "<bytes>") -> tuple[ParamSlot, tuple[int, int]]:
-    """The position-limits parameter and its ``(lower, upper)`` in ticks."""
+def limits_slot(slots: dict[str, ParamSlot], *, port: str = "<bytes>") -> ParamSlot:
+    """The position-limits parameter (two int32), whatever its values."""
     where = f"hand on {port}: parameter table"
     slot = find_param(slots, LIMITS_PARAM_NAME)
     if slot is None:
@@ -303,6 +302,14 @@ def limits_from_table(slots: dict[str, ParamSlot], *,
     if slot.type != TYPE_INT32 or len(slot.values) != 2:
         raise HandProtocolError(f"{where}: parameter {slot.index} {slot.name!r} is type {slot.type} with "
                                 f"{len(slot.values)} items, expected two int32")
+    return slot
+
+
+def limits_from_table(slots: dict[str, ParamSlot], *,
+                      port: str = "<bytes>") -> tuple[ParamSlot, tuple[int, int]]:
+    """The position-limits parameter and its ``(lower, upper)`` in ticks, which must be usable."""
+    where = f"hand on {port}: parameter table"
+    slot = limits_slot(slots, port=port)
     lower, upper = int(slot.values[0]), int(slot.values[1])
     if not (INT16_RANGE[0] <= lower < upper <= INT16_RANGE[1]):
         raise HandProtocolError(f"{where}: parameter {slot.index} {slot.name!r} is ({lower}, {upper}), not "
@@ -567,14 +574,15 @@ class SoftHand(Hand):
             raise ValueError(f"hand on {self.port}: limits ({lower_ticks}, {upper_ticks}) must be "
                              f"lower < upper within int16")
         with self._lock:
-            slot, before = limits_from_table(self.read_param_table(), port=self.port)
+            slot = limits_slot(self.read_param_table(), port=self.port)
+            before = tuple(int(v) for v in slot.values)
             log.warning("hand on %s: writing parameter %d %r = [%d, %d]%s", self.port, slot.index,
                         slot.name, lower_ticks, upper_ticks, " and storing it" if store else "")
             self._send(CMD_GET_PARAM_LIST, struct.pack(">Hii", slot.index, lower_ticks, upper_ticks))
             if store:
                 self._store_params()
             self.params = self.read_param_table()
-            _, active = limits_from_table(self.params, port=self.port)
+            active = tuple(int(v) for v in limits_slot(self.params, port=self.port).values)
             if store:
                 if active != (lower_ticks, upper_ticks):
                     raise HardwareError(f"hand on {self.port}: stored limits ({lower_ticks}, {upper_ticks}) "
