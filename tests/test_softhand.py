@@ -9,6 +9,7 @@ import struct
 import time
 
 import pytest
+import serial
 from softhand_emulator import (  # tests/ is on sys.path under pytest
     POS_LIMITS_INDEX,
     SoftHandEmulator,
@@ -224,6 +225,28 @@ def test_low_latency_on_a_pty_degrades_with_a_warning(emulator, caplog):
     with caplog.at_level(logging.WARNING), SoftHand(SoftHandConfig(port=emulator.port)) as hand:
         assert "ASYNC_LOW_LATENCY not set" in hand.low_latency
     assert "latency timer" in caplog.text and emulator.port in caplog.text
+
+
+class LowLatencySerial(serial.Serial):
+    """A pty port that takes ASYNC_LOW_LATENCY as a USB-serial driver does (a pty refuses the ioctl)."""
+
+    def __init__(self, *args, **kwargs):
+        self.low_latency_calls: list[bool] = []
+        super().__init__(*args, **kwargs)
+
+    def set_low_latency_mode(self, low_latency_settings):
+        self.low_latency_calls.append(low_latency_settings)
+
+
+def test_low_latency_is_set_where_the_port_takes_it(emulator, caplog):
+    port = LowLatencySerial(emulator.port, baudrate=2_000_000, timeout=TIMEOUT_S)
+    cfg = SoftHandConfig(port=emulator.port)
+    with caplog.at_level(logging.WARNING), SoftHand(cfg, serial_port=port) as hand:
+        assert hand.low_latency == "ASYNC_LOW_LATENCY set"
+        assert port.low_latency_calls == [True]
+    assert "latency" not in caplog.text
+    with SoftHand(SoftHandConfig(port=emulator.port, low_latency=False)) as hand:
+        assert hand.low_latency == "not requested"
 
 
 def test_modes_that_make_set_inputs_no_position_are_refused(emulator):

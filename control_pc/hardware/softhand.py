@@ -463,8 +463,7 @@ class SoftHand(Hand):
         sent_ticks = self.clamp(position_ticks)
         with self._lock:
             if self._last_input_ticks is None:
-                lo, hi = self._limits
-                neighbour = sent_ticks + 1 if sent_ticks < hi else sent_ticks - 1
+                neighbour = sent_ticks + 1 if sent_ticks < self._limits[1] else sent_ticks - 1
                 self._send(CMD_SET_INPUTS, encode_int16s(neighbour, 0))
             self._send(CMD_SET_INPUTS, encode_int16s(sent_ticks, 0))
             self._last_input_ticks = sent_ticks
