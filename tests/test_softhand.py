@@ -446,5 +446,5 @@ def test_describe_on_the_mock_hand():
     from control_pc.world.api import WorldAPI
 
     info = MockHand(WorldAPI()).describe()
-    assert set(info) >= {"device", "limits_ticks", "position_ticks", "current_ma"}
+    assert set(info) >= {"name", "limits_ticks", "position_ticks", "current_ma"}
     assert info["limits_ticks"][0] < info["limits_ticks"][1]

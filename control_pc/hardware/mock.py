@@ -46,7 +46,7 @@ class MockHand(Hand):
 
     def describe(self) -> dict:
         state = self.world.hand_state()
-        return {"device": self.name, "identity": "the simulated world's hand",
+        return {"name": self.name, "identity": "the simulated world's hand",
                 "limits_ticks": list(self._limits), "position_ticks": int(state["position_ticks"]),
                 "current_ma": int(state["current_ma"])}
 
@@ -98,3 +98,9 @@ class MockArm(Arm):
 
     def moving(self) -> bool:
         return bool(self.world.arm_state()["moving"])
+
+    def describe(self) -> dict:
+        state = self.world.arm_state()
+        return {"name": self.name, "tcp_pose": [round(float(v), 5) for v in state["pose"]],
+                "tcp_speed": [round(float(v), 5) for v in state["velocity"]],
+                "moving": bool(state["moving"]), "fault": str(state["fault"])}

@@ -485,7 +485,7 @@ class SoftHand(Hand):
             return slot.choice if slot else "unknown"
 
         return {
-            "device": self.name,
+            "name": self.name,
             "port": self.port,
             "device_id": self.config.device_id,
             "identity": self.identity(),
