@@ -7,6 +7,7 @@ Examples::
     farm sensor --config configs/sensors/index.yaml --set source.rate_hz=30
     farm status --ns 127.0.0.1:9090                            # what a running farm is doing
     farm demo --duration 20                                    # the embedded default, all local
+    farm paths                                                 # where configs and weights are found
 """
 
 from __future__ import annotations
@@ -62,10 +63,17 @@ def cmd_ns(args) -> int:
 def cmd_sensor(args) -> int:
     import Pyro5
 
-    from microtac_farm.config import load_sensor_config
+    from microtac_farm import resources
+    from microtac_farm.config import PATH_KEYS, load_sensor_config
     from microtac_farm.node.daemon import run_node
 
     overrides = _nested(args.set or [])
+    for keys in PATH_KEYS:  # paths given here: the working folder's, else the data root's
+        holder = overrides
+        for key in keys[:-1]:
+            holder = holder.get(key) if isinstance(holder, dict) else None
+        if isinstance(holder, dict) and isinstance(holder.get(keys[-1]), str):
+            holder[keys[-1]] = str(resources.user_path(holder[keys[-1]]))
     node = overrides.setdefault("node", {})
     if args.host:
         node["host"] = args.host
@@ -77,7 +85,7 @@ def cmd_sensor(args) -> int:
             ns["host"] = args.ns_host
         if args.ns_port:
             ns["port"] = args.ns_port
-    config = load_sensor_config(args.config, overrides)
+    config = load_sensor_config(resources.user_path(args.config), overrides)
     Pyro5.config.POLLTIMEOUT = 0.2  # the request loop notices a stop request within 0.2 s
     log = logging.getLogger("farm.sensor")
     if config.description:
@@ -94,10 +102,28 @@ def cmd_status(args) -> int:
                         serializer=args.serializer)
 
 
+def cmd_paths(args) -> int:
+    from pathlib import Path
+
+    from microtac_farm import resources
+
+    root = resources.data_root()
+    if args.root:
+        print(root)
+        return 0
+    print(f"data root   {root}  ({resources.data_source()}; set ${resources.ENV} to use another)")
+    for folder in resources.FOLDERS:
+        print(f"{folder:<11} {root / folder}")
+    print(f"outputs     {Path.cwd() / 'outputs'}  (the working folder's; --out to change)")
+    return 0
+
+
 def cmd_demo(args) -> int:
     from control_pc.embedded import run_demo
+    from microtac_farm import resources
 
-    return run_demo(duration_s=args.duration, configs_dir=args.configs, ns_port=args.ns_port,
+    configs = resources.user_path(args.configs) if args.configs else None
+    return run_demo(duration_s=args.duration, configs_dir=configs, ns_port=args.ns_port,
                     base_port=args.base_port, out_root=args.out, live=not args.quiet)
 
 
@@ -128,6 +154,10 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--wait", type=float, default=1.5, help="seconds to measure before printing")
     st.add_argument("--serializer", default="msgpack")
     st.set_defaults(func=cmd_status)
+
+    pa = sub.add_parser("paths", help="where the configs, weights and recordings are found")
+    pa.add_argument("--root", action="store_true", help="print only the data root (for scripts)")
+    pa.set_defaults(func=cmd_paths)
 
     # the twin's and the data collection's commands live beside their code
     from control_pc.experiments import runner as experiment_commands

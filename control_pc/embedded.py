@@ -25,19 +25,18 @@ import numpy as np
 from control_pc.farm.client import SensorFarm
 from control_pc.launcher import LocalFarm
 from control_pc.status import format_table
-from microtac_farm import FINGERS
+from microtac_farm import FINGERS, resources
 from microtac_farm.config import load_sensor_config
 from microtac_farm.errors import FarmError
 from microtac_farm.runs import run_folder
 from microtac_farm.timing import CycleTimer
 
 log = logging.getLogger(__name__)
-REPO_ROOT = Path(__file__).resolve().parents[1]
 
 
 def default_configs_dir() -> Path:
-    local = Path("configs/sensors")
-    return local if local.is_dir() else REPO_ROOT / "configs" / "sensors"
+    """``configs/sensors`` of the working folder if it has one, else of the data root."""
+    return resources.user_path("configs/sensors")
 
 
 def load_farm_configs(configs_dir: Path) -> dict:

@@ -163,7 +163,8 @@ def _to_plain(value: Any) -> Any:
 
 # -- loading -----------------------------------------------------------------------------------
 
-_PATH_KEYS = {("source", "path"), ("reference",), ("model", "weights")}
+#: the keys that hold paths; a file's relative ones resolve against that file's folder
+PATH_KEYS = {("source", "path"), ("reference",), ("model", "weights")}
 
 
 def load_sensor_config(path: Union[str, os.PathLike], overrides: Optional[dict] = None) -> SensorConfig:
@@ -205,7 +206,7 @@ def read_yaml_mapping(path: Union[str, os.PathLike], what: str, empty_ok: bool =
 
 
 def _resolve_paths(raw: dict, base: Path) -> None:
-    for keys in _PATH_KEYS:
+    for keys in PATH_KEYS:
         holder = raw
         for key in keys[:-1]:
             holder = holder.get(key) if isinstance(holder, dict) else None

@@ -14,7 +14,6 @@ from scipy.spatial.transform import Rotation
 from control_pc.controllers import (
     APPROACH,
     CONTACT,
-    DEFAULT_GAINS_PATH,
     ESTABLISHED,
     PID,
     ControlGains,
@@ -28,6 +27,7 @@ from control_pc.controllers import (
     LeaderFollowerConfig,
     PIDGains,
     ShearRate,
+    default_gains_path,
     gravity_angles,
     load_gains,
     rotate_about_grasp_z,
@@ -756,7 +756,7 @@ def test_gains_overrides_nested_and_dotted():
     assert gains.gravity_scaled.pid_x.ki == 2.0 and gains.gravity_scaled.pid_x.kp == 300.0
     with pytest.raises(ConfigError, match="kpp"):
         load_gains(overrides={"force_feedback.pid.kpp": 1})
-    assert load_gains(DEFAULT_GAINS_PATH).force_feedback.pid.kp == 110.0  # the file itself is unchanged
+    assert load_gains(default_gains_path()).force_feedback.pid.kp == 110.0  # the file itself is unchanged
 
 
 @pytest.mark.parametrize("module", ["config", "pid", "grasp_frame", "gravity", "gentle", "force_feedback",

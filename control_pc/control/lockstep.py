@@ -29,15 +29,13 @@ from control_pc.control.loop import Controller, ControlLoop, LoopConfig, TickRec
 from control_pc.farm.reading import Reading
 from control_pc.hardware.mock import MockArm, MockHand
 from control_pc.world.api import WorldAPI
-from microtac_farm import FINGERS
+from microtac_farm import FINGERS, resources
 from microtac_farm.config import ProcessingConfig, SensorConfig, load_sensor_config
 from microtac_farm.errors import StaleReadingError
 from microtac_farm.processing import process_frame
 from microtac_farm.processing.ssim import SSIMReference
 from microtac_farm.twin.geometry import make_sensor_params
 from microtac_farm.twin.sensor import TwinSensor
-
-REPO = Path(__file__).resolve().parents[2]
 
 
 class _Fingertip:
@@ -71,7 +69,9 @@ class _NoSource:
     def close(self) -> None: ...
 
 
-def sensor_configs(folder: Path = REPO / "configs" / "sensors") -> dict:
+def sensor_configs(folder: Optional[Path] = None) -> dict:
+    """The five fingertips' sensor configs in ``folder`` (default the data root's ``configs/sensors``)."""
+    folder = Path(folder) if folder is not None else resources.data_path("configs", "sensors")
     return {f: load_sensor_config(folder / f"{f}.yaml") for f in FINGERS}
 
 

@@ -21,7 +21,6 @@ Example:
 """
 
 from control_pc.controllers.config import (
-    DEFAULT_GAINS_PATH,
     DEFAULT_POSITION_LIMITS_TICKS,
     ControlGains,
     ForceFeedbackConfig,
@@ -29,6 +28,7 @@ from control_pc.controllers.config import (
     GravityScaledConfig,
     LeaderFollowerConfig,
     PIDGains,
+    default_gains_path,
     load_gains,
 )
 from control_pc.controllers.force_feedback import ForceFeedback, ForceFeedbackOutput
@@ -55,7 +55,6 @@ from control_pc.controllers.pid import PID
 __all__ = [
     "APPROACH",
     "CONTACT",
-    "DEFAULT_GAINS_PATH",
     "DEFAULT_POSITION_LIMITS_TICKS",
     "ESTABLISHED",
     "PID",
@@ -75,6 +74,7 @@ __all__ = [
     "PIDGains",
     "ShearRate",
     "as_rotation",
+    "default_gains_path",
     "follow_velocity",
     "gravity_angles",
     "load_gains",

@@ -28,10 +28,15 @@ from pathlib import Path
 from typing import Optional, Union
 
 from control_pc.controllers.grasp_frame import RATE_METHODS
+from microtac_farm import resources
 from microtac_farm.config import build, merge, read_yaml_mapping
 from microtac_farm.errors import ConfigError
 
-DEFAULT_GAINS_PATH = Path(__file__).resolve().parents[2] / "configs" / "gains.yaml"
+
+def default_gains_path() -> Path:
+    """``configs/gains.yaml`` of the data root (``microtac_farm.resources``)."""
+    return resources.data_path("configs", "gains.yaml")
+
 
 #: The hand's default position range in encoder ticks (0 open, about 19000 closed); pass the range the
 #: device reports (``Hand.limits_ticks``) to the controllers instead where one is at hand.
@@ -231,14 +236,15 @@ class ControlGains:
     description: str = ""
 
 
-def load_gains(path: Union[str, os.PathLike] = DEFAULT_GAINS_PATH,
+def load_gains(path: Optional[Union[str, os.PathLike]] = None,
                overrides: Optional[dict] = None) -> ControlGains:
-    """Read and validate a gains YAML file; keys left out keep the paper's defaults.
+    """Read and validate a gains YAML file (default ``default_gains_path()``); keys left out keep the
+    paper's defaults.
 
     ``overrides`` is merged over the file: either nested (``{"force_feedback": {"pid": {"kp": 120}}}``)
     or with dotted keys (``{"force_feedback.pid.kp": 120}``).
     """
-    path = Path(path)
+    path = Path(path) if path is not None else default_gains_path()
     where = f"gains config {path}"
     raw = read_yaml_mapping(path, "gains config", empty_ok=True)
     if overrides:

@@ -13,10 +13,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Optional, Union
 
+from microtac_farm import resources
 from microtac_farm.config import build, read_yaml_mapping
 from microtac_farm.errors import ConfigError
 
-CONFIGS = Path(__file__).resolve().parents[2] / "configs" / "experiments"
+
+def default_experiment_path(exp: str) -> Path:
+    """``configs/experiments/<exp>.yaml`` of the data root (``microtac_farm.resources``)."""
+    return resources.data_path("configs", "experiments", f"{exp}.yaml")
 
 
 @dataclass(frozen=True)
@@ -99,8 +103,8 @@ def load_experiment_config(exp: str, path: Optional[Union[str, os.PathLike]] = N
                            overrides: Optional[dict] = None):
     if exp not in EXPERIMENTS:
         raise ConfigError(f"unknown experiment {exp!r}; choose one of {sorted(EXPERIMENTS)}")
-    path = Path(path) if path else CONFIGS / f"{exp}.yaml"
-    raw = read_yaml_mapping(path, "experiment config", empty_ok=True) if path.is_file() else {}
+    path = Path(path) if path else default_experiment_path(exp)
+    raw = read_yaml_mapping(path, "experiment config", empty_ok=True)
     raw.pop("description", None)
     raw.update({k: v for k, v in (overrides or {}).items() if v is not None})
     return build(EXPERIMENTS[exp], raw, str(path))

@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from control_pc.control.lockstep import REPO, LockstepFingertips, LockstepRig, sensor_configs
+from control_pc.control.lockstep import LockstepFingertips, LockstepRig, sensor_configs
 from control_pc.control.loop import LoopConfig
 from control_pc.controllers import load_gains
 from control_pc.experiments import procedures as proc
@@ -44,7 +44,7 @@ from control_pc.experiments.rig import Idle, LockstepExperimentRig, WorldExperim
 from control_pc.world.api import WorldAPI
 from control_pc.world.params import load_world_params
 from control_pc.world.world import World
-from microtac_farm import FINGERS
+from microtac_farm import FINGERS, resources
 from microtac_farm.collection.interfaces import ArmPose, FrameStamp
 from microtac_farm.collection.protocol import Sample
 from microtac_farm.collection.writer import CollectionWriter
@@ -96,7 +96,7 @@ def collect(out: Path, trials: int, seed: int = 50_000, every: int = 4, control:
     gains = load_gains()
     cfg = load_experiment_config("exp1", None, {"after_s": 2.0})
     api = WorldAPI(World(load_world_params()))
-    live = sensor_configs(REPO / "configs" / "sensors" / "live")
+    live = sensor_configs(resources.data_path("configs", "sensors", "live"))
     configs = None
     if control == "models":
         from control_pc.experiments.runner import with_shipped_models

@@ -11,9 +11,10 @@ Rigs:
   (``softhand:/dev/ttyUSB0``, ``ur5:10.0.0.2``) and a person at the console as the experimenter,
   otherwise the world service registered in that name server.
 
-Every run writes ``outputs/<exp>/<timestamp>/``: ``config.json``, ``log.txt``, ``ticks.csv`` (every
-control tick, flushed as written), ``trials.jsonl`` (each trial's metrics as it ends), and at the
-end ``summary.json``, ``summary.md`` and the plots.
+Configs, gains and the shipped models come from the data root (``microtac_farm.resources``). Every
+run writes ``outputs/<exp>/<timestamp>/`` under the working folder: ``config.json``, ``log.txt``,
+``ticks.csv`` (every control tick, flushed as written), ``trials.jsonl`` (each trial's metrics as it
+ends), and at the end ``summary.json``, ``summary.md`` and the plots.
 """
 
 from __future__ import annotations
@@ -40,12 +41,11 @@ from control_pc.experiments.rig import (
     WorldExperimenter,
 )
 from control_pc.experiments.summary import summarise_run, timing_warning, write_summary
-from microtac_farm import FINGERS
+from microtac_farm import FINGERS, resources
 from microtac_farm.errors import ConfigError, FarmError
 from microtac_farm.runs import run_folder
 
 log = logging.getLogger(__name__)
-REPO = Path(__file__).resolve().parents[2]
 
 
 def _weights_overrides(runtime: str) -> dict:
@@ -75,8 +75,8 @@ class _Embedded:
                          "source.rate_hz": float(rate_hz) * float(speed)}
             if f in models:
                 overrides["model"] = models[f]["model"]
-            self.local.start_node(str(REPO / "configs" / "sensors" / "live" / f"{f}.yaml"), port=port,
-                                  finger=f, wait=False, overrides=overrides)
+            config = resources.data_path("configs", "sensors", "live", f"{f}.yaml")
+            self.local.start_node(str(config), port=port, finger=f, wait=False, overrides=overrides)
             self.node_uris[f] = f"PYRO:microtac.sensor.{f}@127.0.0.1:{port}"
         self.farm = SensorFarm("127.0.0.1", self.local.ns_port, stale_after_s=0.1 / speed).start()
         if not self.farm.wait_for(FINGERS, timeout_s=90):
@@ -99,7 +99,7 @@ def build_rig(args, folder: Path, ticklog: TickLog):
         from control_pc.world.world import World
 
         api = WorldAPI(World(load_world_params(args.world_config)))
-        live = sensor_configs(REPO / "configs" / "sensors" / "live")
+        live = sensor_configs(resources.data_path("configs", "sensors", "live"))
         configs = None if args.oracle else with_shipped_models(live, args.runtime)
         tips = LockstepFingertips(api, configs=configs, oracle=args.oracle,
                                   processing=live["index"].processing,
@@ -185,7 +185,7 @@ def with_shipped_models(configs: dict, runtime: str) -> dict:
 def _model_config(finger: str, runtime: str):
     from microtac_farm.config import ModelConfig
 
-    weights = REPO / "weights" / finger / "model.pt"
+    weights = resources.data_path("weights", finger, "model.pt")
     if not weights.is_file():
         raise FarmError(f"no shipped model for '{finger}' ({weights}); the experiments need the fingertips'"
                         " force predictions")
@@ -239,14 +239,18 @@ def run_experiment(args) -> int:
     if args.latency_ms and (args.rig != "lockstep" or args.farm):
         raise ConfigError("--latency-ms delays the lock-step rig's readings; a live farm has its own latency"
                           " (each reading's age is in the tick log)")
+    for name in ("config", "gains", "world_config"):  # the working folder's, else the data root's
+        if getattr(args, name):
+            setattr(args, name, str(resources.user_path(getattr(args, name))))
     cfg = load_experiment_config(args.exp, args.config, _exp_overrides(args))
-    gains = load_gains(args.gains) if args.gains else load_gains()
+    gains = load_gains(args.gains)
     folder = run_folder(args.out, args.exp)
     handler = logging.FileHandler(folder / "log.txt")
     handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)-7s %(name)s: %(message)s"))
     logging.getLogger().addHandler(handler)
     (folder / "config.json").write_text(json.dumps(
         {"experiment": args.exp, "config": dataclasses.asdict(cfg), "gains": dataclasses.asdict(gains),
+         "data_root": str(resources.data_root()),
          "rig": args.rig if args.farm is None else f"farm {args.farm}", "hand": args.hand, "arm": args.arm,
          "oracle": args.oracle, "oracle_noise_mn": args.oracle_noise_mn, "runtime": args.runtime,
          "rate_hz": args.rate_hz,

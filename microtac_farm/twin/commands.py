@@ -29,7 +29,6 @@ import numpy as np
 from microtac_farm.runs import run_folder
 
 log = logging.getLogger("farm.twin")
-REPO_ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_REAL = "../shared/data/tactip_real"
 # a straight press with a little shear for the "in contact" panels
 TWIN_CONTACT_POSE = {"z_mm": 3.0, "x_mm": 1.0}
@@ -42,11 +41,14 @@ def _progress(iterable, desc: str, total: Optional[int] = None):
 
 
 def resolve_real(path: Optional[str]) -> Path:
-    """The real data folder: as given, else ``../shared/data/tactip_real`` from here or the repo."""
+    """The real data folder: as given, else ``../shared/data/tactip_real`` from the working folder or
+    from the source checkout (the data is not shipped with the package)."""
+    from microtac_farm import resources
+
     if path:
         return Path(path)
     here = Path(DEFAULT_REAL)
-    return here if here.is_dir() else (REPO_ROOT / DEFAULT_REAL).resolve()
+    return here if here.is_dir() else (resources.CHECKOUT / DEFAULT_REAL).resolve()
 
 
 # -- running the checks -----------------------------------------------------------------------------
