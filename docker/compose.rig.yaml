@@ -1,58 +1,55 @@
-# The real rig: `docker compose -f docker/compose.yaml -f docker/compose.rig.yaml up`.
+# The real rig: `docker compose -f docker/compose.rig.yaml up` (a file of its own, not an override
+# of compose.yaml: the same services less the world, so nothing of the simulation needs undoing).
 # Every service uses host networking (the Jetsons and the control PC on the rig's network; each
 # sensor service runs on its own Jetson, e.g. with DOCKER_HOST=ssh://jetson-index), the sensors
 # read their microTac cameras mapped by id, and the controller drives the SoftHand and the UR5.
 # No world service: the experimenter is the person at the controller's console.
+x-farm: &farm
+  image: microtac-farm
+  build: {context: .., dockerfile: docker/Dockerfile}
+  restart: "no"
+  network_mode: host
+
+x-sensor: &sensor
+  <<: *farm
+  depends_on: [ns]
+
 services:
   ns:
-    network_mode: host
-    networks: !reset null
+    <<: *farm
     command: ["farm", "ns", "--host", "10.0.0.1", "--port", "9090"]
 
-  world:
-    profiles: ["simulation"]   # not started on the rig
-
   sensor-thumb:
-    network_mode: host
-    networks: !reset null
-    depends_on: !reset [ns]
+    <<: *sensor
     devices: ["/dev/v4l/by-id/usb-microtac-thumb-video-index0"]
     command: ["farm", "sensor", "--config", "configs/sensors/rig/thumb.yaml"]
 
   sensor-index:
-    network_mode: host
-    networks: !reset null
-    depends_on: !reset [ns]
+    <<: *sensor
     devices: ["/dev/v4l/by-id/usb-microtac-index-video-index0"]
     command: ["farm", "sensor", "--config", "configs/sensors/rig/index.yaml"]
 
   sensor-middle:
-    network_mode: host
-    networks: !reset null
-    depends_on: !reset [ns]
+    <<: *sensor
     devices: ["/dev/v4l/by-id/usb-microtac-middle-video-index0"]
     command: ["farm", "sensor", "--config", "configs/sensors/rig/middle.yaml"]
 
   sensor-ring:
-    network_mode: host
-    networks: !reset null
-    depends_on: !reset [ns]
+    <<: *sensor
     devices: ["/dev/v4l/by-id/usb-microtac-ring-video-index0"]
     command: ["farm", "sensor", "--config", "configs/sensors/rig/ring.yaml"]
 
   sensor-little:
-    network_mode: host
-    networks: !reset null
-    depends_on: !reset [ns]
+    <<: *sensor
     devices: ["/dev/v4l/by-id/usb-microtac-little-video-index0"]
     command: ["farm", "sensor", "--config", "configs/sensors/rig/little.yaml"]
 
   controller:
-    network_mode: host
-    networks: !reset null
-    depends_on: !reset [ns]
+    <<: *farm
+    depends_on: [ns]
     stdin_open: true          # the experimenter answers the prompts (pour the rice, ...)
     tty: true
     devices: ["/dev/serial/by-id/usb-qbrobotics-softhand-if00:/dev/softhand"]
+    volumes: ["../outputs:/outputs"]
     command: ["farm", "run", "exp1", "--farm", "10.0.0.1:9090", "--hand", "softhand:/dev/softhand",
               "--arm", "ur5:10.0.0.2", "--out", "/outputs"]

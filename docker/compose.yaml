@@ -1,7 +1,7 @@
 # The farm as containers, on mock hardware: a name server, the simulated world, five sensor
 # nodes rendering the world's contacts with the microTac twin and running the shipped models,
 # and the controller running experiment 1. `docker compose -f docker/compose.yaml up` from the
-# repository root; results appear in ./outputs. For the real rig add docker/compose.rig.yaml.
+# repository root; results appear in ./outputs. The real rig has its own file, docker/compose.rig.yaml.
 #
 # Pyro5 URIs carry the address a daemon listens on, so every service has a fixed address on the
 # farm network and listens on it (never 0.0.0.0); the name server is given explicitly everywhere.

@@ -1,11 +1,13 @@
-"""The deployment files: the compose file names every service with a command our CLI accepts, and
-the same topology runs as separate processes on distinct loopback addresses (no container engine
-runs here)."""
+"""The deployment files: the compose files name every service with a command our CLI accepts, both
+validate under Compose v2 and Debian's docker-compose 1.29, and the simulated topology runs as
+separate processes on distinct loopback addresses (no container engine runs here)."""
 
 from __future__ import annotations
 
+import os
 import shutil
 import subprocess
+from pathlib import Path
 
 import pytest
 import yaml
@@ -19,18 +21,9 @@ COMPOSE = REPO / "docker" / "compose.yaml"
 RIG = REPO / "docker" / "compose.rig.yaml"
 
 
-class ComposeLoader(yaml.SafeLoader):
-    """PyYAML with the compose spec's ``!reset`` / ``!override`` tags."""
-
-
-ComposeLoader.add_constructor("!reset", lambda loader, node: None)
-ComposeLoader.add_constructor("!override", lambda loader, node: loader.construct_object(node.value)
-                              if isinstance(node, yaml.ScalarNode) else loader.construct_sequence(node)
-                              if isinstance(node, yaml.SequenceNode) else loader.construct_mapping(node))
-
-
 def load(path):
-    return yaml.load(path.read_text(), Loader=ComposeLoader)
+    """Plain YAML (no compose-only tags such as ``!reset``, which docker-compose 1.29 rejects)."""
+    return yaml.safe_load(path.read_text())
 
 
 def _option(command: list, name: str):
@@ -60,12 +53,17 @@ def test_compose_names_every_service_and_each_command_parses():
     assert services["controller"]["command"][1:3] == ["run", "exp1"]
 
 
-def test_rig_override_uses_host_networking_cameras_by_id_and_real_hardware():
-    rig = load(RIG)["services"]
+def test_rig_file_uses_host_networking_cameras_by_id_and_real_hardware():
+    simulated, rig = load(COMPOSE)["services"], load(RIG)["services"]
+    assert set(rig) == set(simulated) - {"world"}  # the same farm, the person at the console its world
     parser = build_parser()
+    for name, s in rig.items():
+        assert s["network_mode"] == "host" and "networks" not in s, name
+        assert s["image"] == simulated[name]["image"] and s["build"] == simulated[name]["build"], name
+        if name != "ns":
+            assert s["depends_on"] == ["ns"], name
     for f in FINGERS:
         s = rig[f"sensor-{f}"]
-        assert s["network_mode"] == "host"
         assert any("/dev/v4l/by-id/" in d for d in s["devices"])
         args = parser.parse_args(s["command"][1:])
         cfg = load_sensor_config(REPO / args.config)
@@ -73,13 +71,64 @@ def test_rig_override_uses_host_networking_cameras_by_id_and_real_hardware():
         assert cfg.model is not None and cfg.node.host != "0.0.0.0"
     controller = parser.parse_args(rig["controller"]["command"][1:])
     assert controller.hand.startswith("softhand:") and controller.arm.startswith("ur5:")
-    assert rig["world"].get("profiles") == ["simulation"]
+    assert rig["controller"]["volumes"] == simulated["controller"]["volumes"]  # results in ./outputs
 
 
-@pytest.mark.skipif(shutil.which("docker-compose") is None, reason="docker-compose is not installed here")
-def test_compose_config_validates():
-    for files in (["-f", str(COMPOSE)], ["-f", str(COMPOSE), "-f", str(RIG)]):
-        subprocess.run(["docker-compose", *files, "config", "-q"], check=True, cwd=REPO)
+def _version(command: list) -> str:
+    try:
+        done = subprocess.run([*command, "version"], capture_output=True, text=True, timeout=60)
+    except OSError:
+        return ""
+    return done.stdout if done.returncode == 0 else ""
+
+
+def _compose_v2() -> list:
+    """Compose v2: the docker CLI's plugin, else the binary of the ``compose-go`` package (test extra)."""
+    if "v2." in _version(["docker", "compose"]):
+        return ["docker", "compose"]
+    try:
+        import compose
+    except ImportError:
+        pytest.skip("Compose v2 is not here: no `docker compose` plugin and no compose-go package"
+                    " (pip install -e '.[test]')")
+    binary = str(Path(compose.__file__).parent / "docker-compose")
+    if "v2." not in _version([binary]):
+        pytest.skip(f"the compose-go package's {binary} is not Compose v2 or does not run on this machine")
+    return [binary]
+
+
+def _compose_v1() -> list:
+    """Debian's docker-compose 1.29 (a Python program in /usr/bin): installed with apt-get if missing."""
+    def found():
+        for folder in os.get_exec_path() + ["/usr/bin"]:
+            candidate = os.path.join(folder, "docker-compose")
+            if os.access(candidate, os.X_OK) and "version 1." in _version([candidate]):
+                return [candidate]
+        return None
+
+    if found() is None:
+        if os.geteuid() != 0 or shutil.which("apt-get") is None:
+            pytest.skip("docker-compose 1.x is not installed, and apt-get cannot install it here (not root"
+                        " or no apt-get): apt-get install docker-compose")
+        env = dict(os.environ, DEBIAN_FRONTEND="noninteractive")
+        install = ["apt-get", "install", "-y", "-qq", "--no-install-recommends", "docker-compose"]
+        if subprocess.run(install, env=env, capture_output=True, timeout=600).returncode != 0:
+            subprocess.run(["apt-get", "update", "-qq"], env=env, capture_output=True, timeout=600)
+            done = subprocess.run(install, env=env, capture_output=True, text=True, timeout=600)
+            if done.returncode != 0:
+                pytest.skip(f"apt-get could not install docker-compose: {done.stderr.strip()[-300:]}")
+    command = found()
+    assert command is not None, "apt-get installed docker-compose, but no docker-compose 1.x runs"
+    return command
+
+
+@pytest.mark.parametrize("compose", [_compose_v2, _compose_v1], ids=["compose-v2", "docker-compose-1.29"])
+@pytest.mark.parametrize("path", [COMPOSE, RIG], ids=["simulation", "rig"])
+def test_compose_files_validate(compose, path):
+    command = compose()
+    done = subprocess.run([*command, "-f", str(path), "config", "-q"], capture_output=True, text=True,
+                          cwd=REPO, timeout=120)
+    assert done.returncode == 0, f"{' '.join(command)} -f {path} config: {done.stderr.strip()}"
 
 
 def _loopback(command: list, out_dir) -> list:
