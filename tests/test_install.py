@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.conftest import REPO
+from tests.helpers import REPO
 
 DOCKERFILE = REPO / "docker" / "Dockerfile"
 
@@ -58,6 +58,7 @@ def test_the_dockerfile_copies_what_the_package_is_built_from():
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(1800)  # a fresh venv: torch and every dependency installed (6 min seen here)
 def test_the_installed_package_runs_exp1_from_an_empty_folder(tmp_path):
     import shutil
 

@@ -15,7 +15,7 @@ from control_pc.experiments.config import load_experiment_config
 from control_pc.experiments.runner import with_shipped_models
 from microtac_farm import resources
 from microtac_farm.errors import ConfigError
-from tests.conftest import REPO
+from tests.helpers import REPO
 
 
 @pytest.fixture
