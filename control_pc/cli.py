@@ -60,12 +60,11 @@ def cmd_ns(args) -> int:
     return 0
 
 
-def cmd_sensor(args) -> int:
-    import Pyro5
-
+def sensor_config(args):
+    """``farm sensor``'s config: the file, then ``--set`` and the address options over it; the paths
+    given here resolve against the working folder, else the data root (``microtac_farm.resources``)."""
     from microtac_farm import resources
     from microtac_farm.config import PATH_KEYS, load_sensor_config
-    from microtac_farm.node.daemon import run_node
 
     overrides = _nested(args.set or [])
     for keys in PATH_KEYS:  # paths given here: the working folder's, else the data root's
@@ -85,7 +84,15 @@ def cmd_sensor(args) -> int:
             ns["host"] = args.ns_host
         if args.ns_port:
             ns["port"] = args.ns_port
-    config = load_sensor_config(resources.user_path(args.config), overrides)
+    return load_sensor_config(resources.user_path(args.config), overrides)
+
+
+def cmd_sensor(args) -> int:
+    import Pyro5
+
+    from microtac_farm.node.daemon import run_node
+
+    config = sensor_config(args)
     Pyro5.config.POLLTIMEOUT = 0.2  # the request loop notices a stop request within 0.2 s
     log = logging.getLogger("farm.sensor")
     if config.description:

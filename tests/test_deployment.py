@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from control_pc.cli import build_parser
+from control_pc.cli import build_parser, sensor_config
 from microtac_farm import FINGERS
 from microtac_farm.config import load_sensor_config
 from tests.helpers import REPO
@@ -72,6 +72,21 @@ def test_rig_file_uses_host_networking_cameras_by_id_and_real_hardware():
     controller = parser.parse_args(rig["controller"]["command"][1:])
     assert controller.hand.startswith("softhand:") and controller.arm.startswith("ur5:")
     assert rig["controller"]["volumes"] == simulated["controller"]["volumes"]  # results in ./outputs
+
+
+@pytest.mark.parametrize("path", [COMPOSE, RIG], ids=["simulation", "rig"])
+def test_each_sensor_command_finds_its_config_and_model_from_an_empty_working_folder(path, tmp_path,
+                                                                                     monkeypatch):
+    """As in the image, whose working folder /farm is empty: the data root supplies the files."""
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.delenv("MICROTAC_FARM_DATA", raising=False)
+    parser = build_parser()
+    for f in FINGERS:
+        args = parser.parse_args(load(path)["services"][f"sensor-{f}"]["command"][1:])
+        cfg = sensor_config(args)
+        assert cfg.config_path == str(REPO / args.config) and cfg.finger == f
+        assert cfg.model.weights == str(REPO / "weights" / f / "model.pt")
+    assert not any(tmp_path.iterdir())
 
 
 def _version(command: list) -> str:
