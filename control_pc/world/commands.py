@@ -44,7 +44,9 @@ def run_world(args) -> int:
         overrides["seed"] = args.seed
     if args.object is not None:
         overrides["obj"] = args.object
-    params = load_world_params(args.config, overrides)
+    from microtac_farm import resources
+
+    params = load_world_params(resources.user_path(args.config) if args.config else None, overrides)
     if not 0 < args.speed <= 1:
         raise SystemExit(f"farm world: --speed {args.speed} must be in (0, 1]")
     Pyro5.config.POLLTIMEOUT = 0.2

@@ -232,11 +232,12 @@ def run_train(args) -> int:
 
 
 def run_eval(args) -> int:
+    from microtac_farm import resources
     from microtac_farm.learning.datasets import load_dataset
     from microtac_farm.learning.evaluate import evaluate, plot_scatter
     from microtac_farm.model.predictor import TorchPredictor
 
-    pred = TorchPredictor(args.weights)
+    pred = TorchPredictor(resources.user_path(args.weights))  # weights/index/model.pt: the shipped one
     preset = args.preset or ("microtac" if pred.output_keys[-1] == "fz_n" else "tactip_real")
     ds = load_dataset(args.data, preset, pred.metadata.processing(), progress=True)
     scores = evaluate(pred, ds)
