@@ -43,7 +43,7 @@ from control_pc.controllers import ControlGains, ForceFeedback, GentleGrasp, Gra
 from control_pc.experiments.recording import read_ticks
 from control_pc.farm.reading import Reading
 from control_pc.hardware.base import Arm, Hand
-from microtac_farm import FINGERS
+from microtac_farm import FINGERS, resources
 from microtac_farm.config import build
 from microtac_farm.errors import FarmError, StaleReadingError
 from microtac_farm.node import wire  # noqa: F401  (our errors cross the wire typed)
@@ -190,10 +190,10 @@ class TrialReplay:
 
 
 def _weights_path(path: str, where: str) -> Path:
-    """A recorded model path as it is, or, relative, inside the checkout (``weights/<finger>/...``)."""
+    """A recorded model path as it is, or, relative, inside the data root (``weights/<finger>/...``)."""
     p = Path(path)
     if not p.is_absolute():
-        p = Path(__file__).resolve().parents[2] / p
+        p = resources.data_path(*p.parts)
     if not p.is_file():
         raise ReplayError(f"{where}: model weights {path} not found (looked at {p})")
     return p
