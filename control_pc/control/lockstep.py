@@ -28,7 +28,7 @@ import numpy as np
 from control_pc.control.loop import Controller, ControlLoop, LoopConfig, TickRecord
 from control_pc.farm.reading import Reading
 from control_pc.hardware.mock import MockArm, MockHand
-from microtac_farm import FINGERS
+from microtac_farm import FINGERS, resources
 from microtac_farm.common.errors import StaleReadingError
 from microtac_farm.node.config import ProcessingConfig, SensorConfig, load_sensor_config
 from microtac_farm.node.processing.ssim import SSIMReference
@@ -36,8 +36,6 @@ from microtac_farm.node.reading import process, read_frame
 from microtac_farm.sim.twin.geometry import make_sensor_params
 from microtac_farm.sim.twin.sensor import TwinSensor
 from microtac_farm.sim.world.api import WorldAPI
-
-REPO = Path(__file__).resolve().parents[2]
 
 
 class _Fingertip:
@@ -71,7 +69,9 @@ class _NoSource:
     def close(self) -> None: ...
 
 
-def sensor_configs(folder: Path = REPO / "configs" / "sensors") -> dict:
+def sensor_configs(folder: Optional[Path] = None) -> dict:
+    """The five fingertips' sensor configs in ``folder`` (default the data root's ``configs/sensors``)."""
+    folder = Path(folder) if folder is not None else resources.data_path("configs", "sensors")
     return {f: load_sensor_config(folder / f"{f}.yaml") for f in FINGERS}
 
 

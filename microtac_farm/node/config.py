@@ -211,7 +211,8 @@ class SensorConfig:
 
 # -- loading -----------------------------------------------------------------------------------
 
-_PATH_KEYS = {("source", "path"), ("reference",), ("model", "weights")}
+#: the keys that hold paths; a file's relative ones resolve against that file's folder
+PATH_KEYS = {("source", "path"), ("reference",), ("model", "weights")}
 
 
 def load_sensor_config(path: Union[str, os.PathLike], overrides: Optional[dict] = None) -> SensorConfig:
@@ -230,7 +231,7 @@ def load_sensor_config(path: Union[str, os.PathLike], overrides: Optional[dict] 
 
 
 def _resolve_paths(raw: dict, base: Path) -> None:
-    for keys in _PATH_KEYS:
+    for keys in PATH_KEYS:
         holder = raw
         for key in keys[:-1]:
             holder = holder.get(key) if isinstance(holder, dict) else None

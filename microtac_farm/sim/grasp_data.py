@@ -34,14 +34,14 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from control_pc.control.lockstep import REPO, LockstepFingertips, LockstepRig, sensor_configs
+from control_pc.control.lockstep import LockstepFingertips, LockstepRig, sensor_configs
 from control_pc.control.loop import LoopConfig
 from control_pc.controllers import load_gains
 from control_pc.experiments import procedures as proc
 from control_pc.experiments.config import load_experiment_config
 from control_pc.experiments.recording import TickLog
 from control_pc.experiments.rig import Idle, LockstepExperimentRig
-from microtac_farm import FINGERS
+from microtac_farm import FINGERS, resources
 from microtac_farm.sim.collection.interfaces import ArmPose, FrameStamp
 from microtac_farm.sim.collection.protocol import Sample
 from microtac_farm.sim.collection.writer import CollectionWriter
@@ -97,7 +97,7 @@ def collect(out: Path, trials: int, seed: int = 50_000, every: int = 4, control:
     gains = load_gains()
     cfg = load_experiment_config("exp1", None, {"after_s": 2.0})
     api = WorldAPI(World(load_world_params()))
-    live = sensor_configs(REPO / "configs" / "sensors" / "live")
+    live = sensor_configs(resources.data_path("configs", "sensors", "live"))
     configs = None
     if control == "models":
         from control_pc.experiments.runner import with_shipped_models
