@@ -1,5 +1,5 @@
 """The microTac fingertips: the node runtime (``node``), the simulation (``sim``), learning the
-model (``learning``), and what they share (``common``)."""
+model (``learning``), what they share (``common``), and where the data is (``resources``)."""
 
 FINGERS = ("thumb", "index", "middle", "ring", "little")
 
