@@ -32,8 +32,8 @@ from typing import Optional, Union
 
 from control_pc.controllers.grasp_frame import RATE_METHODS
 from microtac_farm import resources
+from microtac_farm.common.config import build, merge, read_yaml_mapping
 from microtac_farm.common.errors import ConfigError
-from microtac_farm.node.config import build, merge, read_yaml_mapping
 
 
 def default_gains_path() -> Path:

@@ -14,8 +14,8 @@ from pathlib import Path
 from typing import Optional, Union
 
 from microtac_farm import resources
+from microtac_farm.common.config import build, read_yaml_mapping
 from microtac_farm.common.errors import ConfigError
-from microtac_farm.node.config import build, read_yaml_mapping
 
 
 def default_experiment_path(exp: str) -> Path:

@@ -44,10 +44,10 @@ from control_pc.experiments.recording import read_ticks
 from control_pc.farm.reading import Reading
 from control_pc.hardware.base import Arm, Hand
 from microtac_farm import FINGERS, resources
+from microtac_farm.common.config import build
 from microtac_farm.common.errors import FarmError, StaleReadingError
 from microtac_farm.common.recordings import load_frame, read_recording
 from microtac_farm.node import wire  # noqa: F401  (our errors cross the wire typed)
-from microtac_farm.node.config import build
 from microtac_farm.node.sensor import image_payload
 
 log = logging.getLogger(__name__)
