@@ -36,7 +36,7 @@ def dockerfile_install() -> tuple[list, str]:
             assert not {"-e", "--editable"} & set(rest), f"an editable install: {line}"
             given = [w for w in rest if not w.startswith("-")]
             if any(w.startswith("/") for w in given):
-                target = given[0].rstrip(";&")
+                target = given[0].rstrip(";&").split("[")[0]  # the folder, without its extras ([torch])
                 assert f"rm -rf {target}" in line, f"the image keeps the source {target}: {line}"
     assert target is not None, "docker/Dockerfile installs no copied source with pip"
     assert all(dest.startswith(target + "/") for _, dest in copies), copies
@@ -82,7 +82,7 @@ def test_the_installed_package_runs_exp1_from_an_empty_folder(tmp_path):
     # the torch step of the image: TORCH_SPEC, else the build the tests run on (a plain `torch` would
     # take a CUDA build of several GB)
     torch_spec = os.environ.get("TORCH_SPEC") or f"torch=={torch.__version__.split('+')[0]}"
-    for what in (torch_spec, str(source)):
+    for what in (torch_spec, f"{source}[torch]"):  # as the image: the package with its torch extra
         done = subprocess.run([str(python), "-m", "pip", "install", "-q", what], env=env, cwd=tmp_path,
                               capture_output=True, text=True, timeout=1200)
         assert done.returncode == 0, f"pip install {what}: {done.stderr[-3000:]}"
