@@ -776,3 +776,13 @@ def test_docstring_examples_run(module):
     mod = importlib.import_module(f"control_pc.controllers.{module}")
     result = doctest.testmod(mod)
     assert result.attempted > 0 and result.failed == 0
+
+
+def test_gains_a_run_recorded_with_the_window_in_samples_read_as_they_ran():
+    from control_pc.controllers.config import gains_from_run
+
+    both = gains_from_run({"force_feedback": {"window": 15, "window_s": 0.25}}, "run")
+    samples_only = gains_from_run({"gravity_scaled": {"window": 30, "window_s": None}}, "run")
+    assert both.force_feedback.window_s == 0.25 and samples_only.gravity_scaled.window_s == 0.5
+    with pytest.raises(ConfigError, match="window_s"):
+        gains_from_run({"force_feedback": {"window_s": -1.0}}, "run")

@@ -246,6 +246,21 @@ def load_gains(path: Optional[Union[str, os.PathLike]] = None,
     return build(ControlGains, raw, where)
 
 
+def gains_from_run(raw: dict, where: str) -> ControlGains:
+    """The gains a run folder's ``config.json`` recorded. A run whose gains held the window in
+    samples too (``window`` beside ``window_s``) ran on ``window_s``; with ``window_s`` null it ran
+    on ``window`` samples of the camera's 60 Hz."""
+    raw = dict(raw)
+    for section in ("force_feedback", "gravity_scaled"):
+        if isinstance(raw.get(section), dict) and "window" in raw[section]:
+            part = dict(raw[section])
+            window = part.pop("window")
+            if part.get("window_s") is None and isinstance(window, (int, float)):
+                part["window_s"] = window / CAMERA_RATE_HZ
+            raw[section] = part
+    return build(ControlGains, raw, where)
+
+
 def _expand_dotted(overrides: dict, where: str) -> dict:
     out: dict = {}
     for key, value in overrides.items():

@@ -40,11 +40,11 @@ import yaml
 from control_pc.control.adapters import ForceFeedbackStep, GentleGraspStep, GravityScaledStep
 from control_pc.control.loop import ControlLoop, LoopConfig
 from control_pc.controllers import ControlGains, ForceFeedback, GentleGrasp, GravityScaledPair
+from control_pc.controllers.config import gains_from_run
 from control_pc.experiments.recording import read_ticks
 from control_pc.farm.reading import Reading
 from control_pc.hardware.base import Arm, Hand
 from microtac_farm import FINGERS, resources
-from microtac_farm.common.config import build
 from microtac_farm.common.errors import FarmError, StaleReadingError
 from microtac_farm.common.recordings import load_frame, read_recording
 from microtac_farm.node import wire  # noqa: F401  (our errors cross the wire typed)
@@ -216,7 +216,7 @@ class RunReplay:
                 raise ReplayError(f"{self.run} is not a recorded run: {need.name} is missing"
                                   " (record with `farm run ... --record`)")
         config = json.loads((self.run / "config.json").read_text())
-        self.gains = build(ControlGains, config["gains"], f"{self.run / 'config.json'}: gains")
+        self.gains = gains_from_run(config["gains"], f"{self.run / 'config.json'}: gains")
         self.nodes = json.loads((self.record / "nodes.json").read_text())
         self.limits = tuple(json.loads((self.record / "hand.json").read_text())["limits_ticks"])
         self.ticks = read_ticks(self.run / "ticks.csv")
