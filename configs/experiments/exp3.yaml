@@ -10,6 +10,11 @@ settle_rate_n_per_s: 0.05
 settle_window_s: 1.0
 settle_timeout_s: 8.0
 timeout_s: 90
+# the leader's release is sensed: once the leader has pushed, every grasp-frame force (relative to
+# the follower's baseline) under the follower's 0.2 N dead-band for 3 s; rests at the waypoints must
+# be shorter than that
+release_threshold_n: 0.2
+release_quiet_s: 3.0
 trials: 1
 seed: 200
 baselines: true         # the same with a constant gain instead of k(F)

@@ -85,11 +85,23 @@ class Exp3Config:
     settle_window_s: float = 1.0
     settle_timeout_s: float = 8.0
     timeout_s: float = 90.0
+    # the leader's release, sensed: after the leader has pushed (some grasp-frame force at or above
+    # release_threshold_n for release_engage_s), every force under it for release_quiet_s. The
+    # threshold is the follower's 0.2 N dead-band (no motion below it); the quiet time outlasts the
+    # leader's rests at the waypoints (1.5 s in the simulated world)
+    release_threshold_n: float = 0.2
+    release_quiet_s: float = 3.0
+    release_engage_s: float = 0.2
     after_release_s: float = 3.0
     trials: int = 1
     seed: int = 200
     baselines: bool = True
     grasp: GraspPhases = field(default_factory=GraspPhases)
+
+    def __post_init__(self) -> None:
+        for name in ("release_threshold_n", "release_quiet_s", "release_engage_s", "timeout_s"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
 
 
 EXPERIMENTS = {"exp1": Exp1Config, "exp2": Exp2Config, "exp3": Exp3Config}

@@ -137,3 +137,112 @@ def summarise(values: Sequence[float]) -> dict:
     if a.size == 0:
         return {"n": 0}
     return {"n": int(a.size), "mean": float(a.mean()), "min": float(a.min()), "max": float(a.max())}
+
+
+def verdict(*criteria: Optional[bool]) -> Optional[bool]:
+    """A trial's outcome from its criteria, each True (met), False (failed) or None (not known):
+    False when any failed, None (not judged) when none failed but one is not known, else True. An
+    unknown criterion never passes a trial.
+
+    >>> verdict(True, True), verdict(True, False, None), verdict(True, None)
+    (True, False, None)
+    """
+    if any(c is False for c in criteria):
+        return False
+    if any(c is None for c in criteria):
+        return None
+    return True
+
+
+def not_any(*flags: Optional[bool]) -> Optional[bool]:
+    """True when every flag is known to be False (nothing happened), False when one is True, None
+    when none is True but one is not known (``not_any(dropped, crushed)``)."""
+    if any(f is True for f in flags):
+        return False
+    if any(f is None for f in flags):
+        return None
+    return True
+
+
+class ReleaseDetector:
+    """When the leader lets go of the bar, from the sensed grasp-frame forces (relative to the
+    follower's baseline): after the leader has taken hold (some axis at or above ``threshold_n``
+    for ``engage_s`` on end), every axis under ``threshold_n`` for ``quiet_s`` on end. The release
+    is the start of that quiet stretch. ``quiet_s`` must outlast the leader's rests at the
+    waypoints, where the forces fall under the threshold too. A sample with a non-finite force
+    (no reading) breaks a stretch of either kind.
+
+    >>> d = ReleaseDetector(0.2, quiet_s=1.0, engage_s=0.2)
+    >>> [d.update(t / 10, [0.05, 0, 0]) for t in range(3)]  # quiet, but nobody has taken hold
+    [None, None, None]
+    >>> [d.update(t / 10, [1.0, 0, 0]) for t in range(3, 7)][-1], d.engaged
+    (None, True)
+    >>> [d.update(t / 10, [0.1, -0.1, 0.05]) for t in range(7, 18)][-1]  # quiet from 0.7 s
+    0.7
+    """
+
+    def __init__(self, threshold_n: float, quiet_s: float, engage_s: float = 0.2):
+        for name, v in (("threshold_n", threshold_n), ("quiet_s", quiet_s), ("engage_s", engage_s)):
+            if not (np.isfinite(v) and v > 0):
+                raise ValueError(f"release detector: {name} must be > 0, got {v!r}")
+        self.threshold_n, self.quiet_s, self.engage_s = float(threshold_n), float(quiet_s), float(engage_s)
+        self.engaged = False
+        self.released_s: Optional[float] = None
+        self._above_since: Optional[float] = None
+        self._quiet_since: Optional[float] = None
+
+    def update(self, t_s: float, force_rel_n: Sequence[float]) -> Optional[float]:
+        """Take one sample; the release time once it is detected (and from then on), else None."""
+        if self.released_s is not None:
+            return self.released_s
+        f = np.abs(np.asarray(force_rel_n, float))
+        if not np.all(np.isfinite(f)):
+            self._above_since = self._quiet_since = None
+            return None
+        if np.all(f < self.threshold_n):
+            self._above_since = None
+            if self.engaged:
+                if self._quiet_since is None:
+                    self._quiet_since = float(t_s)
+                if t_s - self._quiet_since >= self.quiet_s:
+                    self.released_s = self._quiet_since
+            return self.released_s
+        self._quiet_since = None
+        if self._above_since is None:
+            self._above_since = float(t_s)
+        if t_s - self._above_since >= self.engage_s:
+            self.engaged = True
+        return None
+
+
+def quiet_stretches(t: Sequence[float], force_rel_n: np.ndarray, threshold_n: float,
+                    min_s: float) -> list[tuple[float, float]]:
+    """``(start_s, end_s)`` of every stretch of at least ``min_s`` where every axis of the sensed
+    force (rows of ``force_rel_n``) is under ``threshold_n``: where the follower commands no motion
+    and the arm should stand still."""
+    t = np.asarray(t, float)
+    f = np.abs(np.asarray(force_rel_n, float)).reshape(len(t), -1)
+    quiet = np.all(np.isfinite(f), axis=1) & np.all(f < threshold_n, axis=1)
+    out, start = [], None
+    for i, q in enumerate(quiet.tolist()):
+        if q and start is None:
+            start = i
+        if start is not None and (not q or i == len(t) - 1):
+            end = i if q else i - 1
+            if t[end] - t[start] >= min_s:
+                out.append((float(t[start]), float(t[end])))
+            start = None
+    return out
+
+
+def speed_from_positions(t: Sequence[float], positions_m: np.ndarray) -> np.ndarray:
+    """Speed (m/s) at each sample from the logged positions (backward difference; nan at the first
+    sample and across a gap): the arm's speed where the rig reports no velocity."""
+    t, p = np.asarray(t, float), np.asarray(positions_m, float)
+    out = np.full(len(t), np.nan)
+    if len(t) > 1:
+        dt = np.diff(t)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            v = np.linalg.norm(np.diff(p, axis=0), axis=1) / dt
+        out[1:] = np.where(dt > 0, v, np.nan)
+    return out

@@ -37,6 +37,41 @@ def _truth_flag(rows: list, key: str) -> Optional[bool]:
     return bool(values[-1]) if values else None
 
 
+def _relative(row: dict, baseline_n) -> list:
+    """A tick's summed grasp-frame forces (Fx, Fy, Fz) less the follower's baseline (nan if missing)."""
+    return [_num(row.get(k)) - b for k, b in zip(("fx_sum_n", "fy_sum_n", "fz_sum_n"), baseline_n)]
+
+
+def _num(v) -> float:
+    return np.nan if v is None or v == "" else float(v)
+
+
+def verdict_text(passed: Optional[bool]) -> str:
+    """How a trial's ``passed`` reads: passed, FAILED, or not judged (an outcome not known)."""
+    return {True: "passed", False: "FAILED", None: "not judged"}[passed]
+
+
+def outcome(rig: ExperimentRig, rows: list, trial: str, obj: str) -> dict:
+    """What became of the object (``dropped``, ``crushed`` for the cup; ``dropped`` for the bar),
+    each True, False or None (not known), and who said so: the simulated world's truth at the end of
+    the trial's ticks, or on the real rig the person at the console."""
+    if getattr(rig.experimenter, "has_truth", False):
+        out = {"dropped": _truth_flag(rows, "true_dropped"), "judged_by": "world"}
+        if obj == "cup":
+            out["crushed"] = _truth_flag(rows, "true_crushed")
+        return out
+    judge = getattr(rig.experimenter, "judge", None)
+    said = dict(judge(trial, obj)) if judge is not None else {}
+    out = {"dropped": said.get("dropped"), "judged_by": "operator"}
+    if obj == "cup":
+        out["crushed"] = said.get("crushed")
+    else:
+        out["followed_path"] = said.get("followed_path")
+    if all(v is None for k, v in out.items() if k != "judged_by"):
+        out["judged_by"] = None  # no one answered
+    return out
+
+
 def fresh_world(rig: ExperimentRig, ticklog: TickLog, seed: int, obj: str) -> None:
     """Stop commanding the hand, then a fresh world (cup or bar) for the next trial, and a fresh
     trial in the tick log. The last trial's controller would otherwise close the hand of the new
@@ -152,20 +187,20 @@ def exp1_trial(rig: ExperimentRig, ticklog: TickLog, cfg: Exp1Config, gains: Con
         "max_grasp_force_true_n": float(np.nanmax(fz_true)) if np.any(np.isfinite(fz_true)) else None,
         "crush_force_n": float(np.nanmax(_f(rows, "true_crush_force_n"))) if rows else None,
         "hand_rise_ticks": _rise(rows),
-        "dropped": _truth_flag(rows, "true_dropped"), "crushed": _truth_flag(rows, "true_crushed"),
+        **outcome(rig, rows, trial, "cup"),
         "slid_mm": float(np.nanmax(_f(rows, "true_slid_mm"))) if rows else None,
         "stale_ticks": sum(1 for r in rows if r.get("stale")),
     }
     ff = gains.force_feedback
     out.update(_true_shear_metrics(rows, t, t_start, t_end, ff.window, ff.rate, ff.window_s))
     if kind == "step":
-        out["passed"] = bool(grasped and settle <= 0.5 and not out["dropped"] and not out["crushed"])
+        met = bool(settle <= 0.5)
     else:
-        out["passed"] = bool(grasped and out["max_error_during_input_n_per_s"] <= 0.25
-                             and not out["dropped"] and not out["crushed"])
-    log.info("%s: settle %.2f s, max error %.3f N/s, max Fz %.2f N (crush %.1f), dropped %s, crushed %s",
+        met = bool(out["max_error_during_input_n_per_s"] <= 0.25)
+    out["passed"] = m.verdict(bool(grasped), met, m.not_any(out["dropped"], out["crushed"]))
+    log.info("%s: settle %.2f s, max error %.3f N/s, max Fz %.2f N (crush %.1f), dropped %s, crushed %s: %s",
              trial, settle, out["max_error_during_input_n_per_s"], out["max_grasp_force_true_n"] or np.nan,
-             out["crush_force_n"] or np.nan, out["dropped"], out["crushed"])
+             out["crush_force_n"] or np.nan, out["dropped"], out["crushed"], verdict_text(out["passed"]))
     return out
 
 
@@ -205,8 +240,7 @@ def exp1_baseline_constant(rig: ExperimentRig, ticklog: TickLog, cfg: Exp1Config
     rows = ticklog.snapshot()
     return {"trial": name, "hand_ticks": hand_ticks, "mass_g": mass_g,
             "grasp_force_true_n": float(np.nanmax(_f(rows, "true_fz_sum_n"))),
-            "grasp_force_pred_n": float(np.nanmax(_f(rows, "fz_sum_n"))),
-            "dropped": _truth_flag(rows, "true_dropped"), "crushed": _truth_flag(rows, "true_crushed")}
+            "grasp_force_pred_n": float(np.nanmax(_f(rows, "fz_sum_n"))), **outcome(rig, rows, name, "cup")}
 
 
 # ---- experiment 2 ------------------------------------------------------------------------------
@@ -245,7 +279,7 @@ def exp2_trial(rig: ExperimentRig, ticklog: TickLog, cfg: Exp2Config, gains: Con
     fz_true = _f(rows, "true_fz_sum_n")
     rot = [r for r in rows if r["phase"] in ("rotate", "pour")]
     out = {"trial": trial, "gravity_scaling": scaling, "grasp_established": grasped, "fill_s": fill_s,
-           "dropped": _truth_flag(rows, "true_dropped"), "crushed": _truth_flag(rows, "true_crushed"),
+           **outcome(rig, rows, trial, "cup"),
            "max_grasp_force_true_n": float(np.nanmax(fz_true)),
            "fz_start_n": float(_f([r for r in rows if r["phase"] == "fill"], "true_fz_sum_n")[0]),
            "fz_before_rotation_n": float(_f([r for r in rows if r["phase"] == "fill"], "true_fz_sum_n")[-1]),
@@ -253,10 +287,10 @@ def exp2_trial(rig: ExperimentRig, ticklog: TickLog, cfg: Exp2Config, gains: Con
            "fz_final_n": float(fz_true[-1]),
            "poured_out_g": 1000.0 * float(np.nanmax(_f(rows, "true_poured_out_kg"))),
            "slid_mm": float(np.nanmax(_f(rows, "true_slid_mm")))}
-    out["passed"] = bool(grasped and not out["dropped"] and not out["crushed"])
-    log.info("%s: dropped %s, crushed %s, Fz %.2f -> %.2f N, poured %.0f g", trial, out["dropped"],
+    out["passed"] = m.verdict(bool(grasped), m.not_any(out["dropped"], out["crushed"]))
+    log.info("%s: dropped %s, crushed %s, Fz %.2f -> %.2f N, poured %.0f g: %s", trial, out["dropped"],
              out["crushed"], out["fz_before_rotation_n"], out["fz_max_during_rotation_n"] or np.nan,
-             out["poured_out_g"])
+             out["poured_out_g"], verdict_text(out["passed"]))
     return out
 
 
@@ -290,10 +324,29 @@ def exp3_trial(rig: ExperimentRig, ticklog: TickLog, cfg: Exp3Config, gains: Con
     rig.loop.set_controller(FollowAndHold())
     rig.wait(0.3)
     origin = rig.arm.tcp_pose()[:3].copy()
+    threshold_n = cfg.release_threshold_n
+    detector = m.ReleaseDetector(threshold_n, cfg.release_quiet_s, cfg.release_engage_s)
+    fed = {"t": -np.inf}
+
+    def let_go() -> bool:  # the sensed forces, relative to what the follower took as its baseline
+        base = follower.controller.baseline_n
+        if base is None:
+            return False
+        for r in ticklog.tail(120):  # 2 s at 60 Hz: more than a wait's poll ever leaves unread
+            t = float(r["time_s"])
+            if t <= fed["t"] or r.get("phase") != "lead":
+                continue
+            fed["t"] = t
+            if detector.update(t, _relative(r, base)) is not None:
+                return True
+        return False
+
     rig.experimenter.start_leader(cfg.path_mm)
-    rig.wait(cfg.timeout_s, until=lambda: rig.experimenter.truth().get("leader_released_s") is not None)
-    released = rig.experimenter.truth().get("leader_released_s")
-    t_release = rig.now()
+    rig.wait(cfg.timeout_s, until=let_go)
+    released_s = detector.released_s
+    if released_s is None:
+        log.warning("%s: no release sensed in %.0f s (every grasp-frame force under %.2f N for %.1f s)",
+                    trial, cfg.timeout_s, threshold_n, cfg.release_quiet_s)
     ticklog.set_context(trial, "released")
     rig.wait(cfg.after_release_s)
     rig.arm.stop()
@@ -303,35 +356,67 @@ def exp3_trial(rig: ExperimentRig, ticklog: TickLog, cfg: Exp3Config, gains: Con
     t = _f(lead, "time_s")
     pos = np.stack([_f(lead, "arm_x_m"), _f(lead, "arm_y_m"), _f(lead, "arm_z_m")], axis=1)
     speed = np.linalg.norm(np.stack([_f(lead, "arm_vx"), _f(lead, "arm_vy"), _f(lead, "arm_vz")], 1), axis=1)
+    if not np.any(np.isfinite(speed)):  # the real rig logs no velocity: from the poses
+        speed = m.speed_from_positions(t, pos)
     reached = truth.get("leader_reached") or []
     errors_mm = []
     for i, _t_reach in reached:
         target = origin + np.asarray(cfg.path_mm[i], float) / 1000.0
         errors_mm.append(float(np.min(np.linalg.norm(pos - target, axis=1)) * 1000.0))
+    detected_s = fed["t"] if released_s is not None else None  # when the quiet had lasted release_quiet_s
     after = [r for r in rows if r["phase"] == "released"]
     pos_after = np.stack([_f(after, "arm_x_m"), _f(after, "arm_y_m"), _f(after, "arm_z_m")], 1)
+    t_after = released_s if released_s is not None else np.inf
     # drift while stationary: how far the arm moved during the leader's dwells (hands resting on the bar)
     dwell_drift = []
     for _i, t_reach in reached:
         sel = (t >= t_reach + 0.3) & (t <= t_reach + 1.2)
         if np.count_nonzero(sel) > 2:
             dwell_drift.append(m.drift_m(pos[sel]) * 1000.0)
+    # and wherever the sensed force was under the threshold (the follower commanded no motion)
+    # before the release: the same measure from what the rig itself senses
+    base = follower.controller.baseline_n
+    rel = np.array([_relative(r, base) for r in lead]) if base is not None and lead else np.zeros((0, 3))
+    unforced_drift = []
+    for a, b in m.quiet_stretches(t, rel, threshold_n, 0.9) if len(rel) else []:
+        sel = (t >= a + 0.3) & (t <= min(b, a + 1.2)) & (t < t_after)
+        if np.count_nonzero(sel) > 2:
+            unforced_drift.append(m.drift_m(pos[sel]) * 1000.0)
     pred = {k: _f(lead, f"{k}_sum_n") for k in ("fx", "fy", "fz")}
     ft = {k: _f(lead, f"ft_{k}_n") for k in ("x", "y", "z")}
-    base = {k: np.nanmedian(v[:10]) for k, v in pred.items()}
+    base_med = {k: np.nanmedian(v[:10]) for k, v in pred.items()}
+    true_released_s = truth.get("leader_released_s")
+    said = outcome(rig, rows, trial, "bar")
     out = {"trial": trial, "gain_law": gain_law, "grip_settled_s": settled_s,
-           "waypoints_reached": len(reached), "waypoints": len(cfg.path_mm) - 1,
-           "leader_released": released is not None,
+           "waypoints_reached": len(reached) if rig.experimenter.has_truth else None,
+           "waypoints": len(cfg.path_mm) - 1,
+           "leader_released": released_s is not None,
+           # the forces fell under the threshold for good (the leader's last push ended) and were
+           # known to have (release_quiet_s later); the simulated leader lets go after a last rest
+           "release_sensed_s": released_s, "release_detected_s": detected_s,
+           "true_release_s": true_released_s,
            "waypoint_error_mm": m.summarise(errors_mm),
            "drift_while_stationary_mm": m.summarise(dwell_drift),
+           "drift_while_unforced_mm": m.summarise(unforced_drift),
            "drift_after_release_mm": m.drift_m(pos_after) * 1000.0 if len(pos_after) > 1 else None,
-           "stop_time_after_release_s": m.stop_time_s(t, speed, t_release) if released is not None else None,
-           "force_mae_vs_ft_n": {"x": m.mean_abs_error(pred["fx"] - base["fx"], ft["x"]),
-                                 "y": m.mean_abs_error(pred["fy"] - base["fy"], ft["y"])},
-           "dropped": _truth_flag(rows, "true_dropped")}
-    out["passed"] = bool(out["waypoints_reached"] == out["waypoints"] and out["leader_released"]
-                         and not out["dropped"]
-                         and (out["drift_while_stationary_mm"].get("max", 0.0) or 0.0) < 2.0)
-    log.info("%s: %d/%d waypoints, drift %s mm, stop %s s", trial, out["waypoints_reached"], out["waypoints"],
-             out["drift_while_stationary_mm"].get("max"), out["stop_time_after_release_s"])
+           "stop_time_after_release_s": (m.stop_time_s(t, speed, released_s)
+                                         if released_s is not None else None),
+           "force_mae_vs_ft_n": {"x": m.mean_abs_error(pred["fx"] - base_med["fx"], ft["x"]),
+                                 "y": m.mean_abs_error(pred["fy"] - base_med["fy"], ft["y"])},
+           **said}
+    if rig.experimenter.has_truth:
+        followed = out["waypoints_reached"] == out["waypoints"]
+        # a release detected before the leader let go is a rest mistaken for one: the trial ended early
+        released = bool(detected_s is not None and true_released_s is not None
+                        and detected_s >= true_released_s)
+        drift = out["drift_while_stationary_mm"]
+    else:
+        followed, released = said.get("followed_path"), out["leader_released"]
+        drift = out["drift_while_unforced_mm"]
+    still = (drift["max"] < 2.0) if drift.get("n") else None  # no rest: not known
+    out["passed"] = m.verdict(followed, released, m.not_any(out["dropped"]), still)
+    log.info("%s: %s/%d waypoints, drift %s mm, release sensed at %s s (known at %s s, true %s s),"
+             " stop %s s: %s", trial, out["waypoints_reached"], out["waypoints"], drift.get("max"),
+             released_s, detected_s, true_released_s, out["stop_time_after_release_s"],
+             verdict_text(out["passed"]))
     return out

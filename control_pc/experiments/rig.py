@@ -12,9 +12,12 @@ Both offer the same calls, so a procedure is written once.
 
 from __future__ import annotations
 
+import contextlib
 import logging
+import os
+import sys
 import time
-from typing import Callable, Optional
+from typing import Callable, Optional, TextIO
 
 import Pyro5.api
 
@@ -33,13 +36,110 @@ class Idle:
 
 
 class ConsoleExperimenter:
-    """The real rig's experimenter: a person, asked on the console. No ground truth."""
+    """The real rig's experimenter: a person, asked on the console. No ground truth: after each
+    trial the person says what became of the object (``judge``), one key each answer.
+
+    On a terminal one keypress answers; from a pipe or a file (a script, the tests) one line does.
+    At the end of the input (no one at the console, or ``</dev/null``) nothing blocks: every later
+    prompt is skipped and every trial is not judged (``judge`` answers None).
+
+    Example (scripted)::
+
+        ConsoleExperimenter(io.StringIO("n\\n")).judge("step-100g-1", "cup")
+    """
 
     has_truth = False
 
-    def _ask(self, what: str) -> None:
-        input(f"\n>>> {what}, then press Enter ")
+    #: the keys that answer "what became of the cup?" -> (dropped, crushed)
+    CUP_KEYS = {"d": (True, False), "c": (False, True), "b": (True, True), "n": (False, False)}
 
+    def __init__(self, stdin: Optional[TextIO] = None, stdout: Optional[TextIO] = None, max_tries: int = 5):
+        self.stdin = stdin if stdin is not None else sys.stdin
+        self.stdout = stdout if stdout is not None else sys.stdout
+        self.max_tries = int(max_tries)
+        self.at_end = False  # the input has ended: no one answers
+
+    # -- the console -----------------------------------------------------------------------------
+    def _say(self, text: str) -> None:
+        self.stdout.write(text)
+        self.stdout.flush()
+
+    def _is_terminal(self) -> bool:
+        try:
+            return self.stdin.isatty()
+        except (AttributeError, ValueError):
+            return False
+
+    def _read(self) -> Optional[str]:
+        """One answer: a key on a terminal, else a line; None at the end of the input."""
+        if self.at_end:
+            return None
+        if self._is_terminal():
+            text = _read_key(self.stdin)
+        else:
+            try:
+                text = self.stdin.readline()
+            except (OSError, ValueError):  # closed or unreadable: no one is there
+                text = ""
+        if text == "" or text == "\x04":  # end of the input (Ctrl-D on a terminal)
+            self.at_end = True
+            log.warning("console experimenter: the input ended; the remaining prompts are skipped"
+                        " and the trials are not judged")
+            return None
+        return text.strip().lower()
+
+    def _ask(self, what: str) -> None:
+        if self.at_end:
+            return
+        self._say(f"\n>>> {what}, then press Enter ")
+        if self._is_terminal():
+            try:
+                self.stdin.readline()
+                return
+            except (OSError, ValueError):
+                self.at_end = True
+                return
+        self._read()
+
+    def _choose(self, question: str, keys: dict) -> Optional[object]:
+        """``keys[answer]``, asked until one of ``keys`` is pressed (``max_tries`` times); None when
+        there is no answer."""
+        if self.at_end:
+            return None
+        choices = "/".join(keys)
+        with self._keypress_mode():
+            for _ in range(self.max_tries):
+                self._say(f"\n??? {question} [{choices}] ")
+                answer = self._read()
+                if answer is None:
+                    return None
+                if answer in keys:
+                    self._say(f"{answer}\n" if self._is_terminal() else "")
+                    return keys[answer]
+                self._say(f"\n    {answer!r} is not one of {choices}")
+        log.warning("console experimenter: no valid answer to %r in %d tries: not judged", question,
+                    self.max_tries)
+        return None
+
+    @contextlib.contextmanager
+    def _keypress_mode(self):
+        """On a terminal, each key reaches ``_read`` as it is pressed (cbreak mode, set before the
+        question is shown, so no key typed after it waits in a line buffer), restored after."""
+        if not self._is_terminal():
+            yield
+            return
+        import termios
+        import tty
+
+        fd = self.stdin.fileno()
+        saved = termios.tcgetattr(fd)
+        try:
+            tty.setcbreak(fd)
+            yield
+        finally:
+            termios.tcsetattr(fd, termios.TCSADRAIN, saved)
+
+    # -- the experimenter's calls -----------------------------------------------------------------
     def add_rice(self, mass_kg: float, duration_s: float) -> None:
         how = "in one go" if duration_s < 1.5 else f"steadily over {duration_s:.0f} s"
         self._ask(f"pour {mass_kg * 1000:.0f} g of rice into the cup {how}")
@@ -48,13 +148,37 @@ class ConsoleExperimenter:
         self._ask("take the cup's stand away (the hand holds it alone)")
 
     def start_leader(self, waypoints_mm: Optional[list] = None) -> None:
-        self._ask("take hold of the bar and guide it origin -> x -> origin -> y -> origin -> z -> origin")
+        self._ask("take hold of the bar and guide it origin -> x -> origin -> y -> origin -> z -> origin"
+                  " (rest under 3 s at each point), then let go")
 
     def reset(self, seed: int, obj: str) -> None:
         self._ask(f"place a fresh {'cup' if obj == 'cup' else 'bar'} in the hand's reach")
 
+    def judge(self, trial: str, obj: str) -> dict:
+        """What became of the object, as the person saw it; None for what was not answered.
+
+        cup: ``{"dropped", "crushed"}`` (d dropped, c crushed, b both, n neither);
+        bar: ``{"dropped", "followed_path"}`` (d dropped, n held; y / n the arm followed to every
+        waypoint)."""
+        if obj == "cup":
+            got = self._choose(f"{trial}: the cup - d dropped, c crushed, b both, n neither?", self.CUP_KEYS)
+            dropped, crushed = got if got is not None else (None, None)
+            return {"dropped": dropped, "crushed": crushed}
+        dropped = self._choose(f"{trial}: the bar - d dropped, n held?", {"d": True, "n": False})
+        followed = self._choose(f"{trial}: did the arm follow the bar to every waypoint - y yes, n no?",
+                                {"y": True, "n": False})
+        return {"dropped": dropped, "followed_path": followed}
+
     def truth(self) -> dict:
         return {}
+
+
+def _read_key(stream: TextIO) -> str:
+    """One keypress from a terminal in cbreak mode (``_keypress_mode``): no Enter needed."""
+    try:
+        return os.read(stream.fileno(), 1).decode(errors="replace")
+    except OSError:
+        return ""
 
 
 class WorldExperimenter:

@@ -14,6 +14,10 @@ Rigs:
 Every run writes ``outputs/<exp>/<timestamp>/``: ``config.json``, ``log.txt``, ``ticks.csv`` (every
 control tick, flushed as written), ``trials.jsonl`` (each trial's metrics as it ends), and at the
 end ``summary.json``, ``summary.md`` and the plots.
+
+A trial passes, fails, or is not judged (``passed``: true, false, null) when what became of the
+object is not known (the real rig, no answer at the console): it never counts as passed. The exit
+status is 0 when every trial passed, 1 when one failed, 3 when none failed but one was not judged.
 """
 
 from __future__ import annotations
@@ -294,7 +298,21 @@ def run_experiment(args) -> int:
         print(f"  plot {png}")
     print((folder / "summary.md").read_text())
     print(f"wrote {folder}/ (config.json, log.txt, ticks.csv, trials.jsonl, summary.json, summary.md, plots)")
-    return 0 if summary.get("passed") else 1
+    return exit_status(summary)
+
+
+#: ``farm run``'s exit status: every trial passed / one failed / none failed but one was not judged
+EXIT_PASSED, EXIT_FAILED, EXIT_NOT_JUDGED = 0, 1, 3
+
+
+def exit_status(summary: dict) -> int:
+    """0 when every trial passed, 1 when one failed, 3 when none failed but one was not judged (its
+    outcome not known): a run with an unjudged trial never exits 0."""
+    if summary.get("passed"):
+        return EXIT_PASSED
+    if summary.get("failed_trials", 0) or not summary.get("not_judged_trials", 0):
+        return EXIT_FAILED
+    return EXIT_NOT_JUDGED
 
 
 def _plain(v):
@@ -306,11 +324,17 @@ def _plain(v):
 def _one_line(r: dict) -> str:
     keys = [k for k in ("settling_time_s", "max_error_during_input_n_per_s", "settling_time_true_s",
                         "max_error_during_input_true_n_per_s", "max_grasp_force_true_n",
-                        "crush_force_n", "dropped", "crushed", "waypoints_reached", "passed") if k in r]
+                        "crush_force_n", "dropped", "crushed", "waypoints_reached", "followed_path",
+                        "release_sensed_s") if k in r]
     parts = []
     for k in keys:
         v = r[k]
-        parts.append(f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}")
+        if v is None and k in ("dropped", "crushed", "followed_path"):
+            parts.append(f"{k}=not known")
+        else:
+            parts.append(f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}")
+    if "passed" in r:
+        parts.append(proc.verdict_text(r["passed"]))
     return f"  {r['trial']}: " + ", ".join(parts)
 
 

@@ -12,6 +12,19 @@ import numpy as np
 from control_pc.experiments.metrics import PAPER, summarise
 
 
+def _count(results, key) -> int:
+    return sum(1 for r in results if r.get(key) is True)
+
+
+def _unknown(results, key) -> int:
+    """Trials where ``key`` (dropped, crushed) is not known: no one said."""
+    return sum(1 for r in results if r.get(key) is None)
+
+
+def _unknown_text(n: int) -> str:
+    return f" ({n} not known)" if n else ""
+
+
 def _stat(results, key):
     return summarise([r.get(key) for r in results if isinstance(r.get(key), (int, float))])
 
@@ -51,14 +64,19 @@ def summarise_run(exp: str, cfg, results: list[dict], wall_s: float, loop_stats:
     out = {"experiment": exp, "wall_s": wall_s, "trials": len(main), "paper": PAPER[exp],
            "control_loop": loop_stats, "readings": readings,
            "timing_warning": timing_warning(loop_stats, readings),
-           "passed_trials": sum(1 for r in main if r.get("passed")), "baselines": baselines}
+           "passed_trials": sum(1 for r in main if r.get("passed") is True),
+           "failed_trials": sum(1 for r in main if r.get("passed") is False),
+           # an outcome not known (the real rig, no answer at the console) is never a pass
+           "not_judged_trials": sum(1 for r in main if r.get("passed") is None),
+           "baselines": baselines}
     out["passed"] = bool(main) and out["passed_trials"] == len(main)
     if exp == "exp1":
         groups = {}
         for r in main:
             groups.setdefault((r["input"], r["mass_g"]), []).append(r)
         out["conditions"] = [{
-            "input": kind, "mass_g": mass, "trials": len(rs), "passed": sum(1 for r in rs if r["passed"]),
+            "input": kind, "mass_g": mass, "trials": len(rs), "passed": sum(1 for r in rs if r["passed"] is True),
+            "not_judged": sum(1 for r in rs if r["passed"] is None),
             "settling_time_s": _stat(rs, "settling_time_s"),
             "steady_state_error_n_per_s": _stat(rs, "steady_state_error_n_per_s"),
             "max_error_during_input_n_per_s": _stat(rs, "max_error_during_input_n_per_s"),
@@ -68,11 +86,12 @@ def summarise_run(exp: str, cfg, results: list[dict], wall_s: float, loop_stats:
             "max_grasp_force_true_n": _stat(rs, "max_grasp_force_true_n"),
             "max_grasp_force_pred_n": _stat(rs, "max_grasp_force_pred_n"),
             "crush_force_n": _stat(rs, "crush_force_n"), "hand_rise_ticks": _stat(rs, "hand_rise_ticks"),
-            "dropped": sum(1 for r in rs if r["dropped"]), "crushed": sum(1 for r in rs if r["crushed"]),
+            "dropped": _count(rs, "dropped"), "crushed": _count(rs, "crushed"),
+            "dropped_unknown": _unknown(rs, "dropped"), "crushed_unknown": _unknown(rs, "crushed"),
         } for (kind, mass), rs in sorted(groups.items())]
     elif exp == "exp2":
-        out["dropped"] = sum(1 for r in main if r["dropped"])
-        out["crushed"] = sum(1 for r in main if r["crushed"])
+        out["dropped"], out["crushed"] = _count(main, "dropped"), _count(main, "crushed")
+        out["dropped_unknown"], out["crushed_unknown"] = _unknown(main, "dropped"), _unknown(main, "crushed")
         out["fz_before_rotation_n"] = _stat(main, "fz_before_rotation_n")
         out["fz_max_during_rotation_n"] = _stat(main, "fz_max_during_rotation_n")
         out["poured_out_g"] = _stat(main, "poured_out_g")
@@ -89,7 +108,13 @@ def _fmt(stat: dict, digits: int = 2) -> str:
 
 def to_markdown(s: dict) -> str:
     exp = s["experiment"]
-    lines = [f"# {exp}: {s['passed_trials']}/{s['trials']} trials passed", ""]
+    not_judged = s.get("not_judged_trials", 0)
+    lines = [f"# {exp}: {s['passed_trials']}/{s['trials']} trials passed"
+             + (f", {not_judged} not judged" if not_judged else ""), ""]
+    if not_judged:
+        lines += [f"**{not_judged} trial(s) not judged: what became of the object is not known (no answer"
+                  " at the console), so they count as neither passed nor failed, and the run does not"
+                  " pass.**", ""]
     loop = s.get("control_loop") or {}
     scale = (s.get("readings") or {}).get("time_scale", 1.0)
     if scale != 1.0:
@@ -113,13 +138,16 @@ def to_markdown(s: dict) -> str:
                   " | max Fz true (N) | crush force (N) | dropped | crushed |",
                   "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for c in s["conditions"]:
-            lines.append(f"| {c['input']} | {c['mass_g']:g} | {c['passed']}/{c['trials']} | {_fmt(c['settling_time_s'])}"
+            judged = f" ({c['not_judged']} not judged)" if c.get("not_judged") else ""
+            lines.append(f"| {c['input']} | {c['mass_g']:g} | {c['passed']}/{c['trials']}{judged}"
+                         f" | {_fmt(c['settling_time_s'])}"
                          f" | {_fmt(c['steady_state_error_n_per_s'], 4)} | {_fmt(c['max_error_during_input_n_per_s'], 3)}"
                          f" | {_fmt(c.get('settling_time_true_s'))}"
                          f" | {_fmt(c.get('max_error_during_input_true_n_per_s'), 3)}"
                          f" | {_fmt(c.get('shear_read_over_true'))}"
-                         f" | {_fmt(c['max_grasp_force_true_n'])} | {_fmt(c['crush_force_n'], 1)} | {c['dropped']}"
-                         f" | {c['crushed']} |")
+                         f" | {_fmt(c['max_grasp_force_true_n'])} | {_fmt(c['crush_force_n'], 1)}"
+                         f" | {c['dropped']}{_unknown_text(c.get('dropped_unknown', 0))}"
+                         f" | {c['crushed']}{_unknown_text(c.get('crushed_unknown', 0))} |")
         p = s["paper"]
         lines += ["", f"Paper: step settling within {p['settling_limit_s']} s (mean {p['settling_mean_s']} s) into"
                   f" +-{p['settling_band_n_per_s']} N/s, steady-state error {p['steady_state_error_n_per_s']} N/s;"
@@ -128,14 +156,21 @@ def to_markdown(s: dict) -> str:
                   " paper's; the true-shear columns are the same criteria on the world's summed shear"
                   " (simulated rigs), and read / true is how much of its change the fingertips read."]
     elif exp == "exp2":
-        lines += [f"Dropped {s['dropped']}, crushed {s['crushed']} of {s['trials']} (paper: 0 of 20).",
+        lines += [f"Dropped {s['dropped']}{_unknown_text(s.get('dropped_unknown', 0))}, crushed"
+                  f" {s['crushed']}{_unknown_text(s.get('crushed_unknown', 0))} of {s['trials']} (paper: 0 of 20).",
                   f"Normal force before the rotation {_fmt(s['fz_before_rotation_n'])} N, highest during it"
                   f" {_fmt(s['fz_max_during_rotation_n'])} N; rice poured out {_fmt(s['poured_out_g'], 0)} g."]
     else:
         for r in s["runs"]:
-            lines += [f"{r['trial']}: {r['waypoints_reached']}/{r['waypoints']} waypoints, waypoint error"
+            reached = r["waypoints_reached"] if r["waypoints_reached"] is not None else "?"
+            followed = "" if r.get("followed_path") is None else f", followed the path: {r['followed_path']}"
+            sensed = r.get("release_sensed_s")
+            sensed = f"at {sensed:.2f} s" if sensed is not None else "never"
+            lines += [f"{r['trial']} ({_verdict(r.get('passed'))}): {reached}/{r['waypoints']} waypoints{followed},"
+                      f" release sensed {sensed}, waypoint error"
                       f" {_fmt(r['waypoint_error_mm'], 1)} mm, drift while stationary"
-                      f" {_fmt(r['drift_while_stationary_mm'], 2)} mm, stop time after release"
+                      f" {_fmt(r['drift_while_stationary_mm'], 2)} mm (while unforced"
+                      f" {_fmt(r.get('drift_while_unforced_mm') or {}, 2)} mm), stop time after release"
                       f" {r['stop_time_after_release_s']} s, force MAE vs FT x {r['force_mae_vs_ft_n']['x']:.3f} N,"
                       f" y {r['force_mae_vs_ft_n']['y']:.3f} N."]
     if s["baselines"]:
@@ -146,6 +181,10 @@ def to_markdown(s: dict) -> str:
                                                          "drift_after_release_mm", "max_grasp_force_true_n")}
             lines.append(f"- {b['trial']}: " + ", ".join(f"{k} {_short(v)}" for k, v in keys.items()))
     return "\n".join(lines) + "\n"
+
+
+def _verdict(passed) -> str:
+    return {True: "passed", False: "FAILED", None: "not judged"}[passed]
 
 
 def _short(v):
