@@ -7,6 +7,7 @@ Examples::
     farm sensor --config configs/sensors/index.yaml --set source.rate_hz=30
     farm status --ns 127.0.0.1:9090                            # what a running farm is doing
     farm demo --duration 20                                    # the embedded default, all local
+    farm rig-check --ns 10.0.0.1:9090 --hand softhand:/dev/ttyUSB0 --arm ur5:10.0.0.2 --move
 """
 
 from __future__ import annotations
@@ -130,6 +131,7 @@ def build_parser() -> argparse.ArgumentParser:
     st.set_defaults(func=cmd_status)
 
     # the twin's and the data collection's commands live beside their code
+    from control_pc import rig_check
     from control_pc.experiments import runner as experiment_commands
     from control_pc.world import commands as world_commands
     from microtac_farm.collection import commands as collection_commands
@@ -137,7 +139,7 @@ def build_parser() -> argparse.ArgumentParser:
     from microtac_farm.twin import commands as twin_commands
 
     for module in (collection_commands, twin_commands, learning_commands, world_commands,
-                   experiment_commands):
+                   experiment_commands, rig_check):
         module.register(sub)
 
     d = sub.add_parser("demo", help="embedded default: name server + five replay nodes + client")
