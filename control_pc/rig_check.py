@@ -136,8 +136,10 @@ def check_hand(report: Report, spec: str, opener: Callable[[], object], move: bo
         return
     try:
         info = hand.describe()
-        _print_mapping(report, info)
         fault = str(info.get("fault") or "")
+        _print_mapping(report, {k: v for k, v in info.items() if k != "fault"})
+        if "fault" in info:
+            report.say(f"  fault: {fault or 'none'}")
         if fault:
             report.fail("hand", spec, f"reports a fault: {fault}" + (": not moving it" if move else ""))
         elif move:
@@ -243,7 +245,7 @@ def check_arm(report: Report, spec: str, opener: Callable[[], object], move: boo
         report.fail("arm", spec, str(exc))
         return
     try:
-        _print_mapping(report, arm.describe())
+        _print_mapping(report, {k: v for k, v in arm.describe().items() if k != "fault"})
         fault = arm.fault()
         report.say(f"  fault: {fault or 'none'}")
         if fault:

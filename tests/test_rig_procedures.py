@@ -234,3 +234,13 @@ def test_exp3_senses_the_release_without_the_worlds_truth(monkeypatch, tmp_path)
     assert trial["drift_while_unforced_mm"]["n"] >= 1 and trial["drift_while_unforced_mm"]["max"] < 2.0
     assert trial["stop_time_after_release_s"] is not None and trial["stop_time_after_release_s"] < 0.5
     assert trial["passed"] is True and code == runner.EXIT_PASSED and summary["passed"]
+
+
+@pytest.mark.slow
+def test_exp2_on_the_rig_reads_the_normal_force_from_the_fingertips(monkeypatch, tmp_path):
+    code, (trial,), summary, md = _run_judged_by(monkeypatch, tmp_path, "n\n", "exp2", "--trials", "1")
+    assert trial["judged_by"] == "operator" and trial["dropped"] is False and trial["crushed"] is False
+    assert trial["normal_force_from"] == "fz_sum_n" and trial["poured_out_g"] is None
+    # the paper: the normal force the fingertips read rises through the rotation
+    assert trial["fz_max_during_rotation_n"] > trial["fz_before_rotation_n"]
+    assert trial["passed"] is True and code == runner.EXIT_PASSED and "Dropped 0, crushed 0 of 1" in md

@@ -42,6 +42,22 @@ def _relative(row: dict, baseline_n) -> list:
     return [_num(row.get(k)) - b for k, b in zip(("fx_sum_n", "fy_sum_n", "fz_sum_n"), baseline_n)]
 
 
+def _max(rows: list, key: str) -> Optional[float]:
+    """The largest finite value of ``key`` over the rows; None when there is none (the real rig
+    logs no world truth)."""
+    x = _f(rows, key)
+    x = x[np.isfinite(x)]
+    return float(x.max()) if x.size else None
+
+
+def _or_nan(v: Optional[float]) -> float:
+    return np.nan if v is None else float(v)
+
+
+def _finite(v: float) -> Optional[float]:
+    return float(v) if np.isfinite(v) else None
+
+
 def _num(v) -> float:
     return np.nan if v is None or v == "" else float(v)
 
@@ -185,10 +201,10 @@ def exp1_trial(rig: ExperimentRig, ticklog: TickLog, cfg: Exp1Config, gains: Con
         "max_error_during_input_n_per_s": m.max_abs_between(t, dfy, t_start, t_end),
         "max_grasp_force_pred_n": float(np.nanmax(fz_pred)) if np.any(np.isfinite(fz_pred)) else None,
         "max_grasp_force_true_n": float(np.nanmax(fz_true)) if np.any(np.isfinite(fz_true)) else None,
-        "crush_force_n": float(np.nanmax(_f(rows, "true_crush_force_n"))) if rows else None,
+        "crush_force_n": _max(rows, "true_crush_force_n"),
         "hand_rise_ticks": _rise(rows),
         **outcome(rig, rows, trial, "cup"),
-        "slid_mm": float(np.nanmax(_f(rows, "true_slid_mm"))) if rows else None,
+        "slid_mm": _max(rows, "true_slid_mm"),
         "stale_ticks": sum(1 for r in rows if r.get("stale")),
     }
     ff = gains.force_feedback
@@ -276,21 +292,25 @@ def exp2_trial(rig: ExperimentRig, ticklog: TickLog, cfg: Exp2Config, gains: Con
     ticklog.set_context(trial, "after")
     rig.wait(cfg.after_s)
     rows = ticklog.snapshot()
-    fz_true = _f(rows, "true_fz_sum_n")
+    # the normal force: the world's true one in simulation, the fingertips' on the real rig
+    fz_key = "true_fz_sum_n" if rig.experimenter.has_truth else "fz_sum_n"
+    fz = _f(rows, fz_key)
+    fill = _f([r for r in rows if r["phase"] == "fill"], fz_key)
     rot = [r for r in rows if r["phase"] in ("rotate", "pour")]
+    poured_kg = _max(rows, "true_poured_out_kg")
     out = {"trial": trial, "gravity_scaling": scaling, "grasp_established": grasped, "fill_s": fill_s,
-           **outcome(rig, rows, trial, "cup"),
-           "max_grasp_force_true_n": float(np.nanmax(fz_true)),
-           "fz_start_n": float(_f([r for r in rows if r["phase"] == "fill"], "true_fz_sum_n")[0]),
-           "fz_before_rotation_n": float(_f([r for r in rows if r["phase"] == "fill"], "true_fz_sum_n")[-1]),
-           "fz_max_during_rotation_n": float(np.nanmax(_f(rot, "true_fz_sum_n"))) if rot else None,
-           "fz_final_n": float(fz_true[-1]),
-           "poured_out_g": 1000.0 * float(np.nanmax(_f(rows, "true_poured_out_kg"))),
-           "slid_mm": float(np.nanmax(_f(rows, "true_slid_mm")))}
+           **outcome(rig, rows, trial, "cup"), "normal_force_from": fz_key,
+           "max_grasp_force_true_n": _max(rows, "true_fz_sum_n"),
+           "fz_start_n": _finite(fill[0]) if fill.size else None,
+           "fz_before_rotation_n": _finite(fill[-1]) if fill.size else None,
+           "fz_max_during_rotation_n": _max(rot, fz_key),
+           "fz_final_n": _finite(fz[-1]) if fz.size else None,
+           "poured_out_g": 1000.0 * poured_kg if poured_kg is not None else None,
+           "slid_mm": _max(rows, "true_slid_mm")}
     out["passed"] = m.verdict(bool(grasped), m.not_any(out["dropped"], out["crushed"]))
     log.info("%s: dropped %s, crushed %s, Fz %.2f -> %.2f N, poured %.0f g: %s", trial, out["dropped"],
-             out["crushed"], out["fz_before_rotation_n"], out["fz_max_during_rotation_n"] or np.nan,
-             out["poured_out_g"], verdict_text(out["passed"]))
+             out["crushed"], _or_nan(out["fz_before_rotation_n"]), _or_nan(out["fz_max_during_rotation_n"]),
+             _or_nan(out["poured_out_g"]), verdict_text(out["passed"]))
     return out
 
 
@@ -349,6 +369,7 @@ def exp3_trial(rig: ExperimentRig, ticklog: TickLog, cfg: Exp3Config, gains: Con
                     trial, cfg.timeout_s, threshold_n, cfg.release_quiet_s)
     ticklog.set_context(trial, "released")
     rig.wait(cfg.after_release_s)
+    rig.loop.set_controller(HoldStep(hand_ticks))  # the arm no longer follows while the trial is judged
     rig.arm.stop()
     rows = ticklog.snapshot()
     truth = rig.experimenter.truth()
