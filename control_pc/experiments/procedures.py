@@ -184,8 +184,8 @@ def exp1_trial(rig: ExperimentRig, ticklog: TickLog, cfg: Exp1Config, gains: Con
     # a person pours: no two pours take the same time (8 s +-10% is the paper's 7-9 s ramp)
     duration = nominal * (1 + cfg.duration_spread * np.random.default_rng(seed).uniform(-1, 1))
     ticklog.set_context(trial, "input")
-    t_start = rig.now()
     rig.experimenter.add_rice(mass_g / 1000.0, duration)
+    t_start = rig.now()  # on the real rig, once the person has pressed Enter and pours
     rig.wait(duration)
     t_end = rig.now()
     ticklog.set_context(trial, "after")
