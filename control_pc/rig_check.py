@@ -178,7 +178,7 @@ def _move_hand(report: Report, hand, step_ticks: int, rate_ticks_s: float = 500.
         start = float(hand.position_ticks())
         target = start + step_ticks if start + step_ticks <= hi else start - step_ticks
         target = float(hand.clamp(target))
-        report.say(f"  moving: {start:.0f} -> {target:.0f} ticks and back, {rate_ticks_s:.0f} ticks/s")
+        report.say(f"  test move: {start:.0f} -> {target:.0f} ticks and back, {rate_ticks_s:.0f} ticks/s")
         _ramp(hand.set_position, start, target, rate_ticks_s)
         reached = _settle(hand.position_ticks, target, 0.1 * step_ticks, 3.0)
         _ramp(hand.set_position, target, start, rate_ticks_s)
@@ -265,7 +265,7 @@ def _move_arm(report: Report, arm, step_m: float, speed_m_s: float) -> None:
     start = np.asarray(arm.tcp_pose(), float)
     up = start.copy()
     up[2] += step_m
-    report.say(f"  moving: {step_m * 1000:.0f} mm up (base z) and back at {speed_m_s * 1000:.0f} mm/s")
+    report.say(f"  test move: {step_m * 1000:.0f} mm up (base z) and back at {speed_m_s * 1000:.0f} mm/s")
     arm.move_l(list(up), speed=speed_m_s, acceleration=0.1)
     reached = np.asarray(arm.tcp_pose(), float)
     arm.move_l(list(start), speed=speed_m_s, acceleration=0.1)
