@@ -6,7 +6,7 @@ import pytest
 from microtac_farm.config import load_sensor_config
 from microtac_farm.errors import ConfigError, NoPredictionsError
 from microtac_farm.sensor import VirtualSensor, image_from_payload
-from tests.conftest import write_sensor_config
+from tests.helpers import write_sensor_config
 
 
 @pytest.fixture
@@ -58,8 +58,9 @@ def test_missing_reference_is_named(tmp_path, recording):
 
 
 def test_info_reports_source_and_stage_timings(sensor):
-    for i in range(5):
-        sensor.read_next(i - 1, timeout_s=2)
+    last = -1
+    for _ in range(5):  # five distinct readings: a loaded machine may skip frames between calls
+        last = sensor.read_next(last, timeout_s=2)["frame_index"]
     info = sensor.info()
     assert info["finger"] == "index" and info["has_model"] is False and info["has_reference"]
     assert info["stages"]["process"]["n"] >= 5
