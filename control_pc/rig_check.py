@@ -144,7 +144,7 @@ def check_hand(report: Report, spec: str, opener: Callable[[], object], move: bo
             report.fail("hand", spec, f"reports a fault: {fault}" + (": not moving it" if move else ""))
         elif move:
             _move_hand(report, hand, step_ticks)
-    except (HardwareError, CheckFailed, PyroError) as exc:
+    except (HardwareError, CheckFailed, PyroError, OSError, ValueError) as exc:
         report.fail("hand", spec, str(exc))
     finally:
         try:
@@ -252,7 +252,7 @@ def check_arm(report: Report, spec: str, opener: Callable[[], object], move: boo
             report.fail("arm", spec, f"reports a fault: {fault}" + (": not moving it" if move else ""))
         elif move:
             _move_arm(report, arm, step_m, speed_m_s)
-    except (HardwareError, CheckFailed, PyroError) as exc:
+    except (HardwareError, CheckFailed, PyroError, OSError, ValueError) as exc:
         report.fail("arm", spec, str(exc))
     finally:
         try:

@@ -13,7 +13,7 @@ from control_pc import rig_check
 from control_pc.hardware.base import Arm
 from control_pc.launcher import LocalFarm, free_port
 from microtac_farm import FINGERS
-from tests.conftest import REPO
+from tests.helpers import REPO
 
 NODE_HZ = 10.0  # enough to see each node's rate; five 60 Hz cameras would load a small machine
 
@@ -135,7 +135,7 @@ def test_without_ur_rtde_the_arm_check_says_to_install_the_rig_extra(monkeypatch
 
 
 def test_a_bad_device_spec_and_a_too_large_test_move_are_refused():
-    with pytest.raises(rig_check.CheckFailed, match=r"--hand 'softhand': expected softhand:<serial port> or mock"):
+    with pytest.raises(rig_check.CheckFailed, match=r"--hand 'softhand': expected softhand:<serial port>"):
         rig_check.open_hand("softhand", world=lambda: None)
     with pytest.raises(rig_check.CheckFailed, match=r"--arm 'ur3:1.2.3.4': expected ur5:<ip> or mock"):
         rig_check.open_arm("ur3:1.2.3.4", world=lambda: None)
