@@ -131,7 +131,7 @@ def check_hand(report: Report, spec: str, opener: Callable[[], object], move: bo
     report.say(f"== hand: {spec}")
     try:
         hand = opener()
-    except CheckFailed as exc:
+    except (CheckFailed, HardwareError, PyroError, OSError, ValueError) as exc:
         report.fail("hand", spec, str(exc))
         return
     try:
@@ -204,7 +204,7 @@ def _rtde_reachable(ip: str, timeout_s: float = 2.0) -> Optional[str]:
 
 def open_arm(spec: str, world: Callable[[], object]):
     """``mock`` (the simulated world's arm) or ``ur5:IP``; CheckFailed with the cause."""
-    from control_pc.hardware.base import HardwareError
+    from control_pc.hardware.base import ArmFaultError, HardwareError
 
     if spec == "mock":
         from control_pc.hardware.mock import MockArm
@@ -226,6 +226,9 @@ def open_arm(spec: str, world: Callable[[], object]):
 
     try:
         return UR5Arm(UR5Config(ip=ip))
+    except ArmFaultError as exc:
+        raise CheckFailed(f"the robot refuses motion ({exc}): clear the stop on the pendant (a protective"
+                          " stop: remove its cause, then unlock it), then check again") from exc
     except (HardwareError, ValueError) as exc:
         raise CheckFailed(f"the robot answers at {ip} but its RTDE interfaces did not start ({exc}): is it"
                           " in Remote Control mode (e-Series), powered on with its brakes released, and no"
@@ -241,7 +244,7 @@ def check_arm(report: Report, spec: str, opener: Callable[[], object], move: boo
     report.say(f"== arm: {spec}")
     try:
         arm = opener()
-    except CheckFailed as exc:
+    except (CheckFailed, HardwareError, PyroError, OSError, ValueError) as exc:
         report.fail("arm", spec, str(exc))
         return
     try:

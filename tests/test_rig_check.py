@@ -128,6 +128,51 @@ def test_each_failure_names_its_device_its_address_and_the_likely_cause(tmp_path
            f" server at 127.0.0.1:{ns_port}" in out.getvalue()
 
 
+@pytest.fixture
+def fake_ur5():
+    """The UR5 adapter on a fake controller that behaves as ur_rtde's control script does."""
+    from fake_rtde import FakeUR  # tests/ is on sys.path under pytest
+
+    from control_pc.hardware.ur5 import UR5Arm, UR5Config
+
+    robot = FakeUR(pose=[0.4, 0.0, 0.3, 0.0, 3.14, 0.0])
+    yield robot, lambda: UR5Arm(UR5Config(ip="10.0.0.5"), control=robot.control(), receive=robot.receive())
+    robot.close()
+
+
+def test_rig_check_moves_the_ur5_adapter_5_mm_up_and_back(fake_ur5):
+    robot, opener = fake_ur5
+    report = rig_check.Report(io.StringIO())
+    rig_check.check_arm(report, "ur5:10.0.0.5", opener, True, 0.005, 0.01)
+    text = report.out.getvalue()
+    assert report.failures == [], text
+    assert "safety_mode: NORMAL" in text and "robot_mode: RUNNING" in text and "fault: none" in text
+    rose = next(line for line in text.splitlines() if line.strip().startswith("rose"))
+    assert float(rose.split()[1]) == pytest.approx(5.0, abs=0.2), rose
+    assert np.allclose(robot.receive().getActualTCPPose()[:3], [0.4, 0.0, 0.3], atol=2e-4)
+
+
+def test_rig_check_does_not_move_a_protective_stopped_ur5(fake_ur5):
+    robot, opener = fake_ur5
+
+    def open_then_stop():  # the arm stops (a bump) after the adapter has started
+        arm = opener()
+        robot.protective_stop()
+        return arm
+
+    report = rig_check.Report(io.StringIO())
+    rig_check.check_arm(report, "ur5:10.0.0.5", open_then_stop, True, 0.005, 0.01)
+    (line,) = report.failures
+    assert line.startswith("arm (ur5:10.0.0.5): reports a fault: protective stop") and "not moving it" in line
+    assert "safety_mode: PROTECTIVE_STOP" in report.out.getvalue()
+    assert np.allclose(robot.receive().getActualTCPPose()[:3], [0.4, 0.0, 0.3], atol=1e-9)
+    # stopped before the adapter starts: it refuses to start, and the check says so for that arm
+    report = rig_check.Report(io.StringIO())
+    rig_check.check_arm(report, "ur5:10.0.0.5", opener, True, 0.005, 0.01)
+    (line,) = report.failures
+    assert line.startswith("arm (ur5:10.0.0.5): arm at 10.0.0.5: setWatchdog") and "refused" in line
+
+
 def test_without_ur_rtde_the_arm_check_says_to_install_the_rig_extra(monkeypatch):
     monkeypatch.setitem(sys.modules, "rtde_control", None)  # import rtde_control raises ImportError
     with pytest.raises(rig_check.CheckFailed, match=r"ur_rtde is not installed.*install the rig extra"):
