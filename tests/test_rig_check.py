@@ -128,6 +128,23 @@ def test_each_failure_names_its_device_its_address_and_the_likely_cause(tmp_path
            f" server at 127.0.0.1:{ns_port}" in out.getvalue()
 
 
+def test_rig_check_moves_the_softhand_adapter_on_the_firmware_emulator_and_writes_no_parameter():
+    from tests.softhand_emulator import SoftHandEmulator
+
+    with SoftHandEmulator(limits_ticks=(0, 16000)) as emu:
+        emu.position_ticks = 2000
+        spec = f"softhand:{emu.port}"
+        report = rig_check.Report(io.StringIO())
+        rig_check.check_hand(report, spec, lambda: rig_check.open_hand(spec, world=lambda: None), True, 300)
+        text = report.out.getvalue()
+        assert report.failures == [], text
+        assert "limits_ticks: [0, 16000]" in text and "position_ticks: 2000" in text
+        reached = next(line for line in text.splitlines() if line.strip().startswith("reached"))
+        assert float(reached.split()[1]) == pytest.approx(2300, abs=30), reached
+        assert float(reached.split()[5]) == pytest.approx(2000, abs=30), reached
+        assert emu.param_writes == [] and emu.stores == 0  # a bring-up never writes the device
+
+
 @pytest.fixture
 def fake_ur5():
     """The UR5 adapter on a fake controller that behaves as ur_rtde's control script does."""
