@@ -1,5 +1,6 @@
-"""``farm rig-check`` against a real local farm (name server, world service, five sensor nodes on the
-twin with the shipped models) with the mock hand and arm, and each failure it names."""
+"""``farm rig-check`` against a real local farm (name server, world service, five sensor nodes with the
+shipped models) with the mock hand and arm, on the SoftHand and UR5 adapters (firmware emulator, fake
+controller), and each failure it names."""
 
 from __future__ import annotations
 
@@ -8,28 +9,33 @@ import sys
 
 import numpy as np
 import pytest
+import yaml
 
 from control_pc import rig_check
 from control_pc.hardware.base import Arm
 from control_pc.launcher import LocalFarm, free_port
 from microtac_farm import FINGERS
-from tests.helpers import REPO
+from tests.helpers import REPO, write_sensor_config
 
 NODE_HZ = 10.0  # enough to see each node's rate; five 60 Hz cameras would load a small machine
 
 
 @pytest.fixture(scope="module")
-def live_farm(tmp_path_factory):
+def live_farm(tmp_path_factory, recording):
+    """A name server, the world service (for the mock hand and arm) and five sensor nodes replaying a
+    recording through the shipped models, processed as the live nodes process their frames."""
     tmp = tmp_path_factory.mktemp("rigcheck")
     local = LocalFarm(ns_port=free_port(), log_dir=tmp / "logs")
     try:
         local.start_name_server()
         local.start_world(free_port())
         for f in FINGERS:
-            local.start_node(str(REPO / "configs" / "sensors" / "live" / f"{f}.yaml"), port=free_port(),
-                             finger=f, wait=False,
-                             overrides={"source.renderer_args.provider_args.ns_port": local.ns_port,
-                                        "source.rate_hz": NODE_HZ})
+            live = yaml.safe_load((REPO / "configs" / "sensors" / "live" / f"{f}.yaml").read_text())
+            port = free_port()
+            model = {"weights": str(REPO / "weights" / f / "model.pt"), "runtime": "onnx"}
+            cfg = write_sensor_config(tmp / f"{f}.yaml", f, recording, port, local.ns_port,
+                                      processing=live["processing"], model=model, source={"rate_hz": NODE_HZ})
+            local.start_node(str(cfg), port=port, finger=f, wait=False)
         yield local
     finally:
         local.close()
