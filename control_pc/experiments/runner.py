@@ -11,9 +11,10 @@ Rigs:
   (``softhand:/dev/ttyUSB0``, ``ur5:10.0.0.2``) and a person at the console as the experimenter,
   otherwise the world service registered in that name server.
 
-Every run writes ``outputs/<exp>/<timestamp>/``: ``config.json``, ``log.txt``, ``ticks.csv`` (every
-control tick, flushed as written), ``trials.jsonl`` (each trial's metrics as it ends), and at the
-end ``summary.json``, ``summary.md`` and the plots.
+Configs, gains and the shipped models come from the data root (``microtac_farm.resources``). Every
+run writes ``outputs/<exp>/<timestamp>/`` under the working folder: ``config.json``, ``log.txt``,
+``ticks.csv`` (every control tick, flushed as written), ``trials.jsonl`` (each trial's metrics as it
+ends), and at the end ``summary.json``, ``summary.md`` and the plots.
 
 A trial passes, fails, or is not judged (``passed``: true, false, null) when what became of the
 object is not known (the real rig, no answer at the console): it never counts as passed. The exit
@@ -44,12 +45,11 @@ from control_pc.experiments.rig import (
     WorldExperimenter,
 )
 from control_pc.experiments.summary import summarise_run, timing_warning, write_summary
-from microtac_farm import FINGERS
+from microtac_farm import FINGERS, resources
 from microtac_farm.errors import ConfigError, FarmError
 from microtac_farm.runs import run_folder
 
 log = logging.getLogger(__name__)
-REPO = Path(__file__).resolve().parents[2]
 
 
 def _weights_overrides(runtime: str) -> dict:
@@ -79,8 +79,8 @@ class _Embedded:
                          "source.rate_hz": float(rate_hz) * float(speed)}
             if f in models:
                 overrides["model"] = models[f]["model"]
-            self.local.start_node(str(REPO / "configs" / "sensors" / "live" / f"{f}.yaml"), port=port,
-                                  finger=f, wait=False, overrides=overrides)
+            config = resources.data_path("configs", "sensors", "live", f"{f}.yaml")
+            self.local.start_node(str(config), port=port, finger=f, wait=False, overrides=overrides)
             self.node_uris[f] = f"PYRO:microtac.sensor.{f}@127.0.0.1:{port}"
         self.farm = SensorFarm("127.0.0.1", self.local.ns_port, stale_after_s=0.1 / speed).start()
         if not self.farm.wait_for(FINGERS, timeout_s=90):
@@ -94,7 +94,7 @@ class _Embedded:
         self.local.close()
 
 
-def build_rig(args, folder: Path, ticklog: TickLog):
+def build_rig(args, folder: Path, ticklog: TickLog, recording=None):
     loop_cfg = LoopConfig(rate_hz=args.rate_hz, max_reading_age_s=args.max_age_ms / 1000.0)
     if args.rig == "lockstep":
         from control_pc.control.lockstep import LockstepFingertips, LockstepRig, sensor_configs
@@ -103,7 +103,7 @@ def build_rig(args, folder: Path, ticklog: TickLog):
         from control_pc.world.world import World
 
         api = WorldAPI(World(load_world_params(args.world_config)))
-        live = sensor_configs(REPO / "configs" / "sensors" / "live")
+        live = sensor_configs(resources.data_path("configs", "sensors", "live"))
         configs = None if args.oracle else with_shipped_models(live, args.runtime)
         tips = LockstepFingertips(api, configs=configs, oracle=args.oracle,
                                   processing=live["index"].processing,
@@ -125,7 +125,8 @@ def build_rig(args, folder: Path, ticklog: TickLog):
         # simulated time: on the wall clock both are stretched by 1 / speed
         wall_cfg = dataclasses.replace(loop_cfg, rate_hz=args.rate_hz * speed,
                                        max_reading_age_s=loop_cfg.max_reading_age_s / speed)
-        rig = LiveExperimentRig(emb.farm, emb.hand, emb.arm, experimenter, wall_cfg, ticklog, emb.node_uris,
+        hand, arm = recording.wrap(emb.hand, emb.arm) if recording else (emb.hand, emb.arm)
+        rig = LiveExperimentRig(emb.farm, hand, arm, experimenter, wall_cfg, ticklog, emb.node_uris,
                                 time_scale=speed)
         return rig, emb
     # an existing farm
@@ -137,6 +138,8 @@ def build_rig(args, folder: Path, ticklog: TickLog):
         raise FarmError(f"the farm at {args.farm} did not deliver all five fingers within 30 s")
     hand, arm, experimenter = _hardware(args, host, int(port))
     ticklog.experimenter = experimenter
+    if recording:
+        hand, arm = recording.wrap(hand, arm)
     rig = LiveExperimentRig(farm, hand, arm, experimenter, loop_cfg, ticklog)
 
     class _Farm:
@@ -189,7 +192,7 @@ def with_shipped_models(configs: dict, runtime: str) -> dict:
 def _model_config(finger: str, runtime: str):
     from microtac_farm.config import ModelConfig
 
-    weights = REPO / "weights" / finger / "model.pt"
+    weights = resources.data_path("weights", finger, "model.pt")
     if not weights.is_file():
         raise FarmError(f"no shipped model for '{finger}' ({weights}); the experiments need the fingertips'"
                         " force predictions")
@@ -240,17 +243,24 @@ def run_experiment(args) -> int:
     if args.oracle_noise_mn < 0:
         raise ConfigError(f"--oracle-noise-mn must be >= 0, got {args.oracle_noise_mn}")
     args.speed = _speed(args)
+    if args.record and args.rig == "lockstep" and not args.farm:
+        raise ConfigError("--record keeps the frames the sensor nodes processed; the lock-step rig runs no"
+                          " nodes: record on the embedded default or a farm (--farm)")
     if args.latency_ms and (args.rig != "lockstep" or args.farm):
         raise ConfigError("--latency-ms delays the lock-step rig's readings; a live farm has its own latency"
                           " (each reading's age is in the tick log)")
+    for name in ("config", "gains", "world_config"):  # the working folder's, else the data root's
+        if getattr(args, name):
+            setattr(args, name, str(resources.user_path(getattr(args, name))))
     cfg = load_experiment_config(args.exp, args.config, _exp_overrides(args))
-    gains = load_gains(args.gains) if args.gains else load_gains()
+    gains = load_gains(args.gains)
     folder = run_folder(args.out, args.exp)
     handler = logging.FileHandler(folder / "log.txt")
     handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)-7s %(name)s: %(message)s"))
     logging.getLogger().addHandler(handler)
     (folder / "config.json").write_text(json.dumps(
         {"experiment": args.exp, "config": dataclasses.asdict(cfg), "gains": dataclasses.asdict(gains),
+         "data_root": str(resources.data_root()),
          "rig": args.rig if args.farm is None else f"farm {args.farm}", "hand": args.hand, "arm": args.arm,
          "oracle": args.oracle, "oracle_noise_mn": args.oracle_noise_mn, "runtime": args.runtime,
          "rate_hz": args.rate_hz,
@@ -260,11 +270,19 @@ def run_experiment(args) -> int:
                                     if args.rig == "lockstep" else None)}, indent=2, default=str))
     print(f"{args.exp}: writing {folder}/")
     ticklog = TickLog(folder / "ticks.csv")
-    rig = owner = None
+    rig = owner = recording = None
     results: list[dict] = []
     t0 = time.monotonic()
     try:
-        rig, owner = build_rig(args, folder, ticklog)
+        if args.record:
+            from control_pc.replay.record import RunRecording, save_references
+
+            clock = (lambda: args.speed * time.monotonic()) if args.speed != 1 else time.monotonic
+            recording = RunRecording(folder, clock)
+        rig, owner = build_rig(args, folder, ticklog, recording)
+        if recording:
+            recording.start_frames(rig.sensor_uris(), lambda: (ticklog.trial, ticklog.phase))
+            rig.on_references = lambda refs: save_references(recording.folder, ticklog.trial, refs)
         plan = _plan(args.exp, cfg)
         bar = tqdm(plan, desc=args.exp, unit="trial")
         warned = None
@@ -283,6 +301,10 @@ def run_experiment(args) -> int:
     finally:
         if rig is not None:
             rig.close()
+        if recording is not None:
+            kept = recording.close()
+            print(f"recorded {sum(k['frames'] for k in kept['frames'].values())} frames and"
+                  f" {kept['commands']} commands in {recording.folder}/")
         if owner is not None:
             owner.close()
         ticklog.close()
@@ -408,5 +430,8 @@ def register(subparsers) -> None:
                         " cameras and the loop together (1: real time). Default: 1 with 4 cores or"
                         " more, else 0.5 (two cores cannot keep five 60 Hz cameras, their models, the"
                         " world and the loop in real time)")
+    r.add_argument("--record", action="store_true",
+                   help="keep every frame each node processed and every hand and arm command in the run"
+                        " folder's record/ (for `farm replay`); live rigs only")
     r.add_argument("--out", default="outputs")
     r.set_defaults(func=run_experiment)
