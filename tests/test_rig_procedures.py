@@ -182,8 +182,8 @@ class OperatorOnTheWorld(WorldExperimenter):
 def _run_judged_by(monkeypatch, tmp_path, answers: str, *args):
     real = runner.build_rig
 
-    def build(a, folder, ticklog):
-        rig, owner = real(a, folder, ticklog)
+    def build(a, folder, ticklog, *more):
+        rig, owner = real(a, folder, ticklog, *more)
         operator = OperatorOnTheWorld(rig.experimenter.api, io.StringIO(answers))
         rig.experimenter = ticklog.experimenter = operator
         return rig, owner
