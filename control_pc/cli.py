@@ -101,7 +101,12 @@ def cmd_demo(args) -> int:
                     base_port=args.base_port, out_root=args.out, live=not args.quiet)
 
 
-def build_parser() -> argparse.ArgumentParser:
+#: Commands a sensor node's install runs (numpy, OpenCV, Pyro5, ONNX Runtime): their parser alone is
+#: built for them, so a node imports neither the control PC's nor the learning code.
+NODE_COMMANDS = ("ns", "sensor", "status")
+
+
+def build_parser(full: bool = True) -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="farm", description="microTac sensor farm and control PC")
     p.add_argument("--log-level", default="INFO", help="DEBUG, INFO, WARNING (default INFO)")
     sub = p.add_subparsers(dest="command", required=True)
@@ -128,6 +133,8 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--wait", type=float, default=1.5, help="seconds to measure before printing")
     st.add_argument("--serializer", default="msgpack")
     st.set_defaults(func=cmd_status)
+    if not full:
+        return p
 
     # the twin's and the data collection's commands live beside their code
     from control_pc.experiments import runner as experiment_commands
@@ -151,8 +158,29 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _command(argv: list[str]) -> Optional[str]:
+    """The subcommand's name: the first argument that is no option (nor --log-level's value)."""
+    skip = False
+    for arg in argv:
+        if skip:
+            skip = False
+        elif arg == "--log-level":
+            skip = True
+        elif not arg.startswith("-"):
+            return arg
+    return None
+
+
 def main(argv: Optional[list[str]] = None) -> int:
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    try:
+        parser = build_parser(full=_command(argv) not in NODE_COMMANDS)
+    except ImportError as exc:  # a node's install: the control and learning extras are not there
+        print(f"farm: only {', '.join(NODE_COMMANDS)} run on this install: the other commands need "
+              f"the control and train extras (module {exc.name!r} is missing): "
+              "pip install 'microtac-farm[control,train]'", file=sys.stderr)
+        return 2
+    args = parser.parse_args(argv)
     logging.basicConfig(level=args.log_level.upper(), format=LOG_FORMAT)
     try:
         return args.func(args) or 0

@@ -8,16 +8,18 @@
 # CPU-only or a Jetson (JetPack) wheel index instead of PyPI's default CUDA build.
 FROM python:3.11-slim
 ARG TORCH_SPEC=torch
+# --build-arg EXTRAS=node --build-arg TORCH_SPEC= builds a sensor node's image: no torch, scipy, matplotlib
+ARG EXTRAS=control,train
 ARG PIP_INDEX_URL
 ARG PIP_EXTRA_INDEX_URL
 RUN apt-get update && apt-get install -y --no-install-recommends libgl1 libglib2.0-0 v4l-utils \
     && rm -rf /var/lib/apt/lists/*
 WORKDIR /opt/microtac-farm
-RUN pip install --no-cache-dir "${TORCH_SPEC}"
+RUN if [ -n "${TORCH_SPEC}" ]; then pip install --no-cache-dir "${TORCH_SPEC}"; fi
 COPY pyproject.toml README.md ./
 COPY microtac_farm ./microtac_farm
 COPY control_pc ./control_pc
-RUN pip install --no-cache-dir .
+RUN pip install --no-cache-dir ".[${EXTRAS}]"
 COPY configs ./configs
 COPY weights ./weights
 ENTRYPOINT []

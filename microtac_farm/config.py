@@ -75,7 +75,7 @@ class SourceConfig:
     rate_hz: Optional[float] = None  # None: the recorded timestamps (time_s column)
     loop: bool = True
     start: int = 0
-    preload: bool = False  # decode every frame at start (short recordings of large frames)
+    preload: Optional[bool] = None  # decode every frame at start; null: when they fit 256 MB decoded
     # simulated
     renderer: Optional[str] = None  # "package.module:factory"
     renderer_args: dict = field(default_factory=dict)

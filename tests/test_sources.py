@@ -142,6 +142,47 @@ def test_preload_names_a_corrupt_frame_at_start(tmp_path):
         ReplaySource("index", str(tmp_path), rate_hz=10, preload=True).start()
 
 
+def test_a_replay_that_fits_in_memory_is_preloaded_by_default_and_never_decodes_again(tmp_path):
+    frames = synthetic_frames(6)
+    write_recording(tmp_path, frames)
+    with ReplaySource("index", str(tmp_path), rate_hz=200, loop=True) as src:
+        assert src.preloaded
+        seen = [src.next_frame(-1, timeout_s=2)]
+        while len(seen) < 13:
+            seen.append(src.next_frame(seen[-1].index, timeout_s=2))
+        health = src.health()
+    assert health["decodes"] == 0 and health["kept_frames"] == 6
+    for frame in seen:  # two laps and a bit: the frames are the recorded ones, in order
+        assert np.array_equal(frame.image, load_frame(tmp_path / "processed_images" / frame.tag))
+    names = [path.name for path in read_recording(tmp_path).images]
+    assert [f.tag for f in seen[:7]] == names + names[:1]
+    with pytest.raises(ValueError):
+        seen[0].image[0, 0] = 0  # shared by every reading of that frame: read-only
+
+
+def test_a_replay_too_big_to_preload_keeps_frames_as_it_decodes_them_up_to_the_limit(tmp_path):
+    frames = synthetic_frames(6)
+    write_recording(tmp_path, frames)
+    limit = 3 * frames[0].nbytes  # room for three frames of six
+    with ReplaySource("index", str(tmp_path), rate_hz=200, loop=True, cache_limit_bytes=limit) as src:
+        index = -1
+        for _ in range(12):  # two laps
+            index = src.next_frame(index, timeout_s=2).index
+        health = src.health()
+    assert not src.preloaded and health["kept_frames"] == 3
+    assert health["decodes"] == 6 + 3  # the first lap decodes all six, the second the three not kept
+
+
+def test_preload_false_decodes_every_frame_it_serves(tmp_path):
+    write_recording(tmp_path, synthetic_frames(3))
+    with ReplaySource("index", str(tmp_path), rate_hz=200, loop=False, preload=False,
+                      cache_limit_bytes=0) as src:
+        index = -1
+        for _ in range(3):
+            index = src.next_frame(index, timeout_s=2).index
+        assert src.health()["decodes"] == 3 and not src.preloaded
+
+
 def test_simulated_frames_are_stamped_at_their_exposure_not_after_their_rendering():
     # A frame shows the contact of the moment its renderer was asked for; a loaded machine takes
     # milliseconds to draw it, and that time is part of the reading's age (the control loop

@@ -123,3 +123,13 @@ def test_five_sensors_differ_by_seed_and_are_reproducible():
     for f in ("thumb", "index", "middle", "ring", "little"):  # one design: small deviations only
         p = make_sensor_params(f)
         assert abs(p.stiffness_scale - 1) <= 0.1 and max(map(abs, p.camera_offset_px)) <= 15
+
+
+def test_surface_rotation_is_scipys_fixed_axis_xy_euler():
+    from scipy.spatial.transform import Rotation
+
+    from microtac_farm.twin.contact import surface_rotation
+
+    for alpha, beta in np.random.default_rng(0).uniform(-40.0, 40.0, (50, 2)):
+        expected = Rotation.from_euler("xy", [alpha, beta], degrees=True).as_matrix()
+        np.testing.assert_allclose(surface_rotation(alpha, beta), expected, atol=1e-12)

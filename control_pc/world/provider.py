@@ -17,8 +17,8 @@ from __future__ import annotations
 import threading
 from typing import Optional
 
-from control_pc.world.api import contact_from_state
-from control_pc.world.service import find_world, world_proxy
+from control_pc.world.client import find_world, world_proxy
+from microtac_farm.twin.contact import ContactParams, ContactPose, solve_contact
 
 
 class WorldContactProvider:
@@ -44,7 +44,10 @@ class WorldContactProvider:
         proxy = self._proxy()
         if self._skin is None:
             self._skin = proxy.skin_params()
-        return contact_from_state(proxy.contact_state(finger), self._skin)
+        state = proxy.contact_state(finger)
+        pose = ContactPose(z_mm=state["z_mm"], alpha_deg=state["alpha_deg"], beta_deg=state["beta_deg"],
+                           x_mm=state["x_mm"], y_mm=state["y_mm"])
+        return solve_contact(pose, ContactParams(friction_coefficient=state["friction"], **self._skin))
 
     def close(self) -> None:
         for p in self._proxies:

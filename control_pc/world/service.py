@@ -21,6 +21,7 @@ import Pyro5.api
 import Pyro5.server
 
 from control_pc.world.api import WorldAPI
+from control_pc.world.client import WORLD_KIND, WORLD_NAME, find_world, world_proxy  # noqa: F401
 from control_pc.world.params import WorldParams
 from control_pc.world.world import World
 from microtac_farm.errors import NodeUnreachableError
@@ -29,8 +30,6 @@ from microtac_farm.timing import CycleTimer
 
 log = logging.getLogger(__name__)
 
-WORLD_NAME = "microtac.world"
-WORLD_KIND = "microtac.world"
 
 
 # Pyro5's @expose marks only a class's own methods: mark WorldAPI's (a flag on each function;
@@ -100,30 +99,6 @@ class WorldServer:
 
     def stop(self) -> None:
         self._stop.set()
-
-
-def world_proxy(uri: str, timeout_s: float = 1.0) -> Pyro5.api.Proxy:
-    proxy = Pyro5.api.Proxy(uri)
-    proxy._pyroTimeout = timeout_s
-    proxy._pyroSerializer = "msgpack"
-    return proxy
-
-
-def find_world(ns_host: str, ns_port: int, timeout_s: float = 10.0) -> str:
-    """The world's URI from the name server, waiting up to ``timeout_s`` for it to register."""
-    from microtac_farm.node.daemon import name_server_proxy
-
-    deadline = time.monotonic() + timeout_s
-    last = ""
-    while time.monotonic() < deadline:
-        try:
-            with name_server_proxy(ns_host, ns_port) as ns:
-                return str(ns.lookup(WORLD_NAME))
-        except Exception as exc:  # noqa: BLE001 - name server down or world not yet registered
-            last = str(exc)
-        time.sleep(0.1)
-    raise NodeUnreachableError(f"no world service registered in the name server at {ns_host}:{ns_port}"
-                               f" after {timeout_s:.0f} s ({last}); is `farm world` running?")
 
 
 class WorldClient:

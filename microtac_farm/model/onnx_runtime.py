@@ -1,19 +1,24 @@
-"""ONNX export of a trained model and an ONNX Runtime predictor, for nodes without PyTorch speed.
+"""ONNX export of a trained model and the ONNX Runtime predictor a sensor node runs (no torch).
 
 The ``.onnx`` file carries the weights' metadata (labels, ranges, image processing, fingertip) in its
 ``metadata_props``, so a node needs only the ``.onnx`` file. Predictions equal PyTorch's to 1e-4.
+``export_onnx`` also writes ``<model>.onnx.json``: the metadata for people, and the SHA-256 of the
+``.pt`` it was exported from, by which ``onnx_for`` knows the sibling export is current. Exporting
+needs torch and onnx (the ``train`` extra); running needs onnxruntime only.
 
 Example::
 
-    export_onnx("weights/index/model.pt")            # -> weights/index/model.onnx
+    export_onnx("weights/index/model.pt")            # -> weights/index/model.onnx (+ .onnx.json)
     pred = OnnxPredictor("weights/index/model.onnx", threads=1)
-    pred.predict(image_135x240_uint8)                # {'z_mm': ..., 'fz_n': ...}
+    pred.predict(image_90x160_uint8)                 # {'z_mm': ..., 'fz_n': ...}
 
-Sensor config: ``model: {weights: ../../weights/index/model.onnx, runtime: onnx}``.
+Sensor config: ``model: {weights: ../../weights/index/model.pt, runtime: onnx}`` runs the
+sibling ``model.onnx``; a path ending in ``.onnx`` runs that file.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import warnings
@@ -23,16 +28,29 @@ from typing import Optional
 import numpy as np
 
 from microtac_farm.errors import WeightsError
+from microtac_farm.model.metadata import WeightsMetadata
 from microtac_farm.model.predictor import Predictor
-from microtac_farm.model.weights import WeightsMetadata, load_model
 
 METADATA_KEY = "microtac_farm.weights_metadata"
+SIDECAR_FORMAT = "microtac-farm/onnx"
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def sidecar_path(onnx_path) -> Path:
+    """``model.onnx`` -> ``model.onnx.json``."""
+    return Path(f"{onnx_path}.json")
 
 
 def export_onnx(weights_path, out_path: Optional[os.PathLike] = None, opset: int = 17) -> Path:
-    """Write ``<weights>.onnx`` (batch dimension dynamic) with the metadata embedded."""
+    """Write ``<weights>.onnx`` (batch dimension dynamic) with the metadata embedded, and
+    ``<weights>.onnx.json`` naming the ``.pt``'s SHA-256 (needs torch and onnx)."""
     import onnx
     import torch
+
+    from microtac_farm.model.weights import load_model
 
     weights_path = Path(weights_path)
     out = Path(out_path) if out_path else weights_path.with_suffix(".onnx")
@@ -47,25 +65,43 @@ def export_onnx(weights_path, out_path: Optional[os.PathLike] = None, opset: int
     entry = proto.metadata_props.add()
     entry.key, entry.value = METADATA_KEY, json.dumps(meta.to_dict())
     onnx.save(proto, str(out))
+    if out_path is None:  # the sibling export: say what it was made from
+        info = {"format": SIDECAR_FORMAT, "onnx_file": out.name, "sha256": _sha256(out),
+                "source": weights_path.name, "source_sha256": _sha256(weights_path), "opset": opset,
+                "note": "human-readable copy of the metadata the .onnx carries; onnx_for runs the "
+                        ".onnx in place of the .pt while source_sha256 is the .pt's",
+                "metadata": meta.to_dict()}
+        sidecar_path(out).write_text(json.dumps(info, indent=2) + "\n")
     return out
+
+
+def sibling_is_current(weights_path) -> bool:
+    """True when ``<weights>.onnx`` exists and its ``.onnx.json`` names this ``.pt``'s SHA-256."""
+    path = Path(weights_path)
+    sibling = path.with_suffix(".onnx")
+    side = sidecar_path(sibling)
+    if not (sibling.is_file() and side.is_file() and path.is_file()):
+        return False
+    try:
+        info = json.loads(side.read_text())
+    except (OSError, json.JSONDecodeError):
+        return False
+    return isinstance(info, dict) and info.get("source_sha256") == _sha256(path)
 
 
 def onnx_for(weights_path) -> Path:
     """The ONNX model for a weights file: an ``.onnx`` as given; for a ``.pt`` its sibling
-    ``.onnx`` if present, else an export cached under ``~/.cache/microtac-farm/onnx/`` keyed by the
-    weights' content (the shipped fingertip models keep only the ``.pt`` in git, 20 MB being the
-    budget; the export takes a second or two once)."""
-    import hashlib
-
+    ``.onnx`` when its ``.onnx.json`` names the ``.pt``'s SHA-256 (the shipped models have one), else
+    an export cached under ``~/.cache/microtac-farm/onnx/`` keyed by the weights' content, which
+    needs torch (the export takes a second or two once)."""
     path = Path(weights_path)
     if path.suffix == ".onnx":
         return path
-    sibling = path.with_suffix(".onnx")
-    if sibling.is_file() and sibling.stat().st_mtime >= path.stat().st_mtime:
-        return sibling
     if not path.is_file():
         raise WeightsError(f"weights file {path} does not exist")
-    digest = hashlib.sha256(path.read_bytes()).hexdigest()[:16]
+    if sibling_is_current(path):
+        return path.with_suffix(".onnx")
+    digest = _sha256(path)[:16]
     cache = Path(os.environ.get("MICROTAC_CACHE", Path.home() / ".cache" / "microtac-farm")) / "onnx"
     try:
         cache.mkdir(parents=True, exist_ok=True)
@@ -76,6 +112,15 @@ def onnx_for(weights_path) -> Path:
         cache.mkdir(parents=True, exist_ok=True)
     out = cache / f"{path.parent.name}-{digest}.onnx"
     if not out.is_file():
+        try:
+            import torch  # noqa: F401  (the export needs it; a node install has none)
+        except ImportError as exc:
+            raise WeightsError(
+                f"weights file {path} has no current ONNX export beside it ({path.with_suffix('.onnx')}"
+                f" with a {sidecar_path(path.with_suffix('.onnx')).name} naming this file's SHA-256), "
+                "and this install has no torch to export one: run `farm export-onnx --weights "
+                f"{path}` where torch is installed, or point model.weights at an .onnx file"
+            ) from exc
         tmp = out.with_suffix(f".{os.getpid()}.tmp.onnx")
         export_onnx(path, tmp)
         os.replace(tmp, out)  # atomic: five nodes may export at once

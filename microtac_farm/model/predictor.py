@@ -2,9 +2,10 @@
 
 ``Predictor`` is the runtime-independent front: it checks images, and turns the network's
 [-1, 1] outputs into physical units keyed ``z_mm, alpha_deg, beta_deg, fx_n, fy_n, fz_n``.
-A runtime only implements ``_run`` (uint8 batch -> scaled outputs); ``TorchPredictor`` is the
-PyTorch one, and ``load_predictor`` picks the runtime named in a ``ModelConfig`` (an ONNX runtime
-can be added there later).
+A runtime only implements ``_run`` (uint8 batch -> scaled outputs): ``OnnxPredictor``
+(``microtac_farm.model.onnx_runtime``, a sensor node's default, no torch) or ``TorchPredictor``
+(``microtac_farm.model.torch_runtime``). ``load_predictor`` picks the runtime a ``ModelConfig`` names
+and imports only that one, so importing this module never imports torch.
 
 Example::
 
@@ -20,18 +21,14 @@ Example::
 from __future__ import annotations
 
 import abc
-import os
-from pathlib import Path
 from typing import Callable
 
 import numpy as np
-import torch
 
 from microtac_farm.config import ModelConfig
-from microtac_farm.errors import ConfigError, WeightsError
-from microtac_farm.model.cnn import PoseForceCNN
+from microtac_farm.errors import WeightsError
 from microtac_farm.model.labels import from_unit_range, output_keys
-from microtac_farm.model.weights import WeightsMetadata, load_weights
+from microtac_farm.model.metadata import WeightsMetadata
 
 
 class Predictor(abc.ABC):
@@ -90,45 +87,10 @@ class Predictor(abc.ABC):
         return dict(zip(self._keys, values.tolist()))
 
 
-class TorchPredictor(Predictor):
-    """PyTorch runtime: loads ``weights_path`` at construction (``WeightsError`` if unusable).
+def _torch(cfg: ModelConfig) -> Predictor:
+    from microtac_farm.model.torch_runtime import TorchPredictor
 
-    ``threads`` > 0 sets ``torch.set_num_threads`` (process-wide); 0 or less leaves it alone.
-    """
-
-    def __init__(self, weights_path: str | os.PathLike, device: str = "cpu",
-                 threads: int = 1) -> None:
-        path = Path(weights_path)
-        metadata, state_dict = load_weights(path)
-        super().__init__(metadata, f"weights file {path}")
-        self.weights_path = path
-        if threads > 0:
-            torch.set_num_threads(threads)
-        try:
-            self.device = torch.device(device)
-        except RuntimeError as exc:
-            raise ConfigError(f"model device {device!r} is not a torch device ({exc}); "
-                              "use cpu, cuda or cuda:N") from exc
-        net = PoseForceCNN(metadata.architecture)
-        try:
-            net.load_state_dict(state_dict, strict=True)
-        except RuntimeError as exc:  # load_weights checked keys and shapes; this is a backstop
-            raise WeightsError(f"weights file {path}: cannot load the state dict: {exc}") from exc
-        try:
-            self.model = net.to(self.device).eval()
-        except (RuntimeError, AssertionError) as exc:
-            raise ConfigError(f"model device {device!r} is not usable here ({exc}); "
-                              "set model.device: cpu in the sensor config") from exc
-
-    def _run(self, images: np.ndarray) -> np.ndarray:
-        with torch.inference_mode():
-            x = torch.from_numpy(np.ascontiguousarray(images)).to(self.device)
-            x = x.unsqueeze(1).float().div_(255.0)
-            return self.model(x).to("cpu", torch.float64).numpy()
-
-    def __repr__(self) -> str:
-        return (f"TorchPredictor({str(self.weights_path)!r}, device={str(self.device)!r}, "
-                f"finger={self.metadata.finger!r})")
+    return TorchPredictor(cfg.weights, device=cfg.device, threads=cfg.threads)
 
 
 def _onnx(cfg: ModelConfig) -> Predictor:
@@ -139,7 +101,7 @@ def _onnx(cfg: ModelConfig) -> Predictor:
 
 #: Runtime name -> factory(model_cfg).
 RUNTIMES: dict[str, Callable[[ModelConfig], Predictor]] = {
-    "torch": lambda cfg: TorchPredictor(cfg.weights, device=cfg.device, threads=cfg.threads),
+    "torch": _torch,
     "onnx": _onnx,
 }
 
@@ -160,3 +122,12 @@ def load_predictor(model_cfg: ModelConfig) -> Predictor:
             f"model.runtime must be one of {sorted(RUNTIMES)}"
         )
     return factory(model_cfg)
+
+
+def __getattr__(name: str):
+    """``TorchPredictor`` is importable from here as before, loading torch only when asked for."""
+    if name == "TorchPredictor":
+        from microtac_farm.model.torch_runtime import TorchPredictor
+
+        return TorchPredictor
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

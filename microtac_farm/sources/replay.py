@@ -1,5 +1,10 @@
 """Replay of recorded frames (the lab layout), at a configured rate or at the recorded timestamps.
 
+Decoded frames are kept: ``preload`` None (the default) decodes every frame at start when the
+decoded recording fits ``PRELOAD_LIMIT_BYTES`` (256 MB), True always, False never; frames not
+preloaded are kept as they are first decoded, up to the same limit, so a looping replay decodes
+each PNG once. Kept frames are read-only arrays shared by every reading of them.
+
 Example::
 
     with ReplaySource("index", "../shared/data/tactip_real/cr_tactip/train", rate_hz=60) as src:
@@ -14,15 +19,19 @@ from typing import Optional
 
 import numpy as np
 
-from microtac_farm.errors import FrameError, SourceClosedError
+from microtac_farm.errors import CorruptFrameError, FrameError, SourceClosedError
 from microtac_farm.recordings import Recording, load_frame, read_recording
 from microtac_farm.sources.base import FrameSource
 from microtac_farm.timing import CycleTimer
 
+#: The most decoded frame data a replay keeps in memory (preloaded or kept as first decoded).
+PRELOAD_LIMIT_BYTES = 256 * 2**20
+
 
 class ReplaySource(FrameSource):
     def __init__(self, name: str, path: str, rate_hz: Optional[float] = None, loop: bool = True,
-                 start: int = 0, recording: Optional[Recording] = None, preload: bool = False):
+                 start: int = 0, recording: Optional[Recording] = None, preload: Optional[bool] = None,
+                 cache_limit_bytes: int = PRELOAD_LIMIT_BYTES):
         super().__init__(name)
         self.path = path
         self.recording = recording or read_recording(path)
@@ -36,8 +45,13 @@ class ReplaySource(FrameSource):
         self._t0: Optional[float] = None
         self._offsets = self._recorded_offsets() if rate_hz is None else None
         self._played = 0
+        if preload not in (None, True, False):
+            raise FrameError(f"replay '{name}': preload must be true, false or null (auto), got {preload!r}")
         self.preload = preload
+        self.cache_limit_bytes = int(cache_limit_bytes)
         self._decoded: dict[int, np.ndarray] = {}
+        self._decoded_bytes = 0
+        self._decodes = 0  # PNG decodes since start (after a preload, none)
 
     @classmethod
     def from_config(cls, name: str, cfg) -> ReplaySource:
@@ -45,9 +59,35 @@ class ReplaySource(FrameSource):
                    preload=cfg.preload)
 
     def _open(self) -> None:
-        """With ``preload``, decode every frame now (a corrupt one fails the start, by name)."""
-        if self.preload:
-            self._decoded = {i: load_frame(p) for i, p in enumerate(self.recording.images)}
+        """Preload (see the module doc): decode every frame now. With ``preload: true`` a corrupt
+        frame fails the start, by name; by default it is left to the replay, which skips and counts
+        it as it does any corrupt frame."""
+        if self.preload is False:
+            return
+        images = self.recording.images
+        for i, path in enumerate(images):
+            try:
+                image = load_frame(path)
+            except CorruptFrameError:
+                if self.preload:
+                    raise
+                continue
+            too_big = image.nbytes * len(images) > self.cache_limit_bytes
+            if self.preload is None and not self._decoded and too_big:
+                return  # too big to preload: frames are kept as they are decoded, up to the limit
+            self._keep(i, image, force=True)
+
+    def _keep(self, position: int, image: np.ndarray, force: bool = False) -> np.ndarray:
+        if force or self._decoded_bytes + image.nbytes <= self.cache_limit_bytes:
+            image.setflags(write=False)
+            self._decoded[position] = image
+            self._decoded_bytes += image.nbytes
+        return image
+
+    @property
+    def preloaded(self) -> bool:
+        """True when every frame is decoded and kept (a corrupt one never is)."""
+        return len(self._decoded) == len(self.recording)
 
     def _recorded_offsets(self) -> np.ndarray:
         t = self.recording.times_s - self.recording.times_s[0]
@@ -70,10 +110,15 @@ class ReplaySource(FrameSource):
         self._position = (position + 1) % n
         self._played += 1
         image = self._decoded.get(position)
-        return (load_frame(path) if image is None else image), path.name
+        if image is None:
+            self._decodes += 1
+            image = self._keep(position, load_frame(path))
+        return image, path.name
 
     def health(self) -> dict:
         out = super().health()
         out.update(path=str(self.path), position=self._position, loop=self.loop,
-                   rate_hz=self.rate_hz, pacing=self._timer.stats())
+                   rate_hz=self.rate_hz, pacing=self._timer.stats(), preloaded=self.preloaded,
+                   kept_frames=len(self._decoded), kept_mb=round(self._decoded_bytes / 2**20, 1),
+                   decodes=self._decodes)
         return out

@@ -29,7 +29,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 
 @dataclass(frozen=True)
@@ -81,8 +80,17 @@ class Contact:
 
 
 def surface_rotation(alpha_deg: float, beta_deg: float) -> np.ndarray:
-    """Surface frame -> sensor frame: rotation about x by alpha, then about y by beta."""
-    return Rotation.from_euler("xy", [alpha_deg, beta_deg], degrees=True).as_matrix()
+    """Surface frame -> sensor frame: rotation about x by alpha, then about y by beta (fixed axes,
+    ``Ry(beta) @ Rx(alpha)``; scipy's ``Rotation.from_euler("xy", ...)``, without scipy on a node).
+
+    >>> np.allclose(surface_rotation(90.0, 0.0) @ [0.0, 1.0, 0.0], [0.0, 0.0, 1.0])
+    True
+    """
+    a, b = np.radians(alpha_deg), np.radians(beta_deg)
+    ca, sa, cb, sb = np.cos(a), np.sin(a), np.cos(b), np.sin(b)
+    rx = np.array([[1.0, 0.0, 0.0], [0.0, ca, -sa], [0.0, sa, ca]])
+    ry = np.array([[cb, 0.0, sb], [0.0, 1.0, 0.0], [-sb, 0.0, cb]])
+    return ry @ rx
 
 
 def normal_force_n(z_mm: float, params: ContactParams) -> float:

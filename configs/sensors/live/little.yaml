@@ -20,7 +20,7 @@ processing:
 reference: null           # taken at start from the first (out of contact) frame
 model:
   weights: ../../../weights/little/model.pt   # standard transfer (docs/models/README.md)
-  runtime: onnx           # exported from the .pt on first use; torch gives the same to 1e-4
+  runtime: onnx           # runs the model.onnx exported beside it (no torch); torch gives the same to 1e-4
 node:
   host: 127.0.0.1
   port: 9105
