@@ -137,6 +137,7 @@ def build_parser(full: bool = True) -> argparse.ArgumentParser:
         return p
 
     # the twin's and the data collection's commands live beside their code
+    from control_pc import bench as bench_commands
     from control_pc.experiments import runner as experiment_commands
     from control_pc.world import commands as world_commands
     from microtac_farm.collection import commands as collection_commands
@@ -144,7 +145,7 @@ def build_parser(full: bool = True) -> argparse.ArgumentParser:
     from microtac_farm.twin import commands as twin_commands
 
     for module in (collection_commands, twin_commands, learning_commands, world_commands,
-                   experiment_commands):
+                   experiment_commands, bench_commands):
         module.register(sub)
 
     d = sub.add_parser("demo", help="embedded default: name server + five replay nodes + client")
