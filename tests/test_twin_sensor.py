@@ -121,6 +121,25 @@ def test_camera_noise_added_in_uint8_parts_is_the_clipped_int16_sum_bit_for_bit(
         assert np.array_equal(parts.add_at(frame, index), expected)
 
 
+def test_camera_noise_held_as_its_uint8_parts_gives_the_same_fields():
+    # After the first add_* the int16 fields are dropped when the uint8 parts hold them exactly;
+    # next() and at() must give the values they gave before.
+    from microtac_farm.twin.sensor import CameraNoise
+
+    shape = (40, 64)
+    fresh = CameraNoise(shape, std=6.0, seed=[5], fields=3, margin_px=8)
+    used = CameraNoise(shape, std=6.0, seed=[5], fields=3, margin_px=8)
+    used.add_at(np.zeros(shape, np.uint8), 0)  # builds the parts
+    assert all(f is None for f in used._fields)
+    for index in (-1, 0, 3, 11):
+        a, b = fresh.at(index), used.at(index)
+        assert a.dtype == b.dtype == np.int16 and np.array_equal(a, b)
+    wide = CameraNoise(shape, std=400.0, seed=[5], fields=2, margin_px=8)  # beyond the parts' range
+    before = wide.at(2).copy()
+    wide.add_at(np.zeros(shape, np.uint8), 0)
+    assert np.array_equal(wide.at(2), before)
+
+
 def test_a_contact_that_has_not_moved_draws_the_same_frame_without_drawing_it_again():
     # A grasp at rest, or a fingertip out of contact, asks for the same markers frame after frame;
     # the twin reuses the markers it drew (to the 1/16 px cv2 draws them at), and the frames are

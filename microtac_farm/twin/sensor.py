@@ -85,6 +85,9 @@ class CameraNoise:
         if self._parts is None:
             self._parts = [(np.clip(f, 0, 255).astype(np.uint8),
                             np.clip(-f.astype(np.int32), 0, 255).astype(np.uint8)) for f in self._fields]
+            if all(int(np.abs(f.astype(np.int32)).max()) <= 255 for f in self._fields):
+                # the parts hold the fields exactly (pos - neg): keep one copy, not two (17 MB a node)
+                self._fields = [None] * len(self._fields)
         k, dy, dx = self._pick(rng)
         h, w = self.shape
         pos, neg = self._parts[k]
@@ -99,7 +102,11 @@ class CameraNoise:
     def _window(self, rng: np.random.Generator) -> np.ndarray:
         h, w = self.shape
         k, dy, dx = self._pick(rng)
-        return self._fields[k][dy:dy + h, dx:dx + w]  # a view: int16, the frame's shape
+        field = self._fields[k]
+        if field is None:  # held as its uint8 parts (after an add_*): the same values, as int16
+            pos, neg = self._parts[k]
+            return pos[dy:dy + h, dx:dx + w].astype(np.int16) - neg[dy:dy + h, dx:dx + w]
+        return field[dy:dy + h, dx:dx + w]  # a view: int16, the frame's shape
 
 
 class TwinSensor:
