@@ -26,7 +26,6 @@ import json
 import os
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 from typing import Callable, Optional
@@ -186,13 +185,16 @@ class HoldController:
         return Command(hand_position_ticks=float(inputs.hand_position_ticks), arm_velocity=np.zeros(6))
 
 
-def bench_farm_and_loop(folder: Path, duration_s: float, speed: float) -> dict:
+def bench_farm_and_loop(folder: Path, duration_s: float, speed: float, shared_state: bool = True) -> dict:
     from control_pc.control.loop import ControlLoop, LoopConfig
     from control_pc.experiments.runner import _Embedded
+    from control_pc.hardware.mock import MockArm, MockHand
     from microtac_farm import FINGERS
 
     emb = _Embedded(folder / "processes", "onnx", speed=speed)
     try:
+        if not shared_state:  # each query its own world call (5 a tick), as the lock-step rig does
+            emb.hand, emb.arm = MockHand(emb.world), MockArm(emb.world)
         emb.hand.activate()
         ages = {f: [] for f in FINGERS}
         compute_ms, stale = [], []
@@ -230,9 +232,11 @@ def bench_farm_and_loop(folder: Path, duration_s: float, speed: float) -> dict:
         wall = w1 - w0
         share = {k: (c1[k] - c0[k]) / wall * 100 for k in pids}
         share.update({k: (t1[k] - t0[k]) / wall * 100 for k in threads})
-        loop_cpu_per_tick_ms = (t1["control PC: loop thread"] - t0["control PC: loop thread"]) / max(1, ticks) * 1e3
+        loop_key = "control PC: loop thread"
+        loop_cpu_per_tick_ms = (t1[loop_key] - t0[loop_key]) / max(1, ticks) * 1e3
         return {
             "speed": speed, "duration_s": wall, "ticks": ticks,
+            "world_calls_per_tick": 3 if shared_state else 5,
             "delivered_hz": {f: (idx1[f] - idx0[f]) / wall / speed for f in FINGERS},
             "reading_age_ms": {f: _stats(ages[f][n0:], 1e3) for f in FINGERS},
             "stale_tick_fraction": float(np.mean(stale[n0:])) if stale[n0:] else None,
@@ -332,16 +336,18 @@ def format_report(res: dict) -> str:
         lines.append(f"  {name:<42} {ms:6.2f}   {ms / limit * 100:5.1f} % of the limit")
     lines += ["", "Node process           first reading  CPU to it   RSS      CPU/frame  frames/s  torch"]
     for name, n in res["nodes"].items():
-        lines.append(f"  {name:<20} {n['start_to_first_reading_s']:8.2f} s  {n['cpu_to_first_reading_s']:7.2f} s"
+        lines.append(f"  {name:<20} {n['start_to_first_reading_s']:8.2f} s"
+                     f"  {n['cpu_to_first_reading_s']:7.2f} s"
                      f"  {n['rss_mb']:5.0f} MB  {n['cpu_per_frame_ms']:7.2f} ms  {n['frames_per_s']:7.1f}"
                      f"   {'yes' if n['torch_mapped'] else 'no'}")
     f = res["farm"]
     lines += ["", f"Five live-twin nodes + world + loop at speed {f['speed']:g}, {f['duration_s']:.0f} s"
-              f" ({f['ticks']} ticks):",
+              f" ({f['ticks']} ticks, {f['world_calls_per_tick']} world calls a tick):",
               "  finger   delivered   reading age at use p50 / p99 (ms)"]
     for finger, hz in f["delivered_hz"].items():
         a = f["reading_age_ms"][finger]
-        lines.append(f"  {finger:<8} {hz:6.1f} Hz   {a.get('p50', float('nan')):6.1f} / {a.get('p99', float('nan')):6.1f}")
+        p50, p99 = a.get("p50", float("nan")), a.get("p99", float("nan"))
+        lines.append(f"  {finger:<8} {hz:6.1f} Hz   {p50:6.1f} / {p99:6.1f}")
     lp = f["loop"]
     lines += [f"  loop: period p50 {lp.get('period_p50_ms', float('nan')):.1f} ms (target"
               f" {lp['period_target_ms']:.1f}), jitter p50 {lp.get('jitter_p50_ms', float('nan')):.1f} /"
@@ -362,13 +368,14 @@ def format_report(res: dict) -> str:
         lines.append("  transport                   round trip p50 / p99     client CPU   server CPU")
         for name in ("Pyro5 + msgpack", "ZeroMQ REQ/REP + msgpack"):
             x = r[name]
-            lines.append(f"  {name:<26} {x['round_trip_us']['p50']:7.0f} / {x['round_trip_us']['p99']:6.0f} us"
+            trip = x["round_trip_us"]
+            lines.append(f"  {name:<26} {trip['p50']:7.0f} / {trip['p99']:6.0f} us"
                          f"   {x['client_cpu_us']:7.0f} us   {x['server_cpu_us']:7.0f} us")
     return "\n".join(lines)
 
 
 def run_bench(out_root: str = "outputs", duration_s: float = 10.0, speed: float = 1.0,
-              stage_frames: int = 200) -> int:
+              stage_frames: int = 200, shared_state: bool = True) -> int:
     from control_pc.launcher import LocalFarm, free_port
     from microtac_farm.runs import run_folder
 
@@ -386,7 +393,7 @@ def run_bench(out_root: str = "outputs", duration_s: float = 10.0, speed: float 
             local, REPO / "configs" / "sensors" / "live" / f"{FINGER}.yaml",
             {"source.renderer_args.provider_args.ns_port": local.ns_port}, settle_s=3.0)
     print("farm and loop ...", file=sys.stderr, flush=True)
-    res["farm"] = bench_farm_and_loop(folder, duration_s, speed)
+    res["farm"] = bench_farm_and_loop(folder, duration_s, speed, shared_state)
     print("rpc ...", file=sys.stderr, flush=True)
     res["rpc"] = bench_rpc()
     text = format_report(res)
@@ -404,4 +411,7 @@ def register(subparsers) -> None:
     b.add_argument("--speed", type=float, default=1.0, help="world and camera speed (1: real time)")
     b.add_argument("--frames", type=int, default=200, help="frames per stage measurement")
     b.add_argument("--out", default="outputs", help="results go to <out>/bench/<timestamp>/")
-    b.set_defaults(func=lambda a: run_bench(a.out, a.duration, a.speed, a.frames))
+    b.add_argument("--world-call-per-query", action="store_true",
+                   help="the mock hand and arm make a world call per query (5 a tick), for comparison")
+    b.set_defaults(func=lambda a: run_bench(a.out, a.duration, a.speed, a.frames,
+                                            not a.world_call_per_query))

@@ -58,7 +58,7 @@ class _Embedded:
     def __init__(self, folder: Path, runtime: str, oracle: bool = False, speed: float = 1.0,
                  rate_hz: float = 60.0):
         from control_pc.farm.client import SensorFarm
-        from control_pc.hardware.mock import MockArm, MockHand
+        from control_pc.hardware.mock import mock_rig
         from control_pc.launcher import LocalFarm, free_port
         from control_pc.world.service import WorldClient, find_world
 
@@ -83,7 +83,8 @@ class _Embedded:
             raise FarmError("the five sensor nodes did not all start: " + "; ".join(
                 f"{s.finger}: {s.reason}" for s in self.farm.status()))
         self.world = WorldClient(find_world("127.0.0.1", self.local.ns_port))
-        self.hand, self.arm = MockHand(self.world), MockArm(self.world)
+        # one state call serves a tick's hand and arm queries (3 world calls a tick, not 5)
+        self.hand, self.arm = mock_rig(self.world, state_max_age_s=0.005)
 
     def close(self) -> None:
         self.farm.close()

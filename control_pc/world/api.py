@@ -52,6 +52,11 @@ class WorldAPI:
                     "current_ma": int(round(40.0 + 110.0 * w.grasp_force_n())),
                     "active": bool(w.hand_active)}
 
+    def rig_state(self) -> dict:
+        """``{"hand": hand_state(), "arm": arm_state()}`` of one instant, in one call."""
+        with self.lock:
+            return {"hand": self.hand_state(), "arm": self.arm_state()}
+
     # ---- arm --------------------------------------------------------------------------------
     def arm_state(self) -> dict:
         with self.lock:
