@@ -121,23 +121,21 @@ def test_camera_noise_added_in_uint8_parts_is_the_clipped_int16_sum_bit_for_bit(
         assert np.array_equal(parts.add_at(frame, index), expected)
 
 
-def test_camera_noise_held_as_its_uint8_parts_gives_the_same_fields():
-    # After the first add_* the int16 fields are dropped when the uint8 parts hold them exactly;
-    # next() and at() must give the values they gave before.
+def test_camera_noise_held_as_its_uint8_parts_gives_the_int16_fields_it_was_drawn_as():
+    # The int16 fields are kept only where the uint8 parts cannot hold them (|value| > 255):
+    # at() gives the drawn values either way, and the same frame noise whatever the std.
     from microtac_farm.twin.sensor import CameraNoise
 
     shape = (40, 64)
-    fresh = CameraNoise(shape, std=6.0, seed=[5], fields=3, margin_px=8)
-    used = CameraNoise(shape, std=6.0, seed=[5], fields=3, margin_px=8)
-    used.add_at(np.zeros(shape, np.uint8), 0)  # builds the parts
-    assert all(f is None for f in used._fields)
-    for index in (-1, 0, 3, 11):
-        a, b = fresh.at(index), used.at(index)
-        assert a.dtype == b.dtype == np.int16 and np.array_equal(a, b)
-    wide = CameraNoise(shape, std=400.0, seed=[5], fields=2, margin_px=8)  # beyond the parts' range
-    before = wide.at(2).copy()
-    wide.add_at(np.zeros(shape, np.uint8), 0)
-    assert np.array_equal(wide.at(2), before)
+    for std in (6.0, 400.0):
+        noise = CameraNoise(shape, std=std, seed=[5], fields=3, margin_px=8)
+        rng = np.random.default_rng([5])
+        drawn = [rng.normal(0, std, (48, 72)).astype(np.int16) for _ in range(3)]
+        assert all((f is None) == (std == 6.0) for f in noise._fields)
+        for index in (-1, 0, 3, 11):
+            k, dy, dx = noise._pick(noise._indexed(index))
+            got = noise.at(index)
+            assert got.dtype == np.int16 and np.array_equal(got, drawn[k][dy:dy + 40, dx:dx + 64])
 
 
 def test_a_contact_that_has_not_moved_draws_the_same_frame_without_drawing_it_again():

@@ -51,9 +51,15 @@ class CameraNoise:
         self._seed = list(np.atleast_1d(seed).astype(np.int64))
         rng = np.random.default_rng(self._seed)
         h, w = self.shape
-        self._fields = [rng.normal(0, std, (h + self.margin_px, w + self.margin_px)).astype(np.int16)
-                        for _ in range(max(1, int(fields)))] if std > 0 else []
-        self._parts: Optional[list] = None  # the fields as uint8 positive and negative parts (add_*)
+        # each field is kept as its uint8 positive and negative parts (add_* adds one and subtracts
+        # the other); the int16 field itself only where the parts cannot hold it (|value| > 255)
+        self._fields: list = []
+        self._parts: list = []
+        for _ in range(max(1, int(fields)) if std > 0 else 0):
+            f = rng.normal(0, std, (h + self.margin_px, w + self.margin_px)).astype(np.int16)
+            self._parts.append((np.clip(f, 0, 255).astype(np.uint8),
+                                np.clip(-f.astype(np.int32), 0, 255).astype(np.uint8)))
+            self._fields.append(f if int(np.abs(f.astype(np.int32)).max()) > 255 else None)
         self._stream = np.random.default_rng(self._seed + [1])
 
     def __bool__(self) -> bool:
@@ -82,12 +88,6 @@ class CameraNoise:
         # the field's positive and negative parts as uint8: adding one and subtracting the other,
         # each saturating, is the int16 sum clipped to 0-255 to the bit, at a third of its cost (no
         # int16 copy of the frame; a node adds a field to 60 frames a second)
-        if self._parts is None:
-            self._parts = [(np.clip(f, 0, 255).astype(np.uint8),
-                            np.clip(-f.astype(np.int32), 0, 255).astype(np.uint8)) for f in self._fields]
-            if all(int(np.abs(f.astype(np.int32)).max()) <= 255 for f in self._fields):
-                # the parts hold the fields exactly (pos - neg): keep one copy, not two (17 MB a node)
-                self._fields = [None] * len(self._fields)
         k, dy, dx = self._pick(rng)
         h, w = self.shape
         pos, neg = self._parts[k]
@@ -103,7 +103,7 @@ class CameraNoise:
         h, w = self.shape
         k, dy, dx = self._pick(rng)
         field = self._fields[k]
-        if field is None:  # held as its uint8 parts (after an add_*): the same values, as int16
+        if field is None:  # held as its uint8 parts: the same values, as int16
             pos, neg = self._parts[k]
             return pos[dy:dy + h, dx:dx + w].astype(np.int16) - neg[dy:dy + h, dx:dx + w]
         return field[dy:dy + h, dx:dx + w]  # a view: int16, the frame's shape
