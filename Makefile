@@ -45,6 +45,7 @@ test-slow: setup
 	$(PY) -m pytest -q -m slow $(PYTEST_ARGS)
 
 bench: setup
+	$(VENV)/bin/farm bench
 	$(PY) benchmarks/bench_pipeline.py
 	$(PY) benchmarks/bench_serializers.py
 
