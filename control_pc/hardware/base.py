@@ -65,6 +65,11 @@ class Hand(abc.ABC):
     def current_ma(self) -> int:
         """The measured motor current."""
 
+    def describe(self) -> dict:
+        """What a bring-up prints: which device this is, its limits, position and current."""
+        return {"name": self.name, "limits_ticks": list(self.limits_ticks),
+                "position_ticks": int(self.position_ticks()), "current_ma": int(self.current_ma())}
+
     def clamp(self, position_ticks: float) -> int:
         lo, hi = self.limits_ticks
         return int(round(min(max(float(position_ticks), lo), hi)))
@@ -113,6 +118,15 @@ class Arm(abc.ABC):
     @abc.abstractmethod
     def fault(self) -> str:
         """'' when the arm accepts motion, otherwise what is wrong (protective stop, ...)."""
+
+    @abc.abstractmethod
+    def moving(self) -> bool:
+        """Whether the arm is moving: an asynchronous ``move_l`` under way, or not yet at rest."""
+
+    def describe(self) -> dict:
+        """What a bring-up prints about the arm; backends add their own state (modes, stops)."""
+        return {"name": self.name, "tcp_pose": [round(float(v), 5) for v in self.tcp_pose()],
+                "moving": self.moving(), "fault": self.fault()}
 
     def close(self) -> None:  # noqa: B027 - a backend without a connection has nothing to release
         """Stop and release the connection."""

@@ -93,6 +93,12 @@ class MockHand(Hand):
     def current_ma(self) -> int:
         return int(self.state.hand()["current_ma"])
 
+    def describe(self) -> dict:
+        state = self.world.hand_state()
+        return {"name": self.name, "identity": "the simulated world's hand",
+                "limits_ticks": list(self._limits), "position_ticks": int(state["position_ticks"]),
+                "current_ma": int(state["current_ma"])}
+
 
 class MockArm(Arm):
     name = "mock UR5"
@@ -147,6 +153,12 @@ class MockArm(Arm):
 
     def moving(self) -> bool:
         return bool(self.world.arm_state()["moving"])
+
+    def describe(self) -> dict:
+        state = self.world.arm_state()
+        return {"name": self.name, "tcp_pose": [round(float(v), 5) for v in state["pose"]],
+                "tcp_speed": [round(float(v), 5) for v in state["velocity"]],
+                "moving": bool(state["moving"]), "fault": str(state["fault"])}
 
 
 def mock_rig(world, state_max_age_s: float = 0.0) -> tuple[MockHand, MockArm]:
