@@ -32,6 +32,8 @@ from typing import Callable, Optional
 
 import numpy as np
 
+from microtac_farm.errors import FarmError
+
 REPO = Path(__file__).resolve().parents[1]
 CLK_TCK = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
 FINGER = "index"
@@ -306,7 +308,8 @@ def bench_rpc(n: int = 2000) -> dict:
             return msgpack.unpackb(sock.recv())
 
         for name, call in (("Pyro5 + msgpack", proxy.read), ("ZeroMQ REQ/REP + msgpack", zmq_read)):
-            assert call() == READING
+            if call() != READING:
+                raise FarmError(f"{name} did not carry the reading back unchanged")
             wall = []
             c_server, c_client = cpu_s(server.pid), time.thread_time()
             for _ in range(n):
