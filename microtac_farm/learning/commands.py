@@ -193,6 +193,7 @@ def run_train(args) -> int:
     from microtac_farm.learning.strategies import run_strategy
     from microtac_farm.learning.training import TrainConfig
     from microtac_farm.model.cnn import CNNArchitecture
+    from microtac_farm.model.onnx_runtime import export_onnx
     from microtac_farm.model.weights import WeightsMetadata, load_weights, save_weights
 
     root = Path(args.data)
@@ -225,8 +226,9 @@ def run_train(args) -> int:
                                                    "seconds": m.seconds, "config": cfg.to_dict(),
                                                    "data": str(root), "history": m.history})
         path = save_weights(Path(args.out) / args.strategy / s / "model.pt", m.state, meta)
+        export_onnx(path)  # what a node without torch runs
         best = min((h["val_loss"] for h in m.history), default=float("nan"))
-        print(f"{s}: {path} (best validation loss {best:.5f}, {m.seconds / 60:.1f} min)")
+        print(f"{s}: {path} (+ .onnx; best validation loss {best:.5f}, {m.seconds / 60:.1f} min)")
     print(f"strategy {args.strategy}: {time.perf_counter() - t0:.0f} s in all")
     return 0
 

@@ -25,6 +25,7 @@ from microtac_farm.learning.datasets import concat, load_dataset, split
 from microtac_farm.learning.evaluate import evaluate
 from microtac_farm.learning.training import TrainConfig, train
 from microtac_farm.model.cnn import PoseForceCNN
+from microtac_farm.model.onnx_runtime import export_onnx
 from microtac_farm.model.predictor import TorchPredictor
 from microtac_farm.model.weights import load_weights, save_weights
 
@@ -66,6 +67,8 @@ def finetune_sensor(weights: Path, grasp, base_train: Path, base_val: Path, out:
                             "base_samples": len(keep), "seconds": result.seconds,
                             "best_epoch": result.best_epoch, "history": result.history}
     save_weights(out, result.best_state, dataclasses.replace(meta, training=training))
+    if out.suffix == ".pt":
+        export_onnx(out)  # the sibling model.onnx (+ .onnx.json) a node without torch runs
     return {"sensor": meta.finger, "seconds": result.seconds, "before": before, "after": mae(out)}
 
 
