@@ -164,7 +164,8 @@ def bench_node(local, config: Path, overrides: Optional[dict], settle_s: float) 
         time.sleep(settle_s)
         index1, c1, w1 = proxy.read()["frame_index"], cpu_s(proc.pid), time.monotonic()
     frames = max(1, index1 - index0)
-    out = {"config": str(config.relative_to(REPO)), "start_to_first_reading_s": first_s,
+    shown = config.relative_to(REPO) if config.is_relative_to(REPO) else config
+    out = {"config": str(shown), "start_to_first_reading_s": first_s,
            "cpu_to_first_reading_s": cpu_first, "rss_mb": rss_mb(proc.pid),
            "cpu_per_frame_ms": (c1 - c0) / frames * 1e3, "frames_per_s": frames / (w1 - w0),
            "cpu_share_pct": (c1 - c0) / (w1 - w0) * 100, "torch_mapped": maps_torch(proc.pid),
