@@ -152,10 +152,11 @@ def test_a_replay_that_fits_in_memory_is_preloaded_by_default_and_never_decodes_
             seen.append(src.next_frame(seen[-1].index, timeout_s=2))
         health = src.health()
     assert health["decodes"] == 0 and health["kept_frames"] == 6
-    for frame in seen:  # two laps and a bit: the frames are the recorded ones, in order
-        assert np.array_equal(frame.image, load_frame(tmp_path / "processed_images" / frame.tag))
     names = [path.name for path in read_recording(tmp_path).images]
-    assert [f.tag for f in seen[:7]] == names + names[:1]
+    for frame in seen:  # two laps and more: frame i is the recording's frame i mod 6, as decoded
+        assert frame.tag == names[frame.index % 6]
+        assert np.array_equal(frame.image, load_frame(tmp_path / "processed_images" / frame.tag))
+    assert seen[-1].index >= 12
     with pytest.raises(ValueError):
         seen[0].image[0, 0] = 0  # shared by every reading of that frame: read-only
 
