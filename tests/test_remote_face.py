@@ -9,10 +9,13 @@ import json
 import subprocess
 import sys
 import textwrap
+import time
 
 import pytest
 
+from control_pc.farm.client import discover
 from control_pc.launcher import LocalFarm, free_port
+from microtac_farm.errors import FarmError
 from microtac_farm.node import images
 from tests.helpers import REPO, write_sensor_config
 
@@ -88,9 +91,20 @@ def model_node(tmp_path_factory, recording):
                                      "runtime": "onnx"})
     local.start_node(str(cfg), port=port, finger="index", wait=True)
     try:
+        # listening is not yet registered: the stranger finds the node through the name server
+        deadline = time.monotonic() + 30
+        while "index" not in _registered(ns_port) and time.monotonic() < deadline:
+            time.sleep(0.1)
         yield local
     finally:
         local.close()
+
+
+def _registered(ns_port: int) -> dict:
+    try:
+        return discover("127.0.0.1", ns_port)
+    except FarmError:
+        return {}
 
 
 @pytest.mark.parametrize("serializer", ["serpent", "msgpack"])
