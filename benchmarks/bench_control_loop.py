@@ -18,7 +18,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import Pyro5.api
 
 from control_pc.control.adapters import GentleGraspStep, HoldStep
 from control_pc.control.loop import ControlLoop, LoopConfig
@@ -28,6 +27,7 @@ from control_pc.hardware.mock import MockArm, MockHand
 from control_pc.launcher import LocalFarm, free_port
 from control_pc.world.service import WorldClient, find_world
 from microtac_farm import FINGERS
+from microtac_farm.node.security import controller_proxy
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -54,9 +54,9 @@ def main() -> None:
         with SensorFarm("127.0.0.1", ns_port, stale_after_s=0.1) as farm:
             assert farm.wait_for(FINGERS, timeout_s=60), [s.reason for s in farm.status()]
             for f, port in ports.items():
-                with Pyro5.api.Proxy(f"PYRO:microtac.sensor.{f}@127.0.0.1:{port}") as p:
+                with controller_proxy(f"PYRO:microtac.sensor.{f}@127.0.0.1:{port}", local.control_token) as p:
                     p.capture_reference()
-            world = WorldClient(find_world("127.0.0.1", ns_port))  # a proxy per thread
+            world = WorldClient(find_world("127.0.0.1", ns_port), token=local.control_token)  # per thread
             hand, arm = MockHand(world), MockArm(world)
             hand.activate()
             hand.set_position(7050)

@@ -52,10 +52,13 @@ def _nested(pairs: list[tuple[str, object]]) -> dict:
 
 
 def cmd_ns(args) -> int:
-    import Pyro5.nameserver
+    from microtac_farm.node import security
 
+    security.harden()
+    if args.tls:
+        security.enable_tls(args.tls, "ns")
     logging.getLogger(__name__).info("name server on %s:%d", args.host, args.port)
-    Pyro5.nameserver.start_ns_loop(host=args.host, port=args.port, enableBroadcast=args.broadcast)
+    security.serve_name_server(args.host, args.port, broadcast=args.broadcast)
     return 0
 
 
@@ -71,6 +74,8 @@ def cmd_sensor(args) -> int:
         node["host"] = args.host
     if args.port:
         node["port"] = args.port
+    if args.tls:
+        node["tls_dir"] = args.tls
     if args.ns_host or args.ns_port:
         ns = node.setdefault("name_server", {})
         if args.ns_host:
@@ -90,6 +95,10 @@ def cmd_sensor(args) -> int:
 def cmd_status(args) -> int:
     from control_pc.status import print_status
 
+    if args.tls:
+        from microtac_farm.node.security import enable_tls
+
+        enable_tls(args.tls, "controller")
     return print_status(args.ns[0], args.ns[1], watch=args.watch, wait_s=args.wait,
                         serializer=args.serializer)
 
@@ -110,6 +119,7 @@ def build_parser() -> argparse.ArgumentParser:
     ns.add_argument("--host", default="127.0.0.1", help="address to listen on (never 0.0.0.0)")
     ns.add_argument("--port", type=int, default=9090)
     ns.add_argument("--broadcast", action="store_true", help="also answer broadcast lookups")
+    ns.add_argument("--tls", metavar="DIR", help="mutual TLS with ns.crt from `farm certs DIR`")
     ns.set_defaults(func=cmd_ns)
 
     s = sub.add_parser("sensor", help="run one sensor node (a Pyro5 daemon)")
@@ -118,6 +128,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--port", type=int, help="override node.port")
     s.add_argument("--ns-host", help="override node.name_server.host")
     s.add_argument("--ns-port", type=int, help="override node.name_server.port")
+    s.add_argument("--tls", metavar="DIR", help="override node.tls_dir: mutual TLS with <finger>.crt"
+                                                " from `farm certs DIR`")
     s.add_argument("--set", action="append", type=_set_pair, metavar="KEY=VALUE",
                    help="override any config key, e.g. source.rate_hz=30 (repeatable)")
     s.set_defaults(func=cmd_sensor)
@@ -127,9 +139,11 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--watch", action="store_true", help="refresh until Ctrl-C")
     st.add_argument("--wait", type=float, default=1.5, help="seconds to measure before printing")
     st.add_argument("--serializer", default="msgpack")
+    st.add_argument("--tls", metavar="DIR", help="mutual TLS as the controller (`farm certs DIR`)")
     st.set_defaults(func=cmd_status)
 
     # the twin's and the data collection's commands live beside their code
+    from control_pc import certs as certs_commands
     from control_pc.experiments import runner as experiment_commands
     from control_pc.world import commands as world_commands
     from microtac_farm.collection import commands as collection_commands
@@ -137,7 +151,7 @@ def build_parser() -> argparse.ArgumentParser:
     from microtac_farm.twin import commands as twin_commands
 
     for module in (collection_commands, twin_commands, learning_commands, world_commands,
-                   experiment_commands):
+                   experiment_commands, certs_commands):
         module.register(sub)
 
     d = sub.add_parser("demo", help="embedded default: name server + five replay nodes + client")

@@ -13,6 +13,7 @@ Example::
 from __future__ import annotations
 
 import os
+import secrets
 import signal
 import socket
 import subprocess
@@ -22,6 +23,8 @@ from pathlib import Path
 from typing import Optional
 
 import yaml
+
+from microtac_farm.node.security import CONTROL_TOKEN_ENV
 
 
 def free_port(host: str = "127.0.0.1") -> int:
@@ -44,7 +47,11 @@ def wait_port(host: str, port: int, timeout_s: float = 10.0, proc: Optional[subp
 
 
 class LocalFarm:
-    """Owns the processes it starts; ``close()`` terminates them all (SIGTERM, then SIGKILL)."""
+    """Owns the processes it starts; ``close()`` terminates them all (SIGTERM, then SIGKILL).
+
+    ``control_token``: this run's secret, handed to every process it starts in the environment
+    (``MICROTAC_CONTROL_TOKEN``); the nodes and the world take state-changing calls only from a
+    client that presents it (``microtac_farm.node.security.controller_proxy``)."""
 
     def __init__(self, host: str = "127.0.0.1", ns_port: int = 9090, log_dir: Optional[Path] = None):
         self.host, self.ns_port = host, ns_port
@@ -56,10 +63,11 @@ class LocalFarm:
         self.nodes: dict[str, subprocess.Popen] = {}
         self.node_args: dict[str, list[str]] = {}
         self._logs: list = []
+        self.control_token = secrets.token_urlsafe(32)
 
     def _spawn(self, name: str, args: list[str]) -> subprocess.Popen:
         cmd = [sys.executable, "-m", "control_pc.cli", *args]
-        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        env = dict(os.environ, PYTHONUNBUFFERED="1", **{CONTROL_TOKEN_ENV: self.control_token})
         if self.log_dir:
             fh = open(self.log_dir / f"{name}.log", "ab")  # noqa: SIM115 - closed in close()
             self._logs.append(fh)

@@ -122,6 +122,7 @@ class NodeConfig:
     register_retry_s: float = 0.5
     nat_host: Optional[str] = None
     nat_port: Optional[int] = None
+    tls_dir: Optional[str] = None  # a `farm certs` folder: mutual TLS as this finger (docs/security.md)
 
     def __post_init__(self) -> None:
         if self.host in ("0.0.0.0", "::", ""):
@@ -163,7 +164,7 @@ def _to_plain(value: Any) -> Any:
 
 # -- loading -----------------------------------------------------------------------------------
 
-_PATH_KEYS = {("source", "path"), ("reference",), ("model", "weights")}
+_PATH_KEYS = {("source", "path"), ("reference",), ("model", "weights"), ("node", "tls_dir")}
 
 
 def load_sensor_config(path: Union[str, os.PathLike], overrides: Optional[dict] = None) -> SensorConfig:

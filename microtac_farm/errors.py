@@ -43,3 +43,12 @@ class StaleReadingError(FarmError):
 
 class NodeUnreachableError(FarmError):
     """A sensor node or the name server could not be reached."""
+
+
+class BadArgumentError(FarmError, ValueError):
+    """A remote call's argument has the wrong type, is not finite or is out of range; the message
+    names the method, the argument and the range."""
+
+
+class AccessDeniedError(FarmError):
+    """A state-changing call from a client that is not the controller, or outside its phase."""

@@ -6,15 +6,15 @@ from __future__ import annotations
 
 import time
 
-import Pyro5.api  # noqa: E402
 import pytest
 
 from control_pc.farm.client import SensorFarm
 from control_pc.hardware.mock import MockArm, MockHand
 from control_pc.launcher import LocalFarm, free_port
-from control_pc.world.service import find_world, world_proxy
+from control_pc.world.service import find_world
 from microtac_farm import FINGERS
 from microtac_farm.node.daemon import SENSOR_KIND  # noqa: F401  (the metadata the farm looks for)
+from microtac_farm.node.security import controller_proxy
 from tests.conftest import REPO
 
 
@@ -40,19 +40,19 @@ def live_rig(tmp_path_factory):
         local.close()
 
 
-def _capture_references(ports):
+def _capture_references(ports, token):
     for finger, port in ports.items():
-        with Pyro5.api.Proxy(f"PYRO:microtac.sensor.{finger}@127.0.0.1:{port}") as p:
-            p._pyroSerializer = "msgpack"
+        with controller_proxy(f"PYRO:microtac.sensor.{finger}@127.0.0.1:{port}", token) as p:
+            p.set_phase("pregrasp")
             p.capture_reference()
 
 
 def test_hand_closing_on_the_world_shows_in_the_live_fingertips(live_rig):
     local, farm, ns_port, ports = live_rig
-    world = world_proxy(find_world("127.0.0.1", ns_port))
+    world = controller_proxy(find_world("127.0.0.1", ns_port), local.control_token)
     hand, arm = MockHand(world), MockArm(world)
     assert hand.limits_ticks == (0, 19000)
-    _capture_references(ports)  # the hand is open: every fingertip is out of contact
+    _capture_references(ports, local.control_token)  # the hand is open: every fingertip is out of contact
     time.sleep(0.5)
     before = {f: farm.latest(f, 0.5).ssim for f in FINGERS}
     assert all(v > 0.999 for v in before.values()), before

@@ -55,6 +55,7 @@ def establish_grasp(rig: ExperimentRig, ticklog: TickLog, trial: str, gains: Con
     """Pre-grasp pose, fingertip references out of contact, then the gentle grasp (Algorithm 1)."""
     ticklog.set_context(trial, "pregrasp")
     rig.loop.set_controller(Idle())
+    rig.begin_pregrasp()
     rig.hand.activate()
     rig.hand.set_position(phases.pregrasp_ticks)
     rig.wait(phases.pregrasp_s)

@@ -16,8 +16,6 @@ import logging
 import time
 from typing import Callable, Optional
 
-import Pyro5.api
-
 from control_pc.control.loop import Command, ControlLoop, LoopConfig, TickInputs, TickRecord
 from control_pc.hardware.base import Arm, Hand
 from microtac_farm import FINGERS
@@ -96,6 +94,9 @@ class ExperimentRig:
     def capture_references(self) -> None:
         raise NotImplementedError
 
+    def begin_pregrasp(self) -> None:
+        """The hand is about to open to the pre-grasp pose: the fingertips may take a reference."""
+
     def close(self) -> None:
         pass
 
@@ -131,7 +132,8 @@ class LiveExperimentRig(ExperimentRig):
 
     def __init__(self, farm, hand: Hand, arm: Arm, experimenter, loop_config: LoopConfig,
                  on_tick: Optional[Callable[[TickRecord], None]] = None,
-                 node_uris: Optional[dict] = None, time_scale: float = 1.0):
+                 node_uris: Optional[dict] = None, time_scale: float = 1.0,
+                 control_token: Optional[str] = None):
         if not 0 < time_scale <= 1:
             raise ValueError(f"time_scale must be in (0, 1], got {time_scale!r}")
         self.farm = farm
@@ -140,6 +142,7 @@ class LiveExperimentRig(ExperimentRig):
         self.time_scale = float(time_scale)
         self.loop = ControlLoop(farm, hand, arm, Idle(), loop_config, on_tick, clock=self.now)
         self.node_uris = node_uris or {}
+        self.control_token = control_token  # None: the environment's, or the controller's certificate
         self.loop.start()
 
     def now(self) -> float:
@@ -155,19 +158,30 @@ class LiveExperimentRig(ExperimentRig):
             time.sleep(0.005)
         return until is None or until()
 
-    def capture_references(self) -> None:
-        """Every node takes its next frame as the no-contact reference (the hand is open)."""
-        from microtac_farm.node.daemon import name_server_proxy
+    def _node_uris(self) -> dict:
+        uris = dict(self.node_uris) or dict(getattr(self.farm, "pinned_uris", {}))
+        if not all(f in uris for f in FINGERS):
+            from microtac_farm.node.daemon import name_server_proxy
 
-        uris = dict(self.node_uris)
-        if not uris:
             with name_server_proxy(self.farm.ns_host, self.farm.ns_port) as ns:
                 for f in FINGERS:
-                    uris[f] = str(ns.lookup(f"microtac.sensor.{f}"))
-        for uri in uris.values():
-            with Pyro5.api.Proxy(uri) as node:
-                node._pyroTimeout = 2.0
-                node.capture_reference()
+                    uris.setdefault(f, str(ns.lookup(f"microtac.sensor.{f}")))
+        return uris
+
+    def _each_node(self, call) -> None:
+        from microtac_farm.node.security import controller_proxy
+
+        for uri in self._node_uris().values():
+            with controller_proxy(uri, self.control_token, timeout_s=2.0) as node:
+                call(node)
+
+    def begin_pregrasp(self) -> None:
+        self._each_node(lambda node: node.set_phase("pregrasp"))
+
+    def capture_references(self) -> None:
+        """Every node takes its next frame as the no-contact reference (the hand is open); that
+        ends each node's pregrasp phase."""
+        self._each_node(lambda node: node.capture_reference())
 
     def close(self) -> None:
         self.loop.stop()

@@ -78,11 +78,13 @@ class _Embedded:
             self.local.start_node(str(REPO / "configs" / "sensors" / "live" / f"{f}.yaml"), port=port,
                                   finger=f, wait=False, overrides=overrides)
             self.node_uris[f] = f"PYRO:microtac.sensor.{f}@127.0.0.1:{port}"
-        self.farm = SensorFarm("127.0.0.1", self.local.ns_port, stale_after_s=0.1 / speed).start()
+        self.control_token = self.local.control_token
+        self.farm = SensorFarm("127.0.0.1", self.local.ns_port, stale_after_s=0.1 / speed,
+                               pinned_uris=self.node_uris).start()
         if not self.farm.wait_for(FINGERS, timeout_s=90):
             raise FarmError("the five sensor nodes did not all start: " + "; ".join(
                 f"{s.finger}: {s.reason}" for s in self.farm.status()))
-        self.world = WorldClient(find_world("127.0.0.1", self.local.ns_port))
+        self.world = WorldClient(find_world("127.0.0.1", self.local.ns_port), token=self.control_token)
         self.hand, self.arm = MockHand(self.world), MockArm(self.world)
 
     def close(self) -> None:
@@ -122,12 +124,16 @@ def build_rig(args, folder: Path, ticklog: TickLog):
         wall_cfg = dataclasses.replace(loop_cfg, rate_hz=args.rate_hz * speed,
                                        max_reading_age_s=loop_cfg.max_reading_age_s / speed)
         rig = LiveExperimentRig(emb.farm, emb.hand, emb.arm, experimenter, wall_cfg, ticklog, emb.node_uris,
-                                time_scale=speed)
+                                time_scale=speed, control_token=emb.control_token)
         return rig, emb
     # an existing farm
     from control_pc.farm.client import SensorFarm
 
     host, _, port = args.farm.rpartition(":")
+    if args.tls:
+        from microtac_farm.node.security import enable_tls
+
+        enable_tls(args.tls, "controller")
     farm = SensorFarm(host, int(port), stale_after_s=0.1).start()
     if not farm.wait_for(FINGERS, timeout_s=30):
         raise FarmError(f"the farm at {args.farm} did not deliver all five fingers within 30 s")
@@ -384,5 +390,7 @@ def register(subparsers) -> None:
                         " cameras and the loop together (1: real time). Default: 1 with 4 cores or"
                         " more, else 0.5 (two cores cannot keep five 60 Hz cameras, their models, the"
                         " world and the loop in real time)")
+    r.add_argument("--tls", default=None, metavar="DIR",
+                   help="with --farm: mutual TLS as the controller, certificates from `farm certs DIR`")
     r.add_argument("--out", default="outputs")
     r.set_defaults(func=run_experiment)

@@ -5,6 +5,11 @@ reading reaches the cache as soon as the node has processed its frame. A dropped
 killed, a cable pulled) marks the node stale at once; the poller reconnects with exponential backoff
 to the node's fixed URI, and a discovery thread picks up nodes that (re)register later.
 
+Each finger's URI is pinned: given (``pinned_uris``, from the configs that started the nodes) or
+taken at its first discovery. A name-server entry that later points a finger elsewhere (a stranger
+registering a fake ``microtac.sensor.<finger>``, or a node moved) is refused with an error in the
+log and in ``refused_uris``; the farm keeps reading the pinned node.
+
 Example::
 
     with SensorFarm("127.0.0.1", 9090) as farm:
@@ -114,7 +119,8 @@ class SensorFarm:
     def __init__(self, ns_host: str = "127.0.0.1", ns_port: int = 9090,
                  serializer: str = wire.DEFAULT_SERIALIZER, stale_after_s: float = 0.1,
                  poll_timeout_s: float = 0.5, call_timeout_s: float = 1.0,
-                 backoff_s: tuple[float, float] = (0.02, 1.0), discovery_period_s: float = 0.5):
+                 backoff_s: tuple[float, float] = (0.02, 1.0), discovery_period_s: float = 0.5,
+                 pinned_uris: Optional[dict[str, str]] = None):
         if serializer not in wire.SERIALIZERS:
             raise ValueError(f"serializer {serializer!r} is not one of {wire.SERIALIZERS}")
         self.ns_host, self.ns_port = ns_host, ns_port
@@ -128,6 +134,8 @@ class SensorFarm:
         self._stop = threading.Event()
         self._discovery: Optional[threading.Thread] = None
         self.ns_error: Optional[str] = None
+        self.pinned_uris: dict[str, str] = dict(pinned_uris or {})
+        self.refused_uris: dict[str, str] = {}  # finger -> the error about the URI last refused
 
     # -- life cycle -----------------------------------------------------------------------------
     def start(self) -> SensorFarm:
@@ -155,7 +163,7 @@ class SensorFarm:
         self.close()
 
     def refresh(self) -> dict[str, str]:
-        """Ask the name server now; start a poller for each new finger, follow changed URIs."""
+        """Ask the name server now; start a poller for each new finger at its pinned URI."""
         try:
             found = discover(self.ns_host, self.ns_port)
             self.ns_error = None
@@ -165,7 +173,10 @@ class SensorFarm:
             self.ns_error = str(exc)
             return {}
         with self._lock:
-            for finger, uri in found.items():
+            for finger, listed in found.items():
+                uri = self.pinned_uris.setdefault(finger, listed)
+                if listed != uri:
+                    self._refuse(finger, listed, uri)
                 poller = self._pollers.get(finger)
                 if poller is not None and poller.uri == uri and poller.is_alive():
                     continue
@@ -175,6 +186,14 @@ class SensorFarm:
                 self.cache.set_disconnected(finger, "connecting", address=_address(uri))
                 self._pollers[finger].start()
         return found
+
+    def _refuse(self, finger: str, listed: str, pinned: str) -> None:
+        message = (f"sensor '{finger}': the name server at {self.ns_host}:{self.ns_port} lists {listed},"
+                   f" not its pinned {pinned}; refusing to follow it (a stranger's registration, or the"
+                   " node moved: then restart the control PC or pin the new URI)")
+        if self.refused_uris.get(finger) != message:
+            log.error("%s", message)
+        self.refused_uris[finger] = message
 
     def _discover_loop(self) -> None:
         while not self._stop.wait(self.discovery_period_s):

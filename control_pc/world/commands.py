@@ -26,6 +26,8 @@ def register(subparsers) -> None:
     w.add_argument("--seed", type=int, default=None)
     w.add_argument("--object", choices=["cup", "bar"], default=None, help="what the hand will hold")
     w.add_argument("--period-ms", type=float, default=2.0, help="how often the world advances")
+    w.add_argument("--tls", metavar="DIR", default=None,
+                   help="mutual TLS with world.crt from `farm certs DIR --world-host HOST`")
     w.add_argument("--speed", type=float, default=1.0,
                    help="simulated seconds per wall-clock second (1: real time; 0.5 on a machine too"
                         " small for five cameras in real time, with the cameras and the loop slowed"
@@ -49,7 +51,7 @@ def run_world(args) -> int:
         raise SystemExit(f"farm world: --speed {args.speed} must be in (0, 1]")
     Pyro5.config.POLLTIMEOUT = 0.2
     server = WorldServer(params, args.host, args.port, args.ns_host, args.ns_port, args.period_ms / 1000.0,
-                         speed=args.speed)
+                         speed=args.speed, tls_dir=args.tls)
 
     def _on_signal(signum, _frame):
         log.info("signal %d: stopping the world", signum)

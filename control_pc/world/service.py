@@ -12,6 +12,7 @@ sensor nodes, so its URI survives restarts.
 
 from __future__ import annotations
 
+import functools
 import logging
 import threading
 import time
@@ -24,6 +25,7 @@ from control_pc.world.api import WorldAPI
 from control_pc.world.params import WorldParams
 from control_pc.world.world import World
 from microtac_farm.errors import NodeUnreachableError
+from microtac_farm.node import checks, security
 from microtac_farm.node.daemon import Registrar
 from microtac_farm.timing import CycleTimer
 
@@ -31,6 +33,10 @@ log = logging.getLogger(__name__)
 
 WORLD_NAME = "microtac.world"
 WORLD_KIND = "microtac.world"
+# the calls that move, reset or advance the world: the controller's alone over the wire
+STATE_CHANGING = ("activate_hand", "command_hand", "command_arm_velocity", "command_arm_pose", "stop_arm",
+                  "add_rice", "remove_support", "start_leader", "advance", "reset_world")
+MAX_REMOTE_ADVANCE_S = 0.1  # a remote advance holds the world's lock for at most this much simulation
 
 
 # Pyro5's @expose marks only a class's own methods: mark WorldAPI's (a flag on each function;
@@ -45,6 +51,26 @@ class WorldService(WorldAPI):
 
     def ping(self) -> str:
         return WORLD_NAME
+
+    def advance(self, dt_s: float) -> None:
+        if security.caller_role() != "local":
+            checks.as_float("advance", "dt_s", dt_s, 0.0, MAX_REMOTE_ADVANCE_S)
+        WorldAPI.advance(self, dt_s)
+
+
+def _controller_only(name: str):
+    inner = getattr(WorldService, name)
+
+    @functools.wraps(inner)
+    def method(self, *args, **kwargs):
+        security.require_controller(name, "world")
+        return inner(self, *args, **kwargs)
+
+    return method
+
+
+for _name in STATE_CHANGING:
+    setattr(WorldService, _name, _controller_only(_name))
 
 
 class RealTimeRunner(threading.Thread):
@@ -75,10 +101,14 @@ class WorldServer:
 
     def __init__(self, params: Optional[WorldParams] = None, host: str = "127.0.0.1", port: int = 9110,
                  ns_host: str = "127.0.0.1", ns_port: int = 9090, period_s: float = 0.002,
-                 speed: float = 1.0):
+                 speed: float = 1.0, tls_dir: Optional[str] = None):
         self.service = WorldService(World(params or WorldParams()))
+        security.harden()
+        if tls_dir:
+            security.enable_tls(tls_dir, "world")
         try:
-            self.daemon = Pyro5.server.Daemon(host=host, port=port)
+            self.daemon = security.GuardedDaemon(host=host, port=port,
+                                                 control_token=security.control_token_from_env())
         except OSError as exc:
             raise NodeUnreachableError(
                 f"world service: cannot listen on {host}:{port} ({exc.strerror})") from exc
@@ -127,17 +157,25 @@ def find_world(ns_host: str, ns_port: int, timeout_s: float = 10.0) -> str:
 
 
 class WorldClient:
-    """The world service from any thread: one proxy per calling thread (Pyro5 proxies belong to the
-    thread that made them), so the control loop's thread and the experiment's can both use it."""
+    """The world service from any thread, as the controller: one proxy per calling thread (Pyro5
+    proxies belong to the thread that made them), so the control loop's thread and the experiment's
+    can both use it. Each proxy presents the run's control token (``token``, default the
+    environment's); one idle for longer than the world's idle timeout (which closes it) is replaced
+    before its next call."""
 
-    def __init__(self, uri: str, timeout_s: float = 1.0):
-        self.uri, self.timeout_s = uri, timeout_s
+    def __init__(self, uri: str, timeout_s: float = 1.0, token: Optional[str] = None):
+        self.uri, self.timeout_s, self.token = uri, timeout_s, token
         self._local = threading.local()
 
     def _proxy(self) -> Pyro5.api.Proxy:
         proxy = getattr(self._local, "proxy", None)
+        now = time.monotonic()
+        if proxy is not None and now - self._local.used > 0.8 * security.IDLE_TIMEOUT_S:
+            proxy._pyroRelease()
+            proxy = None
         if proxy is None:
-            proxy = self._local.proxy = world_proxy(self.uri, self.timeout_s)
+            proxy = self._local.proxy = security.controller_proxy(self.uri, self.token, self.timeout_s)
+        self._local.used = now
         return proxy
 
     def __getattr__(self, name: str):

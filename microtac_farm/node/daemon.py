@@ -23,9 +23,9 @@ import Pyro5.errors
 import Pyro5.server
 
 from microtac_farm.config import SensorConfig
-from microtac_farm.errors import FarmError, NodeUnreachableError
-from microtac_farm.node import wire  # noqa: F401  (our errors cross the wire typed)
-from microtac_farm.sensor import VirtualSensor
+from microtac_farm.errors import AccessDeniedError, FarmError, NodeUnreachableError
+from microtac_farm.node import checks, security, wire  # noqa: F401  (wire: our errors cross it typed)
+from microtac_farm.sensor import IMAGE_STAGES, VirtualSensor
 
 log = logging.getLogger(__name__)
 
@@ -44,13 +44,26 @@ def name_server_proxy(host: str, port: int, timeout_s: float = 1.0) -> Pyro5.api
     return proxy
 
 
+PHASES = ("pregrasp", "grasp")  # what the controller tells a node; a reference only in pregrasp
+MAX_FRAME_INDEX = 2 ** 62
+MAX_WAIT_S = 5.0  # the longest a long-poll may hold a server thread
+
+
 @Pyro5.api.expose
 @Pyro5.api.behavior(instance_mode="single")
 class SensorService:
-    """The remote face of one ``VirtualSensor``. Every method returns plain types."""
+    """The remote face of one ``VirtualSensor``. Every method returns plain types and checks each
+    argument (``BadArgumentError`` names it); ``capture_reference`` and ``set_phase`` are the
+    controller's alone (``AccessDeniedError`` for anyone else), and a reference is taken only in
+    the pregrasp phase, once: taking it ends the phase until the controller opens the next."""
 
     def __init__(self, sensor: VirtualSensor):
         self._sensor = sensor
+        self._phase = "pregrasp"  # a node starts with no grasp of its own to spoil
+        self._phase_lock = threading.Lock()
+
+    def _who(self) -> str:
+        return f"sensor '{self._sensor.finger}'"
 
     def ping(self) -> str:
         return self._sensor.finger
@@ -61,17 +74,41 @@ class SensorService:
 
     def read_next(self, after_index: int = -1, timeout_s: float = 0.5) -> Optional[dict]:
         """Long-poll: the first reading newer than ``after_index``, or None after ``timeout_s``."""
-        return self._sensor.read_next(int(after_index), min(float(timeout_s), 5.0))
+        after_index = checks.as_int("read_next", "after_index", after_index, -1, MAX_FRAME_INDEX)
+        timeout_s = checks.as_float("read_next", "timeout_s", timeout_s, 0.0, MAX_WAIT_S)
+        return self._sensor.read_next(after_index, timeout_s)
 
     def image(self, stage: str = "processed") -> dict:
         """An image as bytes with its shape (stage: raw, processed or reference)."""
-        return self._sensor.image(stage)
+        return self._sensor.image(checks.as_choice("image", "stage", stage, IMAGE_STAGES))
+
+    def phase(self) -> str:
+        """The grasp phase the controller last set: pregrasp or grasp."""
+        return self._phase
+
+    def set_phase(self, phase: str) -> str:
+        """The controller says where the grasp is: ``pregrasp`` (the hand open, out of contact: a
+        reference may be taken) or ``grasp``. Returns the phase."""
+        security.require_controller("set_phase", self._who())
+        with self._phase_lock:
+            self._phase = checks.as_choice("set_phase", "phase", phase, PHASES)
+            return self._phase
 
     def capture_reference(self) -> dict:
-        """Take the current frame as the no-contact reference; returns it."""
+        """Take the current frame as the no-contact reference; returns it. The controller's alone,
+        in the pregrasp phase only, and once: the phase becomes ``grasp``."""
         from microtac_farm.sensor import image_payload
 
-        return image_payload(self._sensor.capture_reference())
+        security.require_controller("capture_reference", self._who())
+        with self._phase_lock:
+            if self._phase != "pregrasp":
+                raise AccessDeniedError(
+                    f"{self._who()}: capture_reference is refused in the {self._phase!r} phase: a"
+                    " reference is taken with the hand open, once per pregrasp (set_phase('pregrasp')"
+                    " opens it)")
+            image = self._sensor.capture_reference()
+            self._phase = "grasp"
+        return image_payload(image)
 
     def info(self) -> dict:
         return self._sensor.info()
@@ -135,9 +172,13 @@ class SensorNode:
         self.config = config
         self.sensor = sensor or VirtualSensor(config)
         node = config.node
+        security.harden()
+        if node.tls_dir:
+            security.enable_tls(node.tls_dir, config.finger)
         try:
-            self.daemon = Pyro5.server.Daemon(host=node.host, port=node.port,
-                                              nathost=node.nat_host, natport=node.nat_port)
+            self.daemon = security.GuardedDaemon(host=node.host, port=node.port, nathost=node.nat_host,
+                                                 natport=node.nat_port,
+                                                 control_token=security.control_token_from_env())
         except OSError as exc:
             raise NodeUnreachableError(
                 f"sensor '{config.finger}': cannot listen on {node.host}:{node.port} ({exc.strerror});"
