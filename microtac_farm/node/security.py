@@ -37,6 +37,7 @@ import Pyro5.socketutil
 from Pyro5 import config
 
 from microtac_farm.errors import AccessDeniedError, ConfigError
+from microtac_farm.node import wire  # noqa: F401  (its clients get our errors typed)
 
 log = logging.getLogger(__name__)
 
