@@ -28,3 +28,5 @@ node:
   name_server:
     host: 10.0.0.1
     port: 9090
+  # mutual TLS: ring.crt, ring.key and ca.crt from `farm certs` (docs/security.md)
+  tls_dir: /etc/microtac-farm/tls
