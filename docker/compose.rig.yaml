@@ -3,11 +3,16 @@
 # sensor service runs on its own Jetson, e.g. with DOCKER_HOST=ssh://jetson-index), the sensors
 # read their microTac cameras mapped by id, and the controller drives the SoftHand and the UR5.
 # No world service: the experimenter is the person at the controller's console.
+# Mutual TLS everywhere: `farm certs tls/` makes the certificates (docs/security.md); each machine's
+# MICROTAC_TLS_DIR (default ./tls beside the compose files) holds ca.crt and its own NAME.crt/.key.
+x-tls: &tls ["${MICROTAC_TLS_DIR:-./tls}:/etc/microtac-farm/tls:ro"]
+
 services:
   ns:
     network_mode: host
     networks: !reset null
-    command: ["farm", "ns", "--host", "10.0.0.1", "--port", "9090"]
+    volumes: *tls
+    command: ["farm", "ns", "--host", "10.0.0.1", "--port", "9090", "--tls", "/etc/microtac-farm/tls"]
 
   world:
     profiles: ["simulation"]   # not started on the rig
@@ -16,6 +21,7 @@ services:
     network_mode: host
     networks: !reset null
     depends_on: !reset [ns]
+    volumes: *tls
     devices: ["/dev/v4l/by-id/usb-microtac-thumb-video-index0"]
     command: ["farm", "sensor", "--config", "configs/sensors/rig/thumb.yaml"]
 
@@ -23,6 +29,7 @@ services:
     network_mode: host
     networks: !reset null
     depends_on: !reset [ns]
+    volumes: *tls
     devices: ["/dev/v4l/by-id/usb-microtac-index-video-index0"]
     command: ["farm", "sensor", "--config", "configs/sensors/rig/index.yaml"]
 
@@ -30,6 +37,7 @@ services:
     network_mode: host
     networks: !reset null
     depends_on: !reset [ns]
+    volumes: *tls
     devices: ["/dev/v4l/by-id/usb-microtac-middle-video-index0"]
     command: ["farm", "sensor", "--config", "configs/sensors/rig/middle.yaml"]
 
@@ -37,6 +45,7 @@ services:
     network_mode: host
     networks: !reset null
     depends_on: !reset [ns]
+    volumes: *tls
     devices: ["/dev/v4l/by-id/usb-microtac-ring-video-index0"]
     command: ["farm", "sensor", "--config", "configs/sensors/rig/ring.yaml"]
 
@@ -44,6 +53,7 @@ services:
     network_mode: host
     networks: !reset null
     depends_on: !reset [ns]
+    volumes: *tls
     devices: ["/dev/v4l/by-id/usb-microtac-little-video-index0"]
     command: ["farm", "sensor", "--config", "configs/sensors/rig/little.yaml"]
 
@@ -54,5 +64,6 @@ services:
     stdin_open: true          # the experimenter answers the prompts (pour the rice, ...)
     tty: true
     devices: ["/dev/serial/by-id/usb-qbrobotics-softhand-if00:/dev/softhand"]
+    volumes: ["../outputs:/outputs", "${MICROTAC_TLS_DIR:-./tls}:/etc/microtac-farm/tls:ro"]
     command: ["farm", "run", "exp1", "--farm", "10.0.0.1:9090", "--hand", "softhand:/dev/softhand",
-              "--arm", "ur5:10.0.0.2", "--out", "/outputs"]
+              "--arm", "ur5:10.0.0.2", "--tls", "/etc/microtac-farm/tls", "--out", "/outputs"]

@@ -5,10 +5,16 @@
 #
 # Pyro5 URIs carry the address a daemon listens on, so every service has a fixed address on the
 # farm network and listens on it (never 0.0.0.0); the name server is given explicitly everywhere.
+#
+# The world and the nodes take state-changing calls (move the hand, take a reference) only from the
+# controller, which presents the run's control token: set one before `up`, e.g.
+# `export MICROTAC_CONTROL_TOKEN=$(openssl rand -hex 16)` (docs/security.md).
 x-farm: &farm
   image: microtac-farm
   build: {context: .., dockerfile: docker/Dockerfile}
   restart: "no"
+  environment:
+    MICROTAC_CONTROL_TOKEN: "${MICROTAC_CONTROL_TOKEN:?set MICROTAC_CONTROL_TOKEN to a secret (docs/security.md)}"
 
 x-sensor: &sensor
   <<: *farm

@@ -4,6 +4,7 @@ runs here)."""
 
 from __future__ import annotations
 
+import os
 import shutil
 import subprocess
 
@@ -79,7 +80,8 @@ def test_rig_override_uses_host_networking_cameras_by_id_and_real_hardware():
 @pytest.mark.skipif(shutil.which("docker-compose") is None, reason="docker-compose is not installed here")
 def test_compose_config_validates():
     for files in (["-f", str(COMPOSE)], ["-f", str(COMPOSE), "-f", str(RIG)]):
-        subprocess.run(["docker-compose", *files, "config", "-q"], check=True, cwd=REPO)
+        subprocess.run(["docker-compose", *files, "config", "-q"], check=True, cwd=REPO,
+                       env=dict(os.environ, MICROTAC_CONTROL_TOKEN="compose-check"))
 
 
 def _loopback(command: list, out_dir) -> list:
@@ -90,13 +92,13 @@ def _loopback(command: list, out_dir) -> list:
 @pytest.mark.skipif(not (REPO / "weights" / "index" / "model.pt").is_file(), reason="no shipped models")
 def test_compose_topology_runs_as_processes_on_distinct_loopback_addresses(tmp_path):
     import json
-    import os
     import sys
 
     from control_pc.launcher import wait_port
 
     services = load(COMPOSE)["services"]
-    env = dict(os.environ, PYTHONUNBUFFERED="1", MICROTAC_CACHE=str(tmp_path / "cache"))
+    env = dict(os.environ, PYTHONUNBUFFERED="1", MICROTAC_CACHE=str(tmp_path / "cache"),
+               MICROTAC_CONTROL_TOKEN="compose-token")  # the compose file's environment asks for one
     procs, logs = [], []
 
     def start(name):
