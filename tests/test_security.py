@@ -175,3 +175,29 @@ def test_the_farm_keeps_a_finger_pinned_against_a_strangers_registration(guarded
         assert fake in farm.refused_uris["index"] and "refusing to follow" in farm.refused_uris["index"]
         assert farm._pollers["index"].uri == node_uri
         assert not farm.cache.status("index").stale  # still reading the real node
+
+
+def test_the_rig_pins_each_node_from_its_sensor_config():
+    from control_pc.farm.client import uris_from_configs
+    from tests.conftest import REPO
+
+    uris = uris_from_configs(str(REPO / "configs" / "sensors" / "rig"))
+    assert uris["index"] == "PYRO:microtac.sensor.index@10.0.0.12:9102"
+    assert len(set(uris.values())) == 5
+
+
+@pytest.mark.slow
+def test_a_uri_pinned_from_config_wins_over_the_name_server(guarded):
+    local, node_uri, _ = guarded
+    elsewhere = f"PYRO:microtac.sensor.index@127.0.0.1:{free_port()}"
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline:  # the node's registrar has its entry back
+        with name_server_proxy("127.0.0.1", local.ns_port) as ns:
+            if str(ns.lookup("microtac.sensor.index")) == node_uri:
+                break
+        time.sleep(0.2)
+    with SensorFarm("127.0.0.1", local.ns_port, discovery_period_s=0.1,
+                    pinned_uris={"index": elsewhere}) as farm:
+        assert node_uri in farm.refused_uris["index"]  # the real node, but not where the config says
+        assert farm._pollers["index"].uri == elsewhere
+        assert farm.cache.status("index").stale

@@ -134,7 +134,12 @@ def build_rig(args, folder: Path, ticklog: TickLog):
         from microtac_farm.node.security import enable_tls
 
         enable_tls(args.tls, "controller")
-    farm = SensorFarm(host, int(port), stale_after_s=0.1).start()
+    pinned = None
+    if args.pin:
+        from control_pc.farm.client import uris_from_configs
+
+        pinned = uris_from_configs(args.pin)
+    farm = SensorFarm(host, int(port), stale_after_s=0.1, pinned_uris=pinned).start()
     if not farm.wait_for(FINGERS, timeout_s=30):
         raise FarmError(f"the farm at {args.farm} did not deliver all five fingers within 30 s")
     hand, arm, experimenter = _hardware(args, host, int(port))
@@ -392,5 +397,8 @@ def register(subparsers) -> None:
                         " world and the loop in real time)")
     r.add_argument("--tls", default=None, metavar="DIR",
                    help="with --farm: mutual TLS as the controller, certificates from `farm certs DIR`")
+    r.add_argument("--pin", default=None, metavar="DIR",
+                   help="with --farm: each node's URI from its sensor config in DIR (e.g."
+                        " configs/sensors/rig); a name-server entry that differs is refused")
     r.add_argument("--out", default="outputs")
     r.set_defaults(func=run_experiment)

@@ -55,6 +55,21 @@ def discover(ns_host: str, ns_port: int, timeout_s: float = 1.0) -> dict[str, st
     return out
 
 
+def uris_from_configs(folder: str) -> dict[str, str]:
+    """``{finger: uri}`` from the sensor configs that run the nodes (their fixed address, port and
+    object id): the URIs the farm pins before it asks the name server."""
+    from pathlib import Path
+
+    from microtac_farm.config import load_sensor_config
+
+    out = {}
+    for finger in FINGERS:
+        cfg = load_sensor_config(Path(folder) / f"{finger}.yaml")
+        node = cfg.node
+        out[finger] = f"PYRO:{cfg.object_id}@{node.nat_host or node.host}:{node.nat_port or node.port}"
+    return out
+
+
 def _address(uri: str) -> str:
     return uri.split("@", 1)[-1] if "@" in uri else uri
 

@@ -166,6 +166,7 @@ class GuardedDaemon(_PublicErrors, Pyro5.server.Daemon):
                 raise Pyro5.errors.SecurityError("control token refused")
             role = "controller"
         conn.microtac_role = role
+        conn.microtac_knows_controller = self.control_token is not None or bool(config.SSL)
         return "hello"
 
 
@@ -202,9 +203,14 @@ def require_controller(what: str, who: str) -> None:
     role = caller_role()
     if role in ("controller", "local"):
         return
+    if not getattr(Pyro5.server.current_context.client, "microtac_knows_controller", True):
+        raise AccessDeniedError(
+            f"{who}: {what} is the controller's alone, and {who} knows no controller: start it with"
+            f" {CONTROL_TOKEN_ENV} set to the controller's token, or with TLS (`farm certs`)")
     raise AccessDeniedError(
-        f"{who}: {what} is the controller's alone; this client is not the controller (on the rig the"
-        f" controller shows the farm's '{CONTROLLER_CN}' certificate, on loopback the run's control token)")
+        f"{who}: {what} is the controller's alone; this client is not the controller (the controller"
+        f" shows the farm's '{CONTROLLER_CN}' certificate, or presents the run's control token,"
+        f" {CONTROL_TOKEN_ENV})")
 
 
 def controller_proxy(uri: str, token: Optional[str] = None, timeout_s: float = 1.0,
