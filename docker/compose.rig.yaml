@@ -66,4 +66,5 @@ services:
     devices: ["/dev/serial/by-id/usb-qbrobotics-softhand-if00:/dev/softhand"]
     volumes: ["../outputs:/outputs", "${MICROTAC_TLS_DIR:-./tls}:/etc/microtac-farm/tls:ro"]
     command: ["farm", "run", "exp1", "--farm", "10.0.0.1:9090", "--hand", "softhand:/dev/softhand",
-              "--arm", "ur5:10.0.0.2", "--tls", "/etc/microtac-farm/tls", "--out", "/outputs"]
+              "--arm", "ur5:10.0.0.2", "--tls", "/etc/microtac-farm/tls", "--pin", "configs/sensors/rig",
+              "--out", "/outputs"]
