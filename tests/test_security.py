@@ -201,3 +201,13 @@ def test_a_uri_pinned_from_config_wins_over_the_name_server(guarded):
         assert node_uri in farm.refused_uris["index"]  # the real node, but not where the config says
         assert farm._pollers["index"].uri == elsewhere
         assert farm.cache.status("index").stale
+
+
+@pytest.mark.slow
+def test_a_stranger_sees_no_directories_in_the_nodes_description(guarded):
+    local, node_uri, _ = guarded
+    with _stranger(node_uri) as node:
+        info = node.info()
+    assert info["config_path"] == "index.yaml" and info["config"]["reference"] == "image_0.png"
+    with controller_proxy(node_uri, local.control_token) as node:
+        assert node.info()["config_path"].startswith("/")

@@ -111,7 +111,10 @@ class SensorService:
         return image_payload(image)
 
     def info(self) -> dict:
-        return self._sensor.info()
+        """The node's description (``VirtualSensor.info``); to any client but the controller
+        without the directories of its files."""
+        info = self._sensor.info()
+        return info if security.caller_role() in ("controller", "local") else security.strip_dirs(info)
 
 
 class Registrar(threading.Thread):

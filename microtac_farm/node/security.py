@@ -128,6 +128,17 @@ def peer_common_name(conn) -> Optional[str]:
 
 
 # ---- what crosses back to a client ---------------------------------------------------------------
+def strip_dirs(value):
+    """``value`` (plain types, nested) with the directories of every absolute path taken out."""
+    if isinstance(value, str):
+        return _ABSOLUTE_DIRS.sub("", value)
+    if isinstance(value, dict):
+        return {k: strip_dirs(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [strip_dirs(v) for v in value]
+    return value
+
+
 def public_error(exc: BaseException) -> BaseException:
     """``exc`` as a client sees it: same type, message trimmed and without directories."""
     message = _ABSOLUTE_DIRS.sub("", str(exc))
