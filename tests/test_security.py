@@ -17,7 +17,7 @@ from control_pc.world.service import find_world
 from microtac_farm.errors import AccessDeniedError, BadArgumentError
 from microtac_farm.node.daemon import SENSOR_KIND, finger_tag, name_server_proxy
 from microtac_farm.node.security import IDLE_TIMEOUT_S, MAX_MESSAGE_BYTES, controller_proxy
-from tests.conftest import write_sensor_config
+from tests.helpers import write_sensor_config
 
 REPLAY_HZ = 60.0
 
@@ -179,7 +179,7 @@ def test_the_farm_keeps_a_finger_pinned_against_a_strangers_registration(guarded
 
 def test_the_rig_pins_each_node_from_its_sensor_config():
     from control_pc.farm.client import uris_from_configs
-    from tests.conftest import REPO
+    from tests.helpers import REPO
 
     uris = uris_from_configs(str(REPO / "configs" / "sensors" / "rig"))
     assert uris["index"] == "PYRO:microtac.sensor.index@10.0.0.12:9102"

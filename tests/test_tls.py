@@ -10,7 +10,7 @@ import subprocess
 import pytest
 
 from control_pc.launcher import LocalFarm, free_port, wait_port
-from tests.conftest import PYTHON, write_sensor_config
+from tests.helpers import PYTHON, write_sensor_config
 
 pytest.importorskip("cryptography")
 
