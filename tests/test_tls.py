@@ -89,3 +89,27 @@ def test_only_holders_of_the_farms_certificates_get_in(tmp_path, recording):
             refused = _client(mode, tls, other, ns_port, node_uri)
             for key in ("ns", "ping", "capture"):
                 assert refused[key][0] in ("CommunicationError", "ConnectionClosedError"), (mode, refused)
+
+
+def test_certs_carry_the_rigs_addresses_and_a_second_run_keeps_the_ca(tmp_path):
+    import ipaddress
+
+    from cryptography import x509
+
+    from control_pc.certs import rig_hosts
+    from tests.helpers import REPO
+
+    hosts = rig_hosts(REPO / "configs" / "sensors" / "rig")
+    assert hosts["index"] == "10.0.0.12" and hosts["ns"] == "10.0.0.1"
+    subprocess.run([PYTHON, "-m", "control_pc.cli", "certs", str(tmp_path)], check=True, capture_output=True,
+                   timeout=60)
+    ca_before = (tmp_path / "ca.crt").read_bytes()
+    subprocess.run([PYTHON, "-m", "control_pc.cli", "certs", str(tmp_path), "--node", "index=10.0.0.22"],
+                   check=True, capture_output=True, timeout=60)
+    assert (tmp_path / "ca.crt").read_bytes() == ca_before
+    cert = x509.load_pem_x509_certificate((tmp_path / "index.crt").read_bytes())
+    sans = cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
+    assert sans.get_values_for_type(x509.IPAddress) == [ipaddress.ip_address("10.0.0.22")]
+    cn = cert.subject.get_attributes_for_oid(x509.NameOID.COMMON_NAME)[0].value
+    assert cn == "microtac.sensor.index"
+    assert (tmp_path / "index.key").stat().st_mode & 0o077 == 0  # only its owner reads a key
