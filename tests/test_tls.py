@@ -91,6 +91,7 @@ def test_only_holders_of_the_farms_certificates_get_in(tmp_path, recording):
                 assert refused[key][0] in ("CommunicationError", "ConnectionClosedError"), (mode, refused)
 
 
+@pytest.mark.slow
 def test_certs_carry_the_rigs_addresses_and_a_second_run_keeps_the_ca(tmp_path):
     import ipaddress
 
