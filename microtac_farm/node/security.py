@@ -36,7 +36,7 @@ import Pyro5.server
 import Pyro5.socketutil
 from Pyro5 import config
 
-from microtac_farm.errors import AccessDeniedError, ConfigError
+from microtac_farm.errors import AccessDeniedError, ConfigError, NodeUnreachableError
 from microtac_farm.node import wire  # noqa: F401  (its clients get our errors typed)
 
 log = logging.getLogger(__name__)
@@ -187,7 +187,11 @@ class GuardedNameServerDaemon(_PublicErrors, Pyro5.nameserver.NameServerDaemon):
 
 def serve_name_server(host: str, port: int, broadcast: bool = False, loop_condition=lambda: True) -> None:
     """Run a name server (Pyro5's own) on ``host:port`` until ``loop_condition()`` is false."""
-    daemon = GuardedNameServerDaemon(host, port)
+    try:
+        daemon = GuardedNameServerDaemon(host, port)
+    except OSError as exc:
+        raise NodeUnreachableError(f"name server: cannot listen on {host}:{port} ({exc.strerror});"
+                                   " is another name server running there?") from exc
     bcserver = None
     if broadcast and not host.startswith("127.") and daemon.sock.family == socket.AF_INET:
         bcserver = Pyro5.nameserver.BroadcastServer(daemon.uriFor(daemon.nameserver, nat=False))
