@@ -8,12 +8,14 @@ Examples::
     farm status --ns 127.0.0.1:9090                            # what a running farm is doing
     farm demo --duration 20                                    # the embedded default, all local
     farm hand /dev/ttyUSB0                                     # what the SoftHand reports
+    farm paths                                                 # where configs and weights are found
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 from typing import Optional
 
@@ -63,27 +65,41 @@ def cmd_ns(args) -> int:
     return 0
 
 
-def cmd_sensor(args) -> int:
-    import Pyro5
-
-    from microtac_farm.config import load_sensor_config
-    from microtac_farm.node.daemon import run_node
+def sensor_config(args):
+    """``farm sensor``'s config: the file, then ``--set`` and the address options over it; the paths
+    given here resolve against the working folder, else the data root (``microtac_farm.resources``)."""
+    from microtac_farm import resources
+    from microtac_farm.config import PATH_KEYS, load_sensor_config
 
     overrides = _nested(args.set or [])
+    for keys in PATH_KEYS:  # paths given here: the working folder's, else the data root's
+        holder = overrides
+        for key in keys[:-1]:
+            holder = holder.get(key) if isinstance(holder, dict) else None
+        if isinstance(holder, dict) and isinstance(holder.get(keys[-1]), str):
+            holder[keys[-1]] = str(resources.user_path(holder[keys[-1]]))
     node = overrides.setdefault("node", {})
     if args.host:
         node["host"] = args.host
     if args.port:
         node["port"] = args.port
     if args.tls:
-        node["tls_dir"] = args.tls
+        node["tls_dir"] = os.path.abspath(args.tls)  # the working folder's, not the config's
     if args.ns_host or args.ns_port:
         ns = node.setdefault("name_server", {})
         if args.ns_host:
             ns["host"] = args.ns_host
         if args.ns_port:
             ns["port"] = args.ns_port
-    config = load_sensor_config(args.config, overrides)
+    return load_sensor_config(resources.user_path(args.config), overrides)
+
+
+def cmd_sensor(args) -> int:
+    import Pyro5
+
+    from microtac_farm.node.daemon import run_node
+
+    config = sensor_config(args)
     Pyro5.config.POLLTIMEOUT = 0.2  # the request loop notices a stop request within 0.2 s
     log = logging.getLogger("farm.sensor")
     if config.description:
@@ -104,10 +120,28 @@ def cmd_status(args) -> int:
                         serializer=args.serializer)
 
 
+def cmd_paths(args) -> int:
+    from pathlib import Path
+
+    from microtac_farm import resources
+
+    root = resources.data_root()
+    if args.root:
+        print(root)
+        return 0
+    print(f"data root   {root}  ({resources.data_source()}; set ${resources.ENV} to use another)")
+    for folder in resources.FOLDERS:
+        print(f"{folder:<11} {root / folder}")
+    print(f"outputs     {Path.cwd() / 'outputs'}  (the working folder's; --out to change)")
+    return 0
+
+
 def cmd_demo(args) -> int:
     from control_pc.embedded import run_demo
+    from microtac_farm import resources
 
-    return run_demo(duration_s=args.duration, configs_dir=args.configs, ns_port=args.ns_port,
+    configs = resources.user_path(args.configs) if args.configs else None
+    return run_demo(duration_s=args.duration, configs_dir=configs, ns_port=args.ns_port,
                     base_port=args.base_port, out_root=args.out, live=not args.quiet)
 
 
@@ -143,16 +177,21 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--tls", metavar="DIR", help="mutual TLS as the controller (`farm certs DIR`)")
     st.set_defaults(func=cmd_status)
 
+    pa = sub.add_parser("paths", help="where the configs, weights and recordings are found")
+    pa.add_argument("--root", action="store_true", help="print only the data root (for scripts)")
+    pa.set_defaults(func=cmd_paths)
+
     # the twin's and the data collection's commands live beside their code
     from control_pc import certs as certs_commands
     from control_pc.experiments import runner as experiment_commands
+    from control_pc.replay import replay as replay_commands
     from control_pc.world import commands as world_commands
     from microtac_farm.collection import commands as collection_commands
     from microtac_farm.learning import commands as learning_commands
     from microtac_farm.twin import commands as twin_commands
 
     for module in (collection_commands, twin_commands, learning_commands, world_commands,
-                   experiment_commands, certs_commands):
+                   experiment_commands, replay_commands, certs_commands):
         module.register(sub)
     from control_pc.hardware import commands as hand_commands
 

@@ -45,6 +45,10 @@ class NodeUnreachableError(FarmError):
     """A sensor node or the name server could not be reached."""
 
 
+class ImageFormatError(FrameError, ValueError):
+    """An image sent to a node has the wrong shape, dtype or byte count for what was asked."""
+
+
 class BadArgumentError(FarmError, ValueError):
     """A remote call's argument has the wrong type, is not finite or is out of range; the message
     names the method, the argument and the range."""

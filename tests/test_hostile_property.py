@@ -39,7 +39,9 @@ def _exposed(cls) -> list[str]:
 
 NODE_METHODS = _exposed(SensorService)
 WORLD_METHODS = _exposed(WorldService)
-NAMED = (FarmError, TypeError)  # ours, or Python's own "takes 2 positional arguments but 4 were given"
+# ours; Python's own "takes 2 positional arguments but 4 were given"; the builtin ValueError and
+# RuntimeError a node's stage calls (capture, process, predict, ...) raise for clients of any kind
+NAMED = (FarmError, TypeError, ValueError, RuntimeError)
 
 
 def _fire(proxy, method: str, args: list) -> None:

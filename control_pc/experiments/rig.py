@@ -143,6 +143,8 @@ class LiveExperimentRig(ExperimentRig):
         self.loop = ControlLoop(farm, hand, arm, Idle(), loop_config, on_tick, clock=self.now)
         self.node_uris = node_uris or {}
         self.control_token = control_token  # None: the environment's, or the controller's certificate
+        # called with {finger: reference image payload} after each capture (``--record`` keeps them)
+        self.on_references: Optional[Callable[[dict], None]] = None
         self.loop.start()
 
     def now(self) -> float:
@@ -168,12 +170,15 @@ class LiveExperimentRig(ExperimentRig):
                     uris.setdefault(f, str(ns.lookup(f"microtac.sensor.{f}")))
         return uris
 
-    def _each_node(self, call) -> None:
+    def _each_node(self, call) -> dict:
+        """``{finger: call(node)}`` for every node, each through a controller's proxy."""
         from microtac_farm.node.security import controller_proxy
 
-        for uri in self._node_uris().values():
+        out = {}
+        for finger, uri in self._node_uris().items():
             with controller_proxy(uri, self.control_token, timeout_s=2.0) as node:
-                call(node)
+                out[finger] = call(node)
+        return out
 
     def begin_pregrasp(self) -> None:
         self._each_node(lambda node: node.set_phase("pregrasp"))
@@ -181,7 +186,13 @@ class LiveExperimentRig(ExperimentRig):
     def capture_references(self) -> None:
         """Every node takes its next frame as the no-contact reference (the hand is open); that
         ends each node's pregrasp phase."""
-        self._each_node(lambda node: node.capture_reference())
+        references = self._each_node(lambda node: node.capture_reference())
+        if self.on_references is not None:
+            self.on_references(references)
+
+    def sensor_uris(self) -> dict:
+        """Each finger's node URI: as given, as pinned, or as the name server has it."""
+        return self._node_uris()
 
     def close(self) -> None:
         self.loop.stop()
