@@ -16,7 +16,7 @@ from control_pc.launcher import LocalFarm, free_port
 from control_pc.world.service import find_world
 from microtac_farm.errors import AccessDeniedError, BadArgumentError
 from microtac_farm.node.daemon import SENSOR_KIND, finger_tag, name_server_proxy
-from microtac_farm.node.security import IDLE_TIMEOUT_S, MAX_MESSAGE_BYTES, controller_proxy
+from microtac_farm.node.security import HANDSHAKE_TIMEOUT_S, MAX_MESSAGE_BYTES, controller_proxy
 from tests.helpers import write_sensor_config
 
 REPLAY_HZ = 60.0
@@ -148,16 +148,25 @@ def test_a_hundred_idle_sockets_do_not_lock_a_client_out(guarded):
             for _ in range(100):
                 idle.append(socket.create_connection(address, timeout=2.0))
         t0 = time.monotonic()
-        with name_server_proxy("127.0.0.1", local.ns_port, timeout_s=IDLE_TIMEOUT_S + 5) as ns:
+        with name_server_proxy("127.0.0.1", local.ns_port, timeout_s=HANDSHAKE_TIMEOUT_S + 5) as ns:
             assert ns.lookup("microtac.sensor.index")
         with _stranger(node_uri) as node:
-            node._pyroTimeout = IDLE_TIMEOUT_S + 5
+            node._pyroTimeout = HANDSHAKE_TIMEOUT_S + 5
             assert node.ping() == "index"
-        assert time.monotonic() - t0 < 2 * IDLE_TIMEOUT_S + 3
+        assert time.monotonic() - t0 < 2 * HANDSHAKE_TIMEOUT_S + 3
     finally:
         for s in idle:
             s.close()
     assert _node_rate_hz(local) > 0.8 * REPLAY_HZ
+
+
+@pytest.mark.slow
+def test_a_client_that_has_shaken_hands_may_pause_longer_than_the_handshake_timeout(guarded):
+    _local, node_uri, _ = guarded
+    with _stranger(node_uri) as node:
+        assert node.ping() == "index"
+        time.sleep(HANDSHAKE_TIMEOUT_S + 1.0)
+        assert node.ping() == "index"  # the same connection
 
 
 @pytest.mark.slow

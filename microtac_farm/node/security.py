@@ -45,16 +45,21 @@ CONTROL_TOKEN_ENV = "MICROTAC_CONTROL_TOKEN"  # the run's control token, handed 
 TOKEN_KEY = "microtac_control_token"  # where a controller's handshake carries it
 CONTROLLER_CN = "microtac.controller"  # the controller certificate's common name
 MAX_MESSAGE_BYTES = 8 * 1024 * 1024  # a raw 1280x720 colour frame base64-encoded is 3.7 MB
-IDLE_TIMEOUT_S = 3.0  # a connection that sends nothing for this long is closed
+HANDSHAKE_TIMEOUT_S = 3.0  # a new connection that has not shaken hands by then is closed
+IDLE_TIMEOUT_S = 60.0  # a connection that has, and then sends nothing for this long, is closed
 MAX_ERROR_CHARS = 300  # of an error message sent back to a client
 
 _ABSOLUTE_DIRS = re.compile(r"(?<![\w.])/(?:[^/\s'\"]+/)+")
 
 
 def harden() -> None:
-    """The limits every server process of the farm keeps (call before creating its daemon)."""
+    """The limits every server process of the farm keeps (call before creating its daemon).
+
+    Pyro5's COMMTIMEOUT is every accepted socket's timeout: a socket that never completes the
+    connection handshake holds its server thread for at most ``HANDSHAKE_TIMEOUT_S``. The farm's
+    daemons lengthen it to ``IDLE_TIMEOUT_S`` once a client has shaken hands (``_IdleTimeout``)."""
     config.MAX_MESSAGE_SIZE = MAX_MESSAGE_BYTES
-    config.COMMTIMEOUT = IDLE_TIMEOUT_S
+    config.COMMTIMEOUT = HANDSHAKE_TIMEOUT_S
     config.DETAILED_TRACEBACK = False
 
 
@@ -148,7 +153,16 @@ class _PublicErrors:
                                        flags, annotations)
 
 
-class GuardedDaemon(_PublicErrors, Pyro5.server.Daemon):
+class _IdleTimeout:
+    def validateHandshake(self, conn, data):
+        response = super().validateHandshake(conn, data)
+        sock = getattr(conn, "sock", None)
+        if sock is not None:
+            sock.settimeout(IDLE_TIMEOUT_S)
+        return response
+
+
+class GuardedDaemon(_PublicErrors, _IdleTimeout, Pyro5.server.Daemon):
     """A daemon that marks each connection as the controller's or a reader's at its handshake."""
 
     def __init__(self, *args, control_token: Optional[str] = None, **kwargs):
@@ -167,10 +181,10 @@ class GuardedDaemon(_PublicErrors, Pyro5.server.Daemon):
             role = "controller"
         conn.microtac_role = role
         conn.microtac_knows_controller = self.control_token is not None or bool(config.SSL)
-        return "hello"
+        return super().validateHandshake(conn, data)
 
 
-class GuardedNameServerDaemon(_PublicErrors, Pyro5.nameserver.NameServerDaemon):
+class GuardedNameServerDaemon(_PublicErrors, _IdleTimeout, Pyro5.nameserver.NameServerDaemon):
     """The name server with the farm's error replies."""
 
 
