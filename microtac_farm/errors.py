@@ -47,3 +47,12 @@ class NodeUnreachableError(FarmError):
 
 class ImageFormatError(FrameError, ValueError):
     """An image sent to a node has the wrong shape, dtype or byte count for what was asked."""
+
+
+class BadArgumentError(FarmError, ValueError):
+    """A remote call's argument has the wrong type, is not finite or is out of range; the message
+    names the method, the argument and the range."""
+
+
+class AccessDeniedError(FarmError):
+    """A state-changing call from a client that is not the controller, or outside its phase."""

@@ -78,11 +78,13 @@ class _Embedded:
             config = resources.data_path("configs", "sensors", "live", f"{f}.yaml")
             self.local.start_node(str(config), port=port, finger=f, wait=False, overrides=overrides)
             self.node_uris[f] = f"PYRO:microtac.sensor.{f}@127.0.0.1:{port}"
-        self.farm = SensorFarm("127.0.0.1", self.local.ns_port, stale_after_s=0.1 / speed).start()
+        self.control_token = self.local.control_token
+        self.farm = SensorFarm("127.0.0.1", self.local.ns_port, stale_after_s=0.1 / speed,
+                               pinned_uris=self.node_uris).start()
         if not self.farm.wait_for(FINGERS, timeout_s=90):
             raise FarmError("the five sensor nodes did not all start: " + "; ".join(
                 f"{s.finger}: {s.reason}" for s in self.farm.status()))
-        self.world = WorldClient(find_world("127.0.0.1", self.local.ns_port))
+        self.world = WorldClient(find_world("127.0.0.1", self.local.ns_port), token=self.control_token)
         # one state call serves a tick's hand and arm queries (3 world calls a tick, not 5)
         self.hand, self.arm = mock_rig(self.world, state_max_age_s=0.005)
 
@@ -124,13 +126,22 @@ def build_rig(args, folder: Path, ticklog: TickLog, recording=None):
                                        max_reading_age_s=loop_cfg.max_reading_age_s / speed)
         hand, arm = recording.wrap(emb.hand, emb.arm) if recording else (emb.hand, emb.arm)
         rig = LiveExperimentRig(emb.farm, hand, arm, experimenter, wall_cfg, ticklog, emb.node_uris,
-                                time_scale=speed)
+                                time_scale=speed, control_token=emb.control_token)
         return rig, emb
     # an existing farm
     from control_pc.farm.client import SensorFarm
 
     host, _, port = args.farm.rpartition(":")
-    farm = SensorFarm(host, int(port), stale_after_s=0.1).start()
+    if args.tls:
+        from microtac_farm.node.security import enable_tls
+
+        enable_tls(args.tls, "controller")
+    pinned = None
+    if args.pin:
+        from control_pc.farm.client import uris_from_configs
+
+        pinned = uris_from_configs(args.pin)
+    farm = SensorFarm(host, int(port), stale_after_s=0.1, pinned_uris=pinned).start()
     if not farm.wait_for(FINGERS, timeout_s=30):
         raise FarmError(f"the farm at {args.farm} did not deliver all five fingers within 30 s")
     hand, arm, experimenter = _hardware(args, host, int(port))
@@ -407,6 +418,11 @@ def register(subparsers) -> None:
                         " cameras and the loop together (1: real time). Default: 1 with 4 cores or"
                         " more, else 0.5 (two cores cannot keep five 60 Hz cameras, their models, the"
                         " world and the loop in real time)")
+    r.add_argument("--tls", default=None, metavar="DIR",
+                   help="with --farm: mutual TLS as the controller, certificates from `farm certs DIR`")
+    r.add_argument("--pin", default=None, metavar="DIR",
+                   help="with --farm: each node's URI from its sensor config in DIR (e.g."
+                        " configs/sensors/rig); a name-server entry that differs is refused")
     r.add_argument("--record", action="store_true",
                    help="keep every frame each node processed and every hand and arm command in the run"
                         " folder's record/ (for `farm replay`); live rigs only")
