@@ -6,7 +6,7 @@ from setuptools import find_namespace_packages, setup
 
 DATA = {
     "configs": ["**/*.yaml"],
-    "weights": ["README.md", "**/*.pt", "**/*.pt.json", "**/*.onnx"],
+    "weights": ["README.md", "**/*.pt", "**/*.pt.json", "**/*.onnx", "**/*.onnx.json"],
     "recordings": ["**/*.json", "**/*.csv", "**/*.png"],
 }
 

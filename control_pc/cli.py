@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 from typing import Optional
 
@@ -55,10 +56,13 @@ def _nested(pairs: list[tuple[str, object]]) -> dict:
 
 
 def cmd_ns(args) -> int:
-    import Pyro5.nameserver
+    from microtac_farm.node import security
 
+    security.harden()
+    if args.tls:
+        security.enable_tls(args.tls, "ns")
     logging.getLogger(__name__).info("name server on %s:%d", args.host, args.port)
-    Pyro5.nameserver.start_ns_loop(host=args.host, port=args.port, enableBroadcast=args.broadcast)
+    security.serve_name_server(args.host, args.port, broadcast=args.broadcast)
     return 0
 
 
@@ -80,6 +84,8 @@ def sensor_config(args):
         node["host"] = args.host
     if args.port:
         node["port"] = args.port
+    if args.tls:
+        node["tls_dir"] = os.path.abspath(args.tls)  # the working folder's, not the config's
     if args.ns_host or args.ns_port:
         ns = node.setdefault("name_server", {})
         if args.ns_host:
@@ -107,6 +113,10 @@ def cmd_sensor(args) -> int:
 def cmd_status(args) -> int:
     from control_pc.status import print_status
 
+    if args.tls:
+        from microtac_farm.node.security import enable_tls
+
+        enable_tls(args.tls, "controller")
     return print_status(args.ns[0], args.ns[1], watch=args.watch, wait_s=args.wait,
                         serializer=args.serializer)
 
@@ -136,7 +146,12 @@ def cmd_demo(args) -> int:
                     base_port=args.base_port, out_root=args.out, live=not args.quiet)
 
 
-def build_parser() -> argparse.ArgumentParser:
+#: Commands a sensor node's install runs (numpy, OpenCV, Pyro5, ONNX Runtime): their parser alone is
+#: built for them, so a node imports neither the control PC's nor the learning code.
+NODE_COMMANDS = ("ns", "sensor", "status", "paths")
+
+
+def build_parser(full: bool = True) -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="farm", description="microTac sensor farm and control PC")
     p.add_argument("--log-level", default="INFO", help="DEBUG, INFO, WARNING (default INFO)")
     sub = p.add_subparsers(dest="command", required=True)
@@ -145,6 +160,7 @@ def build_parser() -> argparse.ArgumentParser:
     ns.add_argument("--host", default="127.0.0.1", help="address to listen on (never 0.0.0.0)")
     ns.add_argument("--port", type=int, default=9090)
     ns.add_argument("--broadcast", action="store_true", help="also answer broadcast lookups")
+    ns.add_argument("--tls", metavar="DIR", help="mutual TLS with ns.crt from `farm certs DIR`")
     ns.set_defaults(func=cmd_ns)
 
     s = sub.add_parser("sensor", help="run one sensor node (a Pyro5 daemon)")
@@ -153,6 +169,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--port", type=int, help="override node.port")
     s.add_argument("--ns-host", help="override node.name_server.host")
     s.add_argument("--ns-port", type=int, help="override node.name_server.port")
+    s.add_argument("--tls", metavar="DIR", help="override node.tls_dir: mutual TLS with <finger>.crt"
+                                                " from `farm certs DIR`")
     s.add_argument("--set", action="append", type=_set_pair, metavar="KEY=VALUE",
                    help="override any config key, e.g. source.rate_hz=30 (repeatable)")
     s.set_defaults(func=cmd_sensor)
@@ -162,13 +180,18 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--watch", action="store_true", help="refresh until Ctrl-C")
     st.add_argument("--wait", type=float, default=1.5, help="seconds to measure before printing")
     st.add_argument("--serializer", default="msgpack")
+    st.add_argument("--tls", metavar="DIR", help="mutual TLS as the controller (`farm certs DIR`)")
     st.set_defaults(func=cmd_status)
 
     pa = sub.add_parser("paths", help="where the configs, weights and recordings are found")
     pa.add_argument("--root", action="store_true", help="print only the data root (for scripts)")
     pa.set_defaults(func=cmd_paths)
+    if not full:
+        return p
 
     # the twin's and the data collection's commands live beside their code
+    from control_pc import bench as bench_commands
+    from control_pc import certs as certs_commands
     from control_pc import rig_check
     from control_pc.experiments import runner as experiment_commands
     from control_pc.replay import replay as replay_commands
@@ -178,7 +201,7 @@ def build_parser() -> argparse.ArgumentParser:
     from microtac_farm.twin import commands as twin_commands
 
     for module in (collection_commands, twin_commands, learning_commands, world_commands,
-                   experiment_commands, replay_commands, rig_check):
+                   experiment_commands, replay_commands, bench_commands, certs_commands, rig_check):
         module.register(sub)
     from control_pc.hardware import commands as hand_commands
 
@@ -195,8 +218,29 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _command(argv: list[str]) -> Optional[str]:
+    """The subcommand's name: the first argument that is no option (nor --log-level's value)."""
+    skip = False
+    for arg in argv:
+        if skip:
+            skip = False
+        elif arg == "--log-level":
+            skip = True
+        elif not arg.startswith("-"):
+            return arg
+    return None
+
+
 def main(argv: Optional[list[str]] = None) -> int:
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    try:
+        parser = build_parser(full=_command(argv) not in NODE_COMMANDS)
+    except ImportError as exc:  # a node's install: the control and learning extras are not there
+        print(f"farm: only {', '.join(NODE_COMMANDS)} run on this install: the other commands need "
+              f"the control and train extras (module {exc.name!r} is missing): "
+              "pip install 'microtac-farm[control,train]'", file=sys.stderr)
+        return 2
+    args = parser.parse_args(argv)
     logging.basicConfig(level=args.log_level.upper(), format=LOG_FORMAT)
     try:
         return args.func(args) or 0

@@ -14,18 +14,20 @@
 # tests/test_install.py replays the COPY and RUN pip steps below and runs the result.
 FROM python:3.11-slim
 ARG TORCH_SPEC=torch
+# --build-arg EXTRAS=node --build-arg TORCH_SPEC= builds a sensor node's image: no torch, scipy, matplotlib
+ARG EXTRAS=control,train
 ARG PIP_INDEX_URL
 ARG PIP_EXTRA_INDEX_URL
 RUN apt-get update && apt-get install -y --no-install-recommends libgl1 libglib2.0-0 v4l-utils \
     && rm -rf /var/lib/apt/lists/*
-RUN pip install --no-cache-dir "${TORCH_SPEC}"
+RUN if [ -n "${TORCH_SPEC}" ]; then pip install --no-cache-dir "${TORCH_SPEC}"; fi
 COPY pyproject.toml setup.py README.md /tmp/microtac-farm/
 COPY microtac_farm /tmp/microtac-farm/microtac_farm
 COPY control_pc /tmp/microtac-farm/control_pc
 COPY configs /tmp/microtac-farm/configs
 COPY weights /tmp/microtac-farm/weights
 COPY recordings /tmp/microtac-farm/recordings
-RUN pip install --no-cache-dir /tmp/microtac-farm && rm -rf /tmp/microtac-farm
+RUN pip install --no-cache-dir "/tmp/microtac-farm[${EXTRAS}]" && rm -rf /tmp/microtac-farm
 WORKDIR /farm
 ENTRYPOINT []
 CMD ["farm", "--help"]

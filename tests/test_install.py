@@ -36,11 +36,19 @@ def dockerfile_install() -> tuple[list, str]:
             assert not {"-e", "--editable"} & set(rest), f"an editable install: {line}"
             given = [w for w in rest if not w.startswith("-")]
             if any(w.startswith("/") for w in given):
-                target = given[0].rstrip(";&")
+                target = given[0].rstrip(";&").split("[")[0]  # the folder, without its [extras]
                 assert f"rm -rf {target}" in line, f"the image keeps the source {target}: {line}"
     assert target is not None, "docker/Dockerfile installs no copied source with pip"
     assert all(dest.startswith(target + "/") for _, dest in copies), copies
     return copies, target
+
+
+def dockerfile_extras() -> str:
+    """The extras the image installs by default (``ARG EXTRAS=...``)."""
+    for line in DOCKERFILE.read_text().splitlines():
+        if line.startswith("ARG EXTRAS="):
+            return line.split("=", 1)[1].strip()
+    return ""
 
 
 def _files(folder: Path) -> set:
@@ -82,7 +90,8 @@ def test_the_installed_package_runs_exp1_from_an_empty_folder(tmp_path):
     # the torch step of the image: TORCH_SPEC, else the build the tests run on (a plain `torch` would
     # take a CUDA build of several GB)
     torch_spec = os.environ.get("TORCH_SPEC") or f"torch=={torch.__version__.split('+')[0]}"
-    for what in (torch_spec, str(source)):
+    extras = dockerfile_extras()  # the control PC's image: the base install is a sensor node's
+    for what in (torch_spec, f"{source}[{extras}]" if extras else str(source)):
         done = subprocess.run([str(python), "-m", "pip", "install", "-q", what], env=env, cwd=tmp_path,
                               capture_output=True, text=True, timeout=1200)
         assert done.returncode == 0, f"pip install {what}: {done.stderr[-3000:]}"

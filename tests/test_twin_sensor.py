@@ -121,6 +121,23 @@ def test_camera_noise_added_in_uint8_parts_is_the_clipped_int16_sum_bit_for_bit(
         assert np.array_equal(parts.add_at(frame, index), expected)
 
 
+def test_camera_noise_held_as_its_uint8_parts_gives_the_int16_fields_it_was_drawn_as():
+    # The int16 fields are kept only where the uint8 parts cannot hold them (|value| > 255):
+    # at() gives the drawn values either way, and the same frame noise whatever the std.
+    from microtac_farm.twin.sensor import CameraNoise
+
+    shape = (40, 64)
+    for std in (6.0, 400.0):
+        noise = CameraNoise(shape, std=std, seed=[5], fields=3, margin_px=8)
+        rng = np.random.default_rng([5])
+        drawn = [rng.normal(0, std, (48, 72)).astype(np.int16) for _ in range(3)]
+        assert all((f is None) == (std == 6.0) for f in noise._fields)
+        for index in (-1, 0, 3, 11):
+            k, dy, dx = noise._pick(noise._indexed(index))
+            got = noise.at(index)
+            assert got.dtype == np.int16 and np.array_equal(got, drawn[k][dy:dy + 40, dx:dx + 64])
+
+
 def test_a_contact_that_has_not_moved_draws_the_same_frame_without_drawing_it_again():
     # A grasp at rest, or a fingertip out of contact, asks for the same markers frame after frame;
     # the twin reuses the markers it drew (to the 1/16 px cv2 draws them at), and the frames are
