@@ -131,7 +131,7 @@ def check_hand(report: Report, spec: str, opener: Callable[[], object], move: bo
     report.say(f"== hand: {spec}")
     try:
         hand = opener()
-    except (CheckFailed, HardwareError, PyroError, OSError, ValueError) as exc:
+    except (FarmError, PyroError, OSError, ValueError) as exc:
         report.fail("hand", spec, str(exc))
         return
     try:
@@ -144,7 +144,7 @@ def check_hand(report: Report, spec: str, opener: Callable[[], object], move: bo
             report.fail("hand", spec, f"reports a fault: {fault}" + (": not moving it" if move else ""))
         elif move:
             _move_hand(report, hand, step_ticks)
-    except (HardwareError, CheckFailed, PyroError, OSError, ValueError) as exc:
+    except (FarmError, PyroError, OSError, ValueError) as exc:
         report.fail("hand", spec, str(exc))
     finally:
         try:
@@ -244,7 +244,7 @@ def check_arm(report: Report, spec: str, opener: Callable[[], object], move: boo
     report.say(f"== arm: {spec}")
     try:
         arm = opener()
-    except (CheckFailed, HardwareError, PyroError, OSError, ValueError) as exc:
+    except (FarmError, PyroError, OSError, ValueError) as exc:
         report.fail("arm", spec, str(exc))
         return
     try:
@@ -255,7 +255,7 @@ def check_arm(report: Report, spec: str, opener: Callable[[], object], move: boo
             report.fail("arm", spec, f"reports a fault: {fault}" + (": not moving it" if move else ""))
         elif move:
             _move_arm(report, arm, step_m, speed_m_s)
-    except (HardwareError, CheckFailed, PyroError, OSError, ValueError) as exc:
+    except (FarmError, PyroError, OSError, ValueError) as exc:
         report.fail("arm", spec, str(exc))
     finally:
         try:

@@ -49,7 +49,9 @@ def _check(live_farm, *args, move=False) -> tuple[int, str]:
 
 
 @pytest.mark.slow
-def test_rig_check_reports_the_farm_hand_and_arm_and_moves_them_a_little(live_farm):
+def test_rig_check_reports_the_farm_hand_and_arm_and_moves_them_a_little(live_farm, monkeypatch):
+    # the world takes the hand's and arm's commands from the controller alone: this run's token
+    monkeypatch.setenv("MICROTAC_CONTROL_TOKEN", live_farm.control_token)
     code, text = _check(live_farm, "mock", "mock", move=True)
     assert code == 0, text
     for f in FINGERS:
@@ -104,6 +106,15 @@ def test_an_arm_that_reports_a_fault_is_not_moved():
     (line,) = report.failures
     assert line.startswith("arm (ur5:10.0.0.2): reports a fault: protective stop") and "not moving it" in line
     assert "safety_mode: PROTECTIVE_STOP" in report.out.getvalue()
+
+
+@pytest.mark.slow
+def test_a_mock_moved_without_the_controllers_token_fails_as_that_device(live_farm, monkeypatch):
+    monkeypatch.delenv("MICROTAC_CONTROL_TOKEN", raising=False)
+    code, text = _check(live_farm, "mock", "mock", move=True)
+    failed = [line for line in text.splitlines() if line.startswith("FAILED ")]
+    assert code == 1 and [line.split(" (")[0] for line in failed] == ["FAILED hand", "FAILED arm"], text
+    assert all("is the controller's alone" in line for line in failed)
 
 
 @pytest.mark.slow
