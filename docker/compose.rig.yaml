@@ -4,11 +4,14 @@
 # sensor service runs on its own Jetson, e.g. with DOCKER_HOST=ssh://jetson-index), the sensors
 # read their microTac cameras mapped by id, and the controller drives the SoftHand and the UR5.
 # No world service: the experimenter is the person at the controller's console.
+# Mutual TLS everywhere: `farm certs tls/` makes the certificates (docs/security.md); each machine's
+# MICROTAC_TLS_DIR (default ./tls, beside this file) holds ca.crt and its own NAME.crt / NAME.key.
 x-farm: &farm
   image: microtac-farm
   build: {context: .., dockerfile: docker/Dockerfile}
   restart: "no"
   network_mode: host
+  volumes: ["${MICROTAC_TLS_DIR:-./tls}:/etc/microtac-farm/tls:ro"]
 
 x-sensor: &sensor
   <<: *farm
@@ -17,7 +20,7 @@ x-sensor: &sensor
 services:
   ns:
     <<: *farm
-    command: ["farm", "ns", "--host", "10.0.0.1", "--port", "9090"]
+    command: ["farm", "ns", "--host", "10.0.0.1", "--port", "9090", "--tls", "/etc/microtac-farm/tls"]
 
   sensor-thumb:
     <<: *sensor
@@ -50,6 +53,7 @@ services:
     stdin_open: true          # the experimenter answers the prompts (pour the rice, ...)
     tty: true
     devices: ["/dev/serial/by-id/usb-qbrobotics-softhand-if00:/dev/softhand"]
-    volumes: ["../outputs:/outputs"]
+    volumes: ["../outputs:/outputs", "${MICROTAC_TLS_DIR:-./tls}:/etc/microtac-farm/tls:ro"]
     command: ["farm", "run", "exp1", "--farm", "10.0.0.1:9090", "--hand", "softhand:/dev/softhand",
-              "--arm", "ur5:10.0.0.2", "--out", "/outputs"]
+              "--arm", "ur5:10.0.0.2", "--tls", "/etc/microtac-farm/tls", "--pin", "configs/sensors/rig",
+              "--out", "/outputs"]

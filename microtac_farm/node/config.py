@@ -91,7 +91,7 @@ class ReplaySourceConfig:
     rate_hz: Optional[float] = None  # None: the recorded timestamps (time_s column)
     loop: bool = True
     start: int = 0
-    preload: bool = False  # decode every frame at start (short recordings of large frames)
+    preload: Optional[bool] = None  # decode every frame at start; null: when they fit 256 MB decoded
 
     def __post_init__(self) -> None:
         _check_type(self, self.TYPE)
@@ -178,6 +178,7 @@ class NodeConfig:
     register_retry_s: float = 0.5
     nat_host: Optional[str] = None
     nat_port: Optional[int] = None
+    tls_dir: Optional[str] = None  # a `farm certs` folder: mutual TLS as this finger (docs/security.md)
 
     def __post_init__(self) -> None:
         if self.host in ("0.0.0.0", "::", ""):
@@ -212,7 +213,7 @@ class SensorConfig:
 # -- loading -----------------------------------------------------------------------------------
 
 #: the keys that hold paths; a file's relative ones resolve against that file's folder
-PATH_KEYS = {("source", "path"), ("reference",), ("model", "weights")}
+PATH_KEYS = {("source", "path"), ("reference",), ("model", "weights"), ("node", "tls_dir")}
 
 
 def load_sensor_config(path: Union[str, os.PathLike], overrides: Optional[dict] = None) -> SensorConfig:

@@ -1,1 +1,0 @@
-"""Model inference: the paper's CNN (Appendix A), label scaling, the weights file, the predictors."""

@@ -1,14 +1,11 @@
-"""The CNN's shape (Appendix A of Ford et al.) as plain numbers: what a weights file records, what a
-state dict needs to load, and the sizes and parameter counts that follow, all without torch.
+"""The CNN's hyperparameters and the shapes they fix, without PyTorch (a sensor node reads them).
 
-Two presets:
+``CNNArchitecture`` is what a weights file records; ``feature_shapes``, ``flattened_size`` and
+``parameter_count`` compute the network's sizes from it. The network itself is
+``microtac_farm.node.model.cnn.PoseForceCNN`` (PyTorch).
 
-* ``DEFAULT`` = ``CNNArchitecture()``: 32 filters per layer; small and fast on a sensor node's CPU.
-* ``PAPER_480`` = ``CNNArchitecture(conv_filters=(120, 120, 120, 120))``: 480 kernels in total,
-  one reading of the paper's table (about 10x the compute of ``DEFAULT``).
-
->>> flattened_size(CNNArchitecture())
-2496
+>>> flattened_size(CNNArchitecture()), parameter_count(CNNArchitecture())
+(2496, 1572518)
 """
 
 from __future__ import annotations

@@ -16,7 +16,8 @@ number of filters per layer is configurable (``CNNArchitecture.conv_filters``). 
 * ``PAPER_480`` = ``CNNArchitecture(conv_filters=(120, 120, 120, 120))``: 480 kernels in total,
   one reading of the paper's table (about 10x the compute of ``DEFAULT``).
 
-Which one a weights file holds is recorded in its metadata (``microtac_farm.node.model.weights``).
+Which one a weights file holds is recorded in its metadata (``microtac_farm.node.model.weights``); the
+architecture's dataclass and size arithmetic live in ``microtac_farm.node.model.architecture`` (no torch).
 
 Example::
 
@@ -35,7 +36,7 @@ from collections import OrderedDict
 import torch
 from torch import nn
 
-from microtac_farm.node.model.architecture import (  # noqa: F401 (the CNN's shape, importable here)
+from microtac_farm.node.model.architecture import (  # noqa: F401  (re-exported: the names users import)
     DEFAULT,
     PAPER_480,
     POOL,

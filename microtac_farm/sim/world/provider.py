@@ -15,7 +15,7 @@ import threading
 from typing import Optional
 
 from microtac_farm.sim.twin.contact import Contact, contact_from_dict
-from microtac_farm.sim.world.service import find_world, world_proxy
+from microtac_farm.sim.world.client import find_world, world_proxy
 
 
 class WorldContactProvider:
