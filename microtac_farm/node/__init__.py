@@ -1,4 +1,4 @@
 """The sensor node runtime: frame sources, processing, model inference, the sensor, the Pyro5 daemon.
 
 It imports neither the simulation nor learning; torch only where a torch model is built or read
-(``model.cnn``, the torch predictor, the ``.pt`` file), so a node on an ONNX model runs without it."""
+(``model.cnn``, ``model.torch_runtime``, the ``.pt`` file), so a node on an ONNX model runs without it."""
