@@ -168,7 +168,7 @@ NODE_RUNTIME = [
     "microtac_farm.node.sensor", "microtac_farm.node.reading", "microtac_farm.node.processing",
     "microtac_farm.node.sources.camera", "microtac_farm.node.sources.replay",
     "microtac_farm.node.sources.simulated", "microtac_farm.node.model.labels",
-    "microtac_farm.node.model.architecture", "microtac_farm.node.model.weights",
+    "microtac_farm.node.model.architecture", "microtac_farm.node.model.metadata",
     "microtac_farm.node.model.predictor", "microtac_farm.node.model.onnx_runtime",
 ]
 
