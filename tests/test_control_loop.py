@@ -1,5 +1,5 @@
-"""The control loop refuses stale readings (the hand holds, the arm stops, the event is logged) and
-resumes when they are fresh again; its threaded form paces itself on the cycle timer."""
+"""The control loop refuses stale readings (with too few fresh the hand holds, the arm stops, the
+event is logged) and resumes when they are fresh again; its threaded form paces itself on the cycle timer."""
 
 from __future__ import annotations
 
@@ -34,25 +34,27 @@ class Ramp:
                        arm_velocity=np.array([0.02, 0, 0, 0, 0, 0]), record={"controller": "ramp"})
 
 
-def test_stale_reading_holds_the_hand_stops_the_arm_and_is_logged(caplog):
+def test_too_few_fresh_readings_hold_the_hand_stop_the_arm_and_are_logged(caplog):
     api = WorldAPI(World(load_world_params()))
     tips = LockstepFingertips(api, oracle=True, render=False)
     rig = LockstepRig(api, tips, Ramp(), LoopConfig(max_reading_age_s=0.05))
     rig.run(0.5)
     assert api.world.hand_command_ticks > 1000 and api.world.arm.velocity[0] > 0
-    tips.kill("ring")  # its node died mid-grasp
+    tips.kill("ring")  # its node died mid-grasp: control goes on with four
+    tips.kill("little")  # and a second one: three of five are too few
     with caplog.at_level("WARNING"):
         records = rig.run(0.5)
     held = api.world.hand_command_ticks
     stale = [r for r in records if r.stale]
     assert len(stale) >= 25  # refused from the fourth tick on (50 ms limit at 60 Hz)
     assert all(r.sent_hand_ticks is None and r.command is None for r in stale)
-    assert "ring" in stale[-1].stale
+    assert "ring" in stale[-1].stale and "little" in stale[-1].stale
     assert api.world.arm.velocity[0] == pytest.approx(0.0, abs=1e-9)  # stopped
     assert api.world.hand_command_ticks == held  # no command reached the hand
     assert len(rig.loop.stale_events) == 1 and "ring" in rig.loop.stale_events[0][1]
     assert any("holding the hand" in m for m in caplog.messages)
     tips.revive("ring")
+    tips.revive("little")
     rig.run(0.2)
     assert api.world.hand_command_ticks > held  # control resumed
 

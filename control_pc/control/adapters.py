@@ -17,13 +17,37 @@ from typing import Optional
 import numpy as np
 
 from control_pc.control.loop import Command, TickInputs
-from control_pc.controllers import ForceFeedback, GentleGrasp, GraspFrame, GravityScaledPair, LeaderFollower
+from control_pc.controllers import (
+    ForceFeedback,
+    GentleGrasp,
+    GraspFrame,
+    GraspFrameTracker,
+    GravityScaledPair,
+    LeaderFollower,
+)
 from control_pc.controllers.gravity import rotation_from_ur_pose
 from control_pc.controllers.leader_follower import velocity_to_base
 
 
-def grasp_frame(inputs: TickInputs) -> GraspFrame:
-    return GraspFrame.from_fingers({f: r.forces_n for f, r in inputs.readings.items()})
+def grasp_frame(inputs: TickInputs, tracker: Optional[GraspFrameTracker] = None) -> GraspFrame:
+    """The tick's grasp frame from the fresh fingertips, scaled to five; with ``tracker`` (kept
+    from tick to tick by a controller that holds a history) it also says how much a change of
+    fingers stepped it."""
+    forces = {f: r.forces_n for f, r in inputs.readings.items()}
+    if tracker is not None:
+        return tracker.form(forces)
+    return GraspFrame.from_fingers(forces, len(inputs.fingers_expected))
+
+
+class _Tracked:
+    """A step whose controller keeps a history of grasp frames: one tracker, from tick to tick."""
+
+    frames: Optional[GraspFrameTracker] = None
+
+    def _tracker(self, inputs: TickInputs) -> GraspFrameTracker:
+        if self.frames is None:
+            self.frames = GraspFrameTracker(len(inputs.fingers_expected))
+        return self.frames
 
 
 def mean_ssim(inputs: TickInputs) -> float:
@@ -40,7 +64,9 @@ def _ssim_or_none(inputs: TickInputs) -> Optional[float]:
 
 
 def _frame_record(frame: GraspFrame) -> dict:
-    return {"fx_sum_n": frame.fx_n, "fy_sum_n": frame.fy_n, "fz_sum_n": frame.fz_n}
+    return {"fx_sum_n": frame.fx_n, "fy_sum_n": frame.fy_n, "fz_sum_n": frame.fz_n,
+            "fingers_used": "+".join(frame.fingers), "grasp_scale": frame.scale,
+            "rebased": frame.rebase_n is not None}
 
 
 class GentleGraspStep:
@@ -54,14 +80,14 @@ class GentleGraspStep:
                        record={"controller": "gentle", "state": self.controller.state, "ssim_mean": ssim})
 
 
-class ForceFeedbackStep:
+class ForceFeedbackStep(_Tracked):
     """Experiment 1; the hand's command starts from where the gentle grasp left it."""
 
     def __init__(self, controller: ForceFeedback):
         self.controller = controller
 
     def step(self, inputs: TickInputs) -> Command:
-        frame = grasp_frame(inputs)
+        frame = grasp_frame(inputs, self._tracker(inputs))
         out = self.controller.step(inputs.time_s, frame, inputs.hand_position_ticks)
         return Command(hand_position_ticks=out.position_ticks if out.ready else None,
                        record={"controller": "force_feedback", "ssim_mean": _ssim_or_none(inputs),
@@ -69,7 +95,7 @@ class ForceFeedbackStep:
                                "delta_fy_n_per_s": out.delta_fy_n_per_s, "u": out.u})
 
 
-class GravityScaledStep:
+class GravityScaledStep(_Tracked):
     """Experiment 2: the arm's pose gives the grasp frame's orientation (rotation vector)."""
 
     def __init__(self, controller: GravityScaledPair, R_wrist_from_grasp=None):
@@ -77,7 +103,7 @@ class GravityScaledStep:
         self.R_wrist_from_grasp = R_wrist_from_grasp
 
     def step(self, inputs: TickInputs) -> Command:
-        frame = grasp_frame(inputs)
+        frame = grasp_frame(inputs, self._tracker(inputs))
         orientation = rotation_from_ur_pose(inputs.arm_pose, self.R_wrist_from_grasp)
         out = self.controller.step(inputs.time_s, frame, orientation, inputs.hand_position_ticks)
         return Command(hand_position_ticks=out.position_ticks if out.ready else None,
@@ -88,7 +114,7 @@ class GravityScaledStep:
                                "theta_y_deg": float(np.degrees(out.theta_y_rad)), "u": out.u})
 
 
-class LeaderFollowerStep:
+class LeaderFollowerStep(_Tracked):
     """Experiment 3: the grasp-frame force becomes a ``speedL`` velocity in the base frame."""
 
     def __init__(self, controller: LeaderFollower, R_wrist_from_grasp=None):
@@ -96,7 +122,7 @@ class LeaderFollowerStep:
         self.R_wrist_from_grasp = R_wrist_from_grasp
 
     def step(self, inputs: TickInputs) -> Command:
-        frame = grasp_frame(inputs)
+        frame = grasp_frame(inputs, self._tracker(inputs))
         out = self.controller.step(frame)
         rotation = rotation_from_ur_pose(inputs.arm_pose, self.R_wrist_from_grasp)
         v_base = velocity_to_base(out.velocity_m_s, rotation)

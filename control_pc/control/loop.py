@@ -2,8 +2,11 @@
 the hand and the arm, record the tick.
 
 Each tick reads every fingertip's newest reading and refuses any older than
-``max_reading_age_s``: then the hand holds its position, the arm stops and the event is logged (a
-fingertip that died mid-grasp must not be read as "no force"). One ``CycleTimer`` paces the
+``max_reading_age_s`` (a fingertip that died mid-grasp must not be read as "no force"). With at
+least ``min_fresh_fingers`` fresh (4 of 5 by default) the controller runs on those alone (the
+adapters scale the grasp frame to five, ``GraspFrameTracker``) and the tick names the fingers left
+out; with fewer the hand holds its position, the arm stops and the event is logged. Each finger's
+drop-out and return is logged once and kept in ``finger_events``. One ``CycleTimer`` paces the
 threaded loop and records period, jitter and overruns. In lock-step (simulated time) the caller
 calls ``tick(now_s)`` itself after advancing the world.
 
@@ -42,8 +45,13 @@ class LoopConfig:
     max_reading_age_s: float = 0.1  # older readings are refused (hold the hand, stop the arm)
     fingers: tuple = FINGERS
     arm_acceleration: float = 0.5  # m/s^2 for speedL
+    # control goes on with this many fresh fingertips (the others left out); with fewer it holds
+    min_fresh_fingers: int = 4
 
     def __post_init__(self) -> None:
+        if not 1 <= int(self.min_fresh_fingers) <= len(self.fingers):
+            raise ValueError(f"min_fresh_fingers must be in 1..{len(self.fingers)} (the fingers read),"
+                             f" got {self.min_fresh_fingers}")
         if not self.rate_hz > 0:
             raise ValueError(f"rate_hz must be positive, got {self.rate_hz}")
         if not self.max_reading_age_s > 0:
@@ -56,6 +64,7 @@ class TickInputs:
     readings: dict  # finger -> Reading
     hand_position_ticks: int
     arm_pose: Optional[np.ndarray]  # [x, y, z, rx, ry, rz] (m, rotation vector)
+    fingers_expected: tuple = FINGERS  # the loop's fingers; ``readings`` holds the fresh ones
 
 
 @dataclass
@@ -82,6 +91,7 @@ class TickRecord:
     command: Optional[Command]
     sent_hand_ticks: Optional[int]
     compute_ms: float
+    missing: dict = field(default_factory=dict)  # finger -> why its reading was left out this tick
 
 
 class ControlLoop:
@@ -95,6 +105,9 @@ class ControlLoop:
         self.clock = clock
         self.timer = CycleTimer(1.0 / self.config.rate_hz)
         self.stale_events: list[tuple[float, str]] = []
+        # (time_s, finger, "out" or "back", why): each fingertip's drop-out and return
+        self.finger_events: list[tuple[float, str, str, str]] = []
+        self._missing: dict = {}
         self.ticks = 0
         self.done = threading.Event()
         self.error: Optional[BaseException] = None
@@ -110,14 +123,23 @@ class ControlLoop:
             self.done.clear()
 
     # ---- one tick ---------------------------------------------------------------------------
-    def _read(self, now_s: float) -> tuple[dict, str]:
-        out, problems = {}, []
+    def _read(self, now_s: float) -> tuple[dict, dict]:
+        out, missing = {}, {}
         for f in self.config.fingers:
             try:
                 out[f] = self.readings.latest(f, self.config.max_reading_age_s)
             except StaleReadingError as exc:
-                problems.append(str(exc))
-        return out, "; ".join(problems)
+                missing[f] = str(exc)
+        for f, why in missing.items():
+            if f not in self._missing:
+                log.warning("finger '%s' left out at t=%.3f s: %s", f, now_s, why)
+                self.finger_events.append((now_s, f, "out", why))
+        for f in self._missing:
+            if f not in missing:
+                log.info("finger '%s' fresh again at t=%.3f s", f, now_s)
+                self.finger_events.append((now_s, f, "back", ""))
+        self._missing = missing
+        return out, missing
 
     def _hold(self, why: str, now_s: float) -> None:
         if not self._was_stale:
@@ -133,7 +155,11 @@ class ControlLoop:
     def tick(self, now_s: Optional[float] = None) -> TickRecord:
         now_s = self.clock() if now_s is None else now_s
         t0 = time.perf_counter()
-        readings, stale = self._read(now_s)
+        readings, missing = self._read(now_s)
+        stale = ""
+        if len(readings) < self.config.min_fresh_fingers:
+            stale = (f"{len(readings)} of {len(self.config.fingers)} fingertips fresh (control needs"
+                     f" {self.config.min_fresh_fingers}): " + "; ".join(missing.values()))
         inputs = command = None
         sent = None
         if stale:
@@ -143,7 +169,7 @@ class ControlLoop:
                 log.info("readings fresh again at t=%.3f s; control resumes", now_s)
                 self._was_stale = False
             pose = self.arm.tcp_pose() if self.arm is not None else None
-            inputs = TickInputs(now_s, readings, self.hand.position_ticks(), pose)
+            inputs = TickInputs(now_s, readings, self.hand.position_ticks(), pose, tuple(self.config.fingers))
             # the lock spans the step and its commands: once set_controller returns, no command of
             # the controller it replaced is still on its way to the hand or the arm
             with self._lock:
@@ -155,7 +181,7 @@ class ControlLoop:
                 if command.done:
                     self.done.set()
         self.ticks += 1
-        record = TickRecord(now_s, stale, inputs, command, sent, (time.perf_counter() - t0) * 1e3)
+        record = TickRecord(now_s, stale, inputs, command, sent, (time.perf_counter() - t0) * 1e3, missing)
         if self.on_tick is not None:
             self.on_tick(record)
         return record

@@ -33,7 +33,7 @@ from control_pc.controllers.config import (
 )
 from control_pc.controllers.force_feedback import ForceFeedback, ForceFeedbackOutput
 from control_pc.controllers.gentle import APPROACH, CONTACT, ESTABLISHED, GentleGrasp
-from control_pc.controllers.grasp_frame import GraspFrame, ShearRate
+from control_pc.controllers.grasp_frame import GraspFrame, GraspFrameTracker, ShearRate
 from control_pc.controllers.gravity import (
     as_rotation,
     gravity_angles,
@@ -66,6 +66,7 @@ __all__ = [
     "GentleGrasp",
     "GentleGraspConfig",
     "GraspFrame",
+    "GraspFrameTracker",
     "GravityScaledConfig",
     "GravityScaledOutput",
     "GravityScaledPair",

@@ -23,6 +23,10 @@ window is full. The command is clamped to the hand's limits.
 differentiates the shear rate over this shorter window instead of its error (the rate over
 ``window``): the same quantity, with less lag. P and I, and the error returned, keep the window.
 
+**Fingers that drop out.** A frame whose ``rebase_n`` is set (the fingers summed changed,
+``GraspFrameTracker``) shifts both shear-rate windows by that step before its sample goes in, so
+the error, the PID's derivative and the command go on without a kick.
+
 **Sign.** A positive dFy (the load pulling the object along gravity, i.e. along the grasp frame's
 -y, increasing) gives a positive ``u`` and tightens the grasp (more ticks = more closed); a load
 that decreases loosens it.
@@ -82,6 +86,10 @@ class ForceFeedback:
         self._previous_time_s: Optional[float] = None
 
     def step(self, time_s: float, frame: GraspFrame, position_ticks: float) -> ForceFeedbackOutput:
+        if frame.rebase_n is not None:  # the fingers summed changed: move the history with the sum
+            self.shear_rate.shift(frame.rebase_n[0], frame.rebase_n[1])
+            if self.derivative_rate is not None:
+                self.derivative_rate.shift(frame.rebase_n[0], frame.rebase_n[1])
         rate = self.shear_rate.push(time_s, frame.fx_n, frame.fy_n)
         fast = (None if self.derivative_rate is None
                 else self.derivative_rate.push(time_s, frame.fx_n, frame.fy_n))

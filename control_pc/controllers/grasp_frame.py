@@ -17,6 +17,15 @@ loop rate, and a late tick does not masquerade as a jump in load.
 **When it is ready.** As in the algorithm (``if i >= delta``), the first rate comes with the sample
 of index 50, i.e. the 51st pushed: there must be a sample 50 samples back.
 
+**Fewer than five fingers.** A fingertip whose reading is stale (its node died) is left out, and
+``GraspFrame.from_fingers(..., total=5)`` scales the sum of the others by ``total / n``: four
+fingers read four fifths of a symmetric grasp's load, and the gains act on sums of five. The set
+of fingers changes the sum by a step that is no change of load, so ``GraspFrameTracker`` forms the
+frame tick by tick and gives, on the tick the set changes, ``rebase_n``: the step the change of
+fingers alone makes (measured on the fingers both sets share, at the last tick each set was read).
+A controller that keeps a history of sums (``ShearRate``, a leader-follower's baseline) adds it to
+that history, so no rate, derivative or velocity sees the step.
+
 **Least squares (not the paper's, an option).** ``method="least_squares"`` fits a straight line to
 all the ``window + 1`` samples instead of differencing the two ends. On white noise of sd s at a
 steady rate it scatters by ``s / dt sqrt(12 / (n (n^2 - 1)))`` (``n = window + 1`` samples ``dt``
@@ -33,6 +42,8 @@ Example:
 >>> rate = ShearRate(window=2)
 >>> rate.push(0.0, 0.0, 0.0), rate.push(0.5, 1.0, 0.0), rate.push(1.0, 2.0, -1.0)
 (None, None, (2.0, -1.0))
+>>> GraspFrame.from_fingers({"thumb": (0.0, 1.0, 2.0), "index": (0.0, 3.0, 2.0)}, total=4).fy_n
+8.0
 >>> fit = ShearRate(window=2, method="least_squares")
 >>> fit.push(0.0, 0.0, 0.0), fit.push(0.5, 1.0, 0.0), fit.push(1.0, 2.0, -1.0)
 (None, None, (2.0, -1.0))
@@ -40,6 +51,7 @@ Example:
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections import deque
 from collections.abc import Mapping, Sequence
@@ -49,29 +61,95 @@ from typing import Optional
 
 @dataclass(frozen=True)
 class GraspFrame:
-    """Summed fingertip forces in newtons: shear ``fx_n``, ``fy_n`` and normal ``fz_n``."""
+    """Summed fingertip forces in newtons: shear ``fx_n``, ``fy_n`` and normal ``fz_n``.
+
+    ``fingers``: the fingers summed; ``scale``: what their sum was multiplied by (``total / n``, 1
+    with every finger); ``rebase_n``: on the tick the set of fingers changed (``GraspFrameTracker``),
+    the step in (fx, fy, fz) that the change alone makes, else None."""
 
     fx_n: float
     fy_n: float
     fz_n: float
-    fingers: tuple[str, ...] = ()  # the fingers that were summed (a missing one lowers the sums)
+    fingers: tuple[str, ...] = ()
+    scale: float = 1.0
+    rebase_n: Optional[tuple[float, float, float]] = None
 
     @classmethod
-    def from_fingers(cls, forces_n: Mapping[str, Sequence[float]]) -> GraspFrame:
-        """Sum a mapping finger -> (fx_n, fy_n, fz_n) (each in that fingertip's sensor frame)."""
+    def from_fingers(cls, forces_n: Mapping[str, Sequence[float]], total: Optional[int] = None) -> GraspFrame:
+        """Sum a mapping finger -> (fx_n, fy_n, fz_n) (each in that fingertip's sensor frame);
+        with ``total``, scale the sum to that many fingers (``total / len(forces_n)``)."""
         if not forces_n:
             raise ValueError("a grasp frame needs the forces of at least one fingertip")
+        n = len(forces_n)
+        if total is not None and int(total) < n:
+            raise ValueError(f"total {total} is fewer than the {n} fingers given")
         fx = fy = fz = 0.0
         for finger, force in forces_n.items():
-            if len(force) != 3:
-                raise ValueError(f"finger '{finger}': expected (fx_n, fy_n, fz_n), got {force!r}")
-            x, y, z = (float(v) for v in force)
-            if not all(math.isfinite(v) for v in (x, y, z)):
-                raise ValueError(f"finger '{finger}': forces must be finite, got {force!r}")
+            x, y, z = _checked(finger, force)
             fx += x
             fy += y
             fz += z
-        return cls(fx, fy, fz, tuple(forces_n))
+        scale = 1.0 if total is None else int(total) / n
+        return cls(fx * scale, fy * scale, fz * scale, tuple(forces_n), scale)
+
+
+def _checked(finger: str, force: Sequence[float]) -> tuple[float, float, float]:
+    if len(force) != 3:
+        raise ValueError(f"finger '{finger}': expected (fx_n, fy_n, fz_n), got {force!r}")
+    x, y, z = (float(v) for v in force)
+    if not all(math.isfinite(v) for v in (x, y, z)):
+        raise ValueError(f"finger '{finger}': forces must be finite, got {force!r}")
+    return x, y, z
+
+
+def _scaled_sum(forces_n: Mapping[str, Sequence[float]], fingers, total: int) -> tuple[float, float, float]:
+    fingers = list(fingers)
+    scale = total / len(fingers)
+    return tuple(scale * sum(float(forces_n[f][i]) for f in fingers) for i in range(3))
+
+
+class GraspFrameTracker:
+    """Forms each tick's grasp frame from the fingers given (the fresh ones), scaled to ``total``,
+    and says by how much a change of fingers alone stepped it (``GraspFrame.rebase_n``).
+
+    When fingers drop out, the step is measured on the previous tick's forces (the last tick the
+    old set was read whole); when fingers come back, on this tick's. A change that does both adds
+    the two; one that keeps no finger at all measures the step as the whole change since the
+    previous tick (the rate of that one tick is lost, nothing jumps).
+
+    >>> tracker = GraspFrameTracker(total=2)
+    >>> tracker.form({"thumb": (0.0, 1.0, 2.0), "index": (0.0, 3.0, 2.0)}).fy_n
+    4.0
+    >>> frame = tracker.form({"thumb": (0.0, 1.1, 2.0)})  # index dropped out: 2 x 1.1
+    >>> round(frame.fy_n, 6), frame.rebase_n  # the step the drop alone makes: 2 x 1.0 - 4.0
+    (2.2, (0.0, -2.0, 0.0))
+    """
+
+    def __init__(self, total: int = 5):
+        if int(total) < 1:
+            raise ValueError(f"total must be >= 1 finger, got {total}")
+        self.total = int(total)
+        self._previous: Optional[dict] = None  # finger -> (fx, fy, fz) of the previous tick
+
+    def reset(self) -> None:
+        self._previous = None
+
+    def form(self, forces_n: Mapping[str, Sequence[float]]) -> GraspFrame:
+        current = {f: _checked(f, v) for f, v in forces_n.items()}
+        frame = GraspFrame.from_fingers(current, self.total)
+        previous, self._previous = self._previous, current
+        if previous is None or set(previous) == set(current):
+            return frame
+        kept = [f for f in previous if f in current]
+        if kept:
+            n = self.total
+            drop = [a - b for a, b in zip(_scaled_sum(previous, kept, n), _scaled_sum(previous, previous, n))]
+            add = [a - b for a, b in zip(_scaled_sum(current, current, n), _scaled_sum(current, kept, n))]
+            step = tuple(d + a for d, a in zip(drop, add))
+        else:
+            old = _scaled_sum(previous, previous, self.total)
+            step = tuple(n - o for n, o in zip((frame.fx_n, frame.fy_n, frame.fz_n), old))
+        return dataclasses.replace(frame, rebase_n=step)
 
 
 RATE_METHODS = ("difference", "least_squares")
@@ -125,6 +203,16 @@ class ShearRate:
     def reset(self) -> None:
         self._samples.clear()
         self.rate = None
+
+    def shift(self, dfx_n: float, dfy_n: float) -> None:
+        """Add ``(dfx_n, dfy_n)`` to every sample held: the sums stepped by that much for a reason
+        that is no change of load (a finger dropped out or came back, ``GraspFrame.rebase_n``), so
+        the window's history is moved with them and the rate does not see the step."""
+        dfx_n, dfy_n = float(dfx_n), float(dfy_n)
+        if not (math.isfinite(dfx_n) and math.isfinite(dfy_n)):
+            raise ValueError(f"shift must be finite, got ({dfx_n!r}, {dfy_n!r})")
+        self._samples = deque(((t, fx + dfx_n, fy + dfy_n) for t, fx, fy in self._samples),
+                              maxlen=self._samples.maxlen)
 
     def push(self, time_s: float, fx_n: float, fy_n: float) -> Optional[tuple[float, float]]:
         time_s, fx_n, fy_n = float(time_s), float(fx_n), float(fy_n)

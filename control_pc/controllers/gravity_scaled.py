@@ -100,6 +100,8 @@ class GravityScaledPair:
              position_ticks: float) -> GravityScaledOutput:
         theta_x, theta_y = gravity_angles(orientation)
         s_x, s_y = (scale(theta_x), scale(theta_y)) if self.config.gravity_scaling else (1.0, 1.0)
+        if frame.rebase_n is not None:  # the fingers summed changed (see ForceFeedback)
+            self.shear_rate.shift(frame.rebase_n[0], frame.rebase_n[1])
         rate = self.shear_rate.push(time_s, frame.fx_n, frame.fy_n)
         dt = None if self._previous_time_s is None else float(time_s) - self._previous_time_s
         self._previous_time_s = float(time_s)

@@ -31,6 +31,9 @@ are therefore taken relative to a baseline captured on the first ``step`` after 
 grasp's normal force), ``Fx``, ``Fy`` too unless ``subtract_shear_baseline`` is false. The arm only
 translates in this task, so the weight's share of the shear stays constant.
 
+A frame whose set of fingers changed (``GraspFrame.rebase_n``) moves the baseline by the step
+the change makes, so a finger dropping out is not read as a push.
+
 **Frames.** The velocity is in the grasp (wrist) frame; ``velocity_to_base`` rotates it into the
 robot base frame for a ``speedL`` command. ``axis_signs`` flips an axis whose force the sensors read
 opposite to the motion wanted (the sensors' Fy is positive along the grasp frame's -y, see
@@ -91,6 +94,11 @@ class LeaderFollower:
             raise ValueError(f"forces must be finite, got {forces}")
         if self.baseline_n is None:
             self.baseline_n = self._baseline_of(frame)
+        elif frame.rebase_n is not None:  # the fingers summed changed: so does what the grasp reads
+            shear = self.config.subtract_shear_baseline
+            dx, dy, dz = frame.rebase_n
+            bx, by, bz = self.baseline_n
+            self.baseline_n = (bx + dx if shear else bx, by + dy if shear else by, bz + dz)
         relative = tuple(f - b for f, b in zip(forces, self.baseline_n))
         velocity, clamped = follow_velocity(relative, self.config)
         return LeaderFollowerOutput(velocity, relative, self.baseline_n, clamped)

@@ -1,7 +1,8 @@
 """Every control tick of a run as one CSV row, written and flushed as it happens (a run killed
 part-way keeps every tick before it), and kept in memory for the trial's metrics.
 
-Columns: time, trial and phase; per finger the predictions, SSIM and reading age; the controller's
+Columns: time, trial and phase; the fingers the tick used and those it left out (stale, with
+why); per finger the predictions, SSIM and reading age; the controller's
 SSIM mean, Delta F, u_x, u_y, theta_x, theta_y, u; the hand's command and position; the arm's pose and
 velocity; and, on the simulated rig, the world's ground truth (true summed forces, the FT reading,
 mass, rice, crush force, slip, dropped, crushed).
@@ -26,7 +27,7 @@ TRUTH_KEYS = ("fx_sum_n", "fy_sum_n", "fz_sum_n", "mass_kg", "rice_kg", "poured_
               "slid_mm", "gross_slip_mm", "dropped", "crushed", "tilt_deg", "leader_waypoint",
               *(f"{f}_{k}" for f in FINGERS for k in ("fy_n", "fz_n")))  # each fingertip's true forces
 
-COLUMNS = (["time_s", "trial", "phase", "controller", "stale"]
+COLUMNS = (["time_s", "trial", "phase", "controller", "stale", "fingers_used", "missing"]
            + [f"{f}_{k}" for f in FINGERS for k in (*PRED_KEYS, "ssim", "age_ms")]
            + list(CONTROL_KEYS)
            + ["hand_command_ticks", "hand_position_ticks"]
@@ -61,6 +62,7 @@ class TickLog:
         self.time_scale = 1.0
         self._ticks = 0
         self._held_ticks = 0
+        self._degraded_ticks = 0  # ticks controlled on fewer fingertips than all
 
     def set_context(self, trial: str, phase: str) -> None:
         with self._lock:
@@ -84,9 +86,11 @@ class TickLog:
             return self.rows[-int(n):] if n > 0 else []
 
     def __call__(self, record: TickRecord) -> None:
-        row: dict = {"time_s": record.time_s, "stale": record.stale[:200]}
+        row: dict = {"time_s": record.time_s, "stale": record.stale[:200],
+                     "missing": "; ".join(f"{f}: {why}" for f, why in record.missing.items())[:300]}
         ages = []
         if record.inputs is not None:
+            row["fingers_used"] = "+".join(record.inputs.readings)
             for f, r in record.inputs.readings.items():
                 row[f"{f}_ssim"] = r.ssim
                 wall_now = record.time_s / self.time_scale
@@ -127,17 +131,18 @@ class TickLog:
                 self.rows.append(row)
             self._ticks += 1
             self._held_ticks += bool(record.stale)
+            self._degraded_ticks += bool(record.missing) and not record.stale
             self._ages_ms.extend(ages)
 
     def timing(self) -> dict:
         """The run's readings as the loop saw them: their ages (ms of the rig's time, every
         fingertip at every tick that had readings) at p50, p90 and p99, how many ticks held the
-        hand on a stale one, and the rig's time scale."""
+        hand on a stale one, how many ran on fewer fingertips than all, and the rig's time scale."""
         with self._lock:
             ages = np.asarray(self._ages_ms, dtype=float)
-            ticks, held = self._ticks, self._held_ticks
+            ticks, held, degraded = self._ticks, self._held_ticks, self._degraded_ticks
         ages = ages[np.isfinite(ages)]
-        out = {"ticks": ticks, "held_ticks": held, "time_scale": self.time_scale}
+        out = {"ticks": ticks, "held_ticks": held, "degraded_ticks": degraded, "time_scale": self.time_scale}
         for q in (50, 90, 99):
             out[f"age_p{q}_ms"] = float(np.percentile(ages, q)) if ages.size else None
         return out
