@@ -52,10 +52,18 @@ def _nested(pairs: list[tuple[str, object]]) -> dict:
 
 
 def cmd_ns(args) -> int:
+    import errno
+
     import Pyro5.nameserver
 
-    logging.getLogger(__name__).info("name server on %s:%d", args.host, args.port)
-    Pyro5.nameserver.start_ns_loop(host=args.host, port=args.port, enableBroadcast=args.broadcast)
+    try:  # Pyro5 says where it listens once it does
+        Pyro5.nameserver.start_ns_loop(host=args.host, port=args.port, enableBroadcast=args.broadcast)
+    except OSError as exc:
+        if exc.errno == errno.EADDRINUSE:
+            raise FarmError(f"name server: {args.host}:{args.port} is in use (another name server, or"
+                            " another program); stop it or give --port") from exc
+        raise FarmError(f"name server: cannot listen on {args.host}:{args.port}:"
+                        f" {exc.strerror or exc}") from exc
     return 0
 
 

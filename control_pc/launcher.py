@@ -1,27 +1,134 @@
-"""Start a name server and sensor nodes as local processes (the embedded default, and the tests).
+"""Start a name server, the world and sensor nodes as local processes (the embedded default, and
+the tests), and keep them running.
 
 Each node is a real ``farm sensor`` process with a real Pyro5 daemon on 127.0.0.1, exactly what
 runs on a Jetson, so killing one with SIGKILL is a node dying mid-grasp.
 
+**Supervision** (``LocalFarm(supervise=RestartPolicy())``): a thread watches every child; one that
+exits without being asked to is started again with the same arguments (the same port, so the same
+URI), at once the first time and after a growing delay after that (``RestartPolicy``), at most
+``max_restarts`` times per service. Each death and restart is logged and kept in ``events``;
+``failed`` names a service whose restarts are spent.
+
+**No orphans.** Every child runs in its own process group (a Ctrl-C at the terminal reaches only
+the parent, which stops them in order) and is asked by the kernel to take SIGTERM when the parent
+dies (``prctl(PR_SET_PDEATHSIG)``), SIGKILL of the parent included. The kernel sends it when the
+*thread* that started the child ends: the main thread, or the supervisor, which lives as long as
+the farm. ``close()`` stops them all (SIGTERM, then SIGKILL) and never raises.
+
 Example::
 
-    with LocalFarm(ns_port=9090) as lf:
+    with LocalFarm(ns_port=9090, supervise=RestartPolicy()) as lf:
         lf.start_name_server()
         lf.start_node("configs/sensors/index.yaml", port=9102)
+        ...
+        lf.events  # [ServiceEvent(service="node 'index'", ...), ...]
 """
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
+import logging
 import os
 import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Optional
 
 import yaml
+
+log = logging.getLogger(__name__)
+
+PR_SET_PDEATHSIG = 1
+_LIBC = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True) \
+    if sys.platform.startswith("linux") else None
+
+
+def _child_setup(parent_pid: int) -> None:
+    """In the child, between fork and exec: its own process group, and SIGTERM when the parent
+    dies. If the parent died before the prctl took effect, the child exits at once."""
+    os.setpgid(0, 0)
+    if _LIBC is not None:
+        _LIBC.prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+        if os.getppid() != parent_pid:
+            os._exit(1)
+
+
+@dataclass(frozen=True)
+class RestartPolicy:
+    """How a supervised service is brought back: at once the first time, then after
+    ``backoff_first_s`` doubling up to ``backoff_max_s``; at most ``max_restarts`` times a run."""
+
+    max_restarts: int = 5
+    backoff_first_s: float = 0.5
+    backoff_max_s: float = 5.0
+    poll_s: float = 0.02  # how often the supervisor looks
+
+    def __post_init__(self) -> None:
+        if int(self.max_restarts) < 0:
+            raise ValueError(f"max_restarts must be >= 0, got {self.max_restarts}")
+        if not (0 < self.backoff_first_s <= self.backoff_max_s):
+            raise ValueError(f"need 0 < backoff_first_s <= backoff_max_s, got {self.backoff_first_s},"
+                             f" {self.backoff_max_s}")
+        if not 0 < self.poll_s <= 1:
+            raise ValueError(f"poll_s must be in (0, 1] s, got {self.poll_s}")
+
+    def delay_s(self, attempt: int) -> float:
+        """The wait before restart number ``attempt`` (1, 2, ...)."""
+        if attempt <= 1:
+            return 0.0
+        return min(self.backoff_max_s, self.backoff_first_s * 2 ** (attempt - 2))
+
+
+@dataclass
+class ServiceEvent:
+    """One death of a supervised service and what followed (times: ``time.monotonic()``)."""
+
+    service: str  # "node 'ring'", "world", "name server"
+    pid: int
+    exit_code: Optional[int]  # negative: killed by that signal
+    died_at_s: float  # when the supervisor saw it gone (within poll_s of the death)
+    attempt: int = 0  # which restart this is (0: none, the restarts were spent)
+    restarted_at_s: Optional[float] = None  # the new process started
+    up_at_s: Optional[float] = None  # the new process listens on its port
+    new_pid: Optional[int] = None
+
+    @property
+    def restart_s(self) -> Optional[float]:
+        """Seconds from the death to the new process listening (its start-up included)."""
+        return None if self.up_at_s is None else self.up_at_s - self.died_at_s
+
+    def describe(self, t0_s: float = 0.0) -> str:
+        how = (f"killed by signal {-self.exit_code}" if self.exit_code is not None and self.exit_code < 0
+               else f"exit code {self.exit_code}")
+        text = f"{self.service} died at t={self.died_at_s - t0_s:.1f} s ({how})"
+        if self.attempt == 0:
+            return text + "; its restarts were spent, it stays down"
+        if self.up_at_s is not None:
+            return text + f", restarted after {self.restart_s:.1f} s (restart {self.attempt})"
+        if self.restarted_at_s is not None:
+            return text + f", restarted (restart {self.attempt}), not listening yet"
+        return text + f", restart {self.attempt} pending"
+
+
+@dataclass
+class _Service:
+    key: str  # "ns", "world", "node:<finger>"
+    label: str
+    args: list
+    port: int
+    proc: subprocess.Popen
+    restarts: int = 0
+    expected_exit: bool = False  # stopped on purpose: not restarted
+    restart_at_s: Optional[float] = None
+    pending: Optional[ServiceEvent] = None  # restarted, waiting for its port
+    history: list = field(default_factory=list)
 
 
 def free_port(host: str = "127.0.0.1") -> int:
@@ -44,33 +151,81 @@ def wait_port(host: str, port: int, timeout_s: float = 10.0, proc: Optional[subp
 
 
 class LocalFarm:
-    """Owns the processes it starts; ``close()`` terminates them all (SIGTERM, then SIGKILL)."""
+    """Owns the processes it starts; ``close()`` terminates them all (SIGTERM, then SIGKILL).
 
-    def __init__(self, host: str = "127.0.0.1", ns_port: int = 9090, log_dir: Optional[Path] = None):
+    ``supervise``: restart children that die (``RestartPolicy``); None (the tests of a node's
+    death) leaves them dead."""
+
+    def __init__(self, host: str = "127.0.0.1", ns_port: int = 9090, log_dir: Optional[Path] = None,
+                 supervise: Optional[RestartPolicy] = None):
         self.host, self.ns_port = host, ns_port
         self.log_dir = Path(log_dir) if log_dir else None
         if self.log_dir:
             self.log_dir.mkdir(parents=True, exist_ok=True)
-        self.ns: Optional[subprocess.Popen] = None
-        self.world: Optional[subprocess.Popen] = None
-        self.nodes: dict[str, subprocess.Popen] = {}
         self.node_args: dict[str, list[str]] = {}
+        self.policy = supervise
+        self.events: list[ServiceEvent] = []
+        self._services: dict[str, _Service] = {}
         self._logs: list = []
+        self._lock = threading.RLock()
+        self._halt = threading.Event()
+        self._supervisor: Optional[threading.Thread] = None
+        self._closed = False
+
+    # ---- the children, as before ----------------------------------------------------------
+    @property
+    def ns(self) -> Optional[subprocess.Popen]:
+        svc = self._services.get("ns")
+        return None if svc is None or svc.expected_exit else svc.proc
+
+    @property
+    def world(self) -> Optional[subprocess.Popen]:
+        svc = self._services.get("world")
+        return None if svc is None else svc.proc
+
+    @property
+    def nodes(self) -> dict[str, subprocess.Popen]:
+        return {k.split(":", 1)[1]: s.proc for k, s in self._services.items() if k.startswith("node:")}
+
+    @property
+    def failed(self) -> list[str]:
+        """The services that died with their restarts spent (e.g. ``["node 'ring'"]``)."""
+        with self._lock:
+            return [e.service for e in self.events if e.attempt == 0]
+
+    def restarts(self) -> dict[str, int]:
+        with self._lock:
+            return {s.label: s.restarts for s in self._services.values()}
 
     def _spawn(self, name: str, args: list[str]) -> subprocess.Popen:
         cmd = [sys.executable, "-m", "control_pc.cli", *args]
         env = dict(os.environ, PYTHONUNBUFFERED="1")
+        parent = os.getpid()
+        setup = (lambda: _child_setup(parent)) if os.name == "posix" else None
         if self.log_dir:
             fh = open(self.log_dir / f"{name}.log", "ab")  # noqa: SIM115 - closed in close()
             self._logs.append(fh)
-            return subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, env=env)
-        return subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env)
+            return subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, env=env, preexec_fn=setup)
+        return subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env,
+                                preexec_fn=setup)
+
+    def _add(self, key: str, label: str, log_name: str, args: list[str], port: int) -> subprocess.Popen:
+        if self._closed:
+            raise RuntimeError("this LocalFarm is closed")
+        proc = self._spawn(log_name, args)
+        with self._lock:
+            self._services[key] = _Service(key, label, args, port, proc)
+        if self.policy is not None and self._supervisor is None:
+            self._supervisor = threading.Thread(target=self._supervise, name="supervisor", daemon=True)
+            self._supervisor.start()
+        return proc
 
     def start_name_server(self, wait: bool = True) -> subprocess.Popen:
-        self.ns = self._spawn("nameserver", ["ns", "--host", self.host, "--port", str(self.ns_port)])
-        if wait and not wait_port(self.host, self.ns_port, proc=self.ns):
+        proc = self._add("ns", "name server", "nameserver",
+                         ["ns", "--host", self.host, "--port", str(self.ns_port)], self.ns_port)
+        if wait and not wait_port(self.host, self.ns_port, proc=proc):
             raise RuntimeError(f"name server did not come up on {self.host}:{self.ns_port}")
-        return self.ns
+        return proc
 
     def start_world(self, port: int, config: Optional[str] = None, extra: Optional[list[str]] = None,
                     wait: bool = True) -> subprocess.Popen:
@@ -78,17 +233,20 @@ class LocalFarm:
         args = ["world", "--host", self.host, "--port", str(port), "--ns-host", self.host,
                 "--ns-port", str(self.ns_port), *(["--config", str(config)] if config else []),
                 *(extra or [])]
-        self.world = self._spawn("world", args)
-        if wait and not wait_port(self.host, port, proc=self.world):
+        proc = self._add("world", "world", "world", args, port)
+        if wait and not wait_port(self.host, port, proc=proc):
             raise RuntimeError(f"world service did not come up on {self.host}:{port}"
-                               f" (exit code {self.world.poll()})")
-        return self.world
+                               f" (exit code {proc.poll()})")
+        return proc
 
     def stop_name_server(self, sig: int = signal.SIGTERM) -> None:
-        if self.ns is not None:
-            self.ns.send_signal(sig)
-            self.ns.wait(10)
-            self.ns = None
+        with self._lock:
+            svc = self._services.get("ns")
+            if svc is None or svc.expected_exit:
+                return
+            svc.expected_exit = True
+        svc.proc.send_signal(sig)
+        svc.proc.wait(10)
 
     def start_node(self, config: str, port: int, finger: Optional[str] = None,
                    overrides: Optional[dict] = None, wait: bool = True) -> subprocess.Popen:
@@ -98,45 +256,131 @@ class LocalFarm:
         for key, value in (overrides or {}).items():
             args += ["--set", f"{key}={yaml.safe_dump(value, default_flow_style=True).strip()}"]
         self.node_args[finger] = args
-        proc = self._spawn(f"sensor-{finger}", args)
-        self.nodes[finger] = proc
+        proc = self._add(f"node:{finger}", f"node '{finger}'", f"sensor-{finger}", args, port)
         if wait and not wait_port(self.host, port, proc=proc):
             raise RuntimeError(f"sensor '{finger}' did not come up on {self.host}:{port}"
                                f" (exit code {proc.poll()})")
         return proc
 
     def restart_node(self, finger: str, wait: bool = True) -> subprocess.Popen:
-        args = self.node_args[finger]
-        proc = self._spawn(f"sensor-{finger}", args)
-        self.nodes[finger] = proc
-        port = int(args[args.index("--port") + 1])
-        if wait and not wait_port(self.host, port, proc=proc):
-            raise RuntimeError(f"sensor '{finger}' did not come back on port {port}")
-        return proc
+        """Start a (dead) node again by hand, on the same port."""
+        with self._lock:
+            svc = self._services[f"node:{finger}"]
+            svc.proc = self._spawn(f"sensor-{finger}", svc.args)
+            svc.expected_exit = False
+        if wait and not wait_port(self.host, svc.port, proc=svc.proc):
+            raise RuntimeError(f"sensor '{finger}' did not come back on port {svc.port}")
+        return svc.proc
 
     def kill_node(self, finger: str, sig: int = signal.SIGKILL) -> None:
+        """Fault injection: a supervised farm brings the node back, an unsupervised one does not."""
         proc = self.nodes[finger]
         proc.send_signal(sig)
         proc.wait(10)
 
+    # ---- supervision ----------------------------------------------------------------------
+    def _supervise(self) -> None:
+        while not self._halt.wait(self.policy.poll_s):
+            with self._lock:
+                for svc in list(self._services.values()):
+                    self._check(svc, time.monotonic())
+
+    def _check(self, svc: _Service, now_s: float) -> None:
+        if svc.pending is not None and svc.proc.poll() is None and _listening(self.host, svc.port):
+            svc.pending.up_at_s = time.monotonic()
+            log.info("%s is back (pid %d, %.2f s after its death)", svc.label, svc.proc.pid,
+                     svc.pending.restart_s)
+            svc.pending = None
+        if svc.restart_at_s is not None:
+            if now_s >= svc.restart_at_s and not self._halt.is_set():
+                svc.restart_at_s = None
+                event = svc.history[-1]
+                svc.proc = self._spawn(_log_name(svc.key), svc.args)
+                event.restarted_at_s, event.new_pid = time.monotonic(), svc.proc.pid
+                svc.pending = event
+            return
+        code = svc.proc.poll()
+        if code is None or svc.expected_exit or self._halt.is_set():
+            return
+        svc.pending = None
+        event = ServiceEvent(svc.label, svc.proc.pid, code, now_s)
+        svc.history.append(event)
+        self.events.append(event)
+        if svc.restarts >= self.policy.max_restarts:
+            svc.expected_exit = True
+            log.error("%s (pid %d) died (%s) and its %d restarts are spent: it stays down",
+                      svc.label, svc.proc.pid, _exit_text(code), self.policy.max_restarts)
+            return
+        svc.restarts += 1
+        event.attempt = svc.restarts
+        delay = self.policy.delay_s(svc.restarts)
+        log.warning("%s (pid %d) died (%s); restart %d of %d%s", svc.label, svc.proc.pid, _exit_text(code),
+                    svc.restarts, self.policy.max_restarts, f" in {delay:.1f} s" if delay else " now")
+        svc.restart_at_s = now_s + delay
+        self._check(svc, now_s)  # a restart due now starts at once
+
+    # ---- the end --------------------------------------------------------------------------
     def close(self) -> None:
-        """Stop the nodes first (so they can unregister), then the name server."""
-        for group in (list(self.nodes.values()), [self.world] if self.world else [],
-                      [self.ns] if self.ns else []):
-            for p in group:
-                if p.poll() is None:
-                    p.terminate()
-            for p in group:
+        """Stop the supervisor, then the nodes (so they can unregister), the world and the name
+        server. Never raises: what cannot be stopped is logged."""
+        self._closed = True
+        self._halt.set()
+        if self._supervisor is not None and self._supervisor is not threading.current_thread():
+            self._supervisor.join(5)
+        with self._lock:
+            services = list(self._services.values())
+        groups = ([s for s in services if s.key.startswith("node:")],
+                  [s for s in services if s.key == "world"], [s for s in services if s.key == "ns"])
+        for group in groups:
+            procs = [s.proc for s in group]
+            for p in procs:
+                _signal(p, signal.SIGTERM)
+            for p in procs:
                 try:
                     p.wait(5)
                 except subprocess.TimeoutExpired:
-                    p.kill()
-                    p.wait(5)
+                    _signal(p, signal.SIGKILL)
+                    try:
+                        p.wait(5)
+                    except subprocess.TimeoutExpired:
+                        log.error("process %d would not die", p.pid)
         for fh in self._logs:
-            fh.close()
+            try:
+                fh.close()
+            except OSError as exc:
+                log.error("closing a process log: %s", exc)
 
     def __enter__(self) -> LocalFarm:
         return self
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def _signal(proc: subprocess.Popen, sig: int) -> None:
+    if proc.poll() is None:
+        try:
+            proc.send_signal(sig)
+        except ProcessLookupError:
+            pass
+
+
+def _listening(host: str, port: int) -> bool:
+    with socket.socket() as s:
+        s.settimeout(0.05)
+        return s.connect_ex((host, port)) == 0
+
+
+def _exit_text(code: int) -> str:
+    if code < 0:
+        try:
+            return f"killed by {signal.Signals(-code).name}"
+        except ValueError:
+            return f"killed by signal {-code}"
+    return f"exit code {code}"
+
+
+def _log_name(key: str) -> str:
+    if key == "ns":
+        return "nameserver"
+    return f"sensor-{key.split(':', 1)[1]}" if key.startswith("node:") else key

@@ -35,8 +35,14 @@ class ProcessingConfig:
     interpolation: str = "bilinear"  # bilinear | area | nearest | bicubic
     threshold: Optional[tuple[int, int]] = None  # adaptive threshold [block_size, C]
     circle_mask_radius: Optional[float] = None  # in cropped-image pixels, centred
+    # the frames' (width, height); a frame of another size is counted and refused (None: the first
+    # frame's size is every frame's), or resized with the others when resize_other_sizes is true
+    input_size: Optional[tuple[int, int]] = None
+    resize_other_sizes: bool = False
 
     def __post_init__(self) -> None:
+        if self.input_size is not None and (len(self.input_size) != 2 or min(self.input_size) <= 0):
+            raise ValueError(f"input_size {list(self.input_size)} must be a positive [width, height]")
         if self.bbox is not None:
             x0, y0, x1, y1 = self.bbox
             if x1 <= x0 or y1 <= y0 or min(self.bbox) < 0:

@@ -25,6 +25,10 @@ class StaleFrameError(FrameError):
     """No fresh frame: the source is frozen, disconnected or slower than the caller allows."""
 
 
+class FrameSizeError(FrameError):
+    """A frame is not the size the node's frames are (``processing.input_size``, or the first's)."""
+
+
 class CameraError(FrameError):
     """A camera could not be opened or stopped delivering frames."""
 

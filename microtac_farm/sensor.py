@@ -29,7 +29,9 @@ from microtac_farm.errors import (
     ConfigError,
     CorruptFrameError,
     FrameError,
+    FrameSizeError,
     NoPredictionsError,
+    SourceClosedError,
     StaleFrameError,
     WeightsError,
 )
@@ -81,6 +83,12 @@ class VirtualSensor:
         self._stage_ms = {k: collections.deque(maxlen=stage_history)
                           for k in ("process", "ssim", "predict", "total")}
         self.pipeline_error: Optional[str] = None
+        # frames of another size than the node's (processing.input_size, or the first frame's)
+        size = config.processing.input_size
+        self._frame_size: Optional[tuple[int, int]] = None if size is None else (int(size[0]), int(size[1]))
+        self._source_ended = False  # the source ended as it should (a replay's end, a close)
+        self.frames_refused = 0  # refused for their size
+        self.frames_resized = 0  # of another size, resized (processing.resize_other_sizes)
 
     # -- construction checks ------------------------------------------------------------------
     @staticmethod
@@ -155,13 +163,46 @@ class VirtualSensor:
         return self.source.next_frame(timeout_s=timeout_s)
 
     def process(self, frame) -> np.ndarray:
-        """Grey, crop, threshold/mask if configured, resize: a (135, 240) uint8 image by default."""
+        """Grey, crop, threshold/mask if configured, resize: a (135, 240) uint8 image by default.
+
+        A frame of another size than the node's frames is counted and refused (``FrameSizeError``),
+        or, with ``processing.resize_other_sizes``, counted and processed like the others."""
         image = frame.image if isinstance(frame, Frame) else frame
+        self._check_size(image, frame.index if isinstance(frame, Frame) else None)
         try:
             return process_frame(image, self.config.processing)
         except ValueError as exc:
             raise FrameError(
                 f"sensor '{self.finger}': cannot process a {image.shape} frame: {exc}") from exc
+
+    def _check_size(self, image: np.ndarray, index: Optional[int]) -> None:
+        shape = getattr(image, "shape", ())
+        if len(shape) < 2:
+            raise FrameError(f"sensor '{self.finger}': a frame must be an image, got shape {shape}")
+        size = (int(shape[1]), int(shape[0]))
+        with self._cond:
+            if self._frame_size is None:
+                self._frame_size = size
+                return
+            if size == self._frame_size:
+                return
+            if self.config.processing.resize_other_sizes:
+                self.frames_resized += 1
+                return
+            self.frames_refused += 1
+            refused = self.frames_refused
+        which = "" if index is None else f" #{index}"
+        raise FrameSizeError(
+            f"sensor '{self.finger}': frame{which} is {size[0]}x{size[1]}, the node's frames are"
+            f" {self._frame_size[0]}x{self._frame_size[1]}: refused ({refused} so far; set"
+            " processing.resize_other_sizes to resize them instead)")
+
+    @property
+    def source_failed(self) -> Optional[str]:
+        """Why the frame source gave up (an error, not a close or a replay's end), or None."""
+        if self._stop.is_set() or self._thread is None or self._thread.is_alive() or self._source_ended:
+            return None
+        return self.pipeline_error or "the pipeline stopped"
 
     def predict(self, processed: np.ndarray) -> dict:
         """Named predictions in physical units; ``NoPredictionsError`` on a node without a model."""
@@ -214,6 +255,7 @@ class VirtualSensor:
                 continue
             except FrameError as exc:  # the source ended or failed: readers are told why
                 self.pipeline_error = str(exc)
+                self._source_ended = isinstance(exc, SourceClosedError)
                 with self._cond:
                     self._cond.notify_all()
                 return
@@ -234,7 +276,8 @@ class VirtualSensor:
         """Add the reply time and the source's state now (a frozen camera shows here)."""
         out = dict(reading)
         out["node_time_s"] = time.monotonic()
-        out["problem"] = self.source.problem()
+        failed = self.source_failed
+        out["problem"] = f"frame source gave up: {failed}" if failed else self.source.problem()
         return out
 
     def read(self) -> dict:
@@ -299,4 +342,7 @@ class VirtualSensor:
             "source": self.source.health(),
             "stages": self.stage_stats(),
             "pipeline_error": self.pipeline_error,
+            "source_failed": self.source_failed,
+            "frames_refused": self.frames_refused,
+            "frames_resized": self.frames_resized,
         }

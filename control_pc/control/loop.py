@@ -208,6 +208,17 @@ class ControlLoop:
         self._thread.start()
         return self
 
+    def resume(self) -> ControlLoop:
+        """Start the threaded loop again after an error stopped it (a service it commands died and
+        came back); a loop that is running is left as it is."""
+        if self._thread is not None and self._thread.is_alive():
+            return self
+        log.info("control loop resumes after: %s", self.error)
+        self.error = None
+        self._halt.clear()
+        self.done.clear()
+        return self.start()
+
     def stop(self) -> None:
         self._halt.set()
         if self._thread is not None:

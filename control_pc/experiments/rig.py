@@ -96,6 +96,9 @@ class ExperimentRig:
     def capture_references(self) -> None:
         raise NotImplementedError
 
+    def resume(self) -> None:
+        """Go on after a service the rig depends on died and came back (the live rig)."""
+
     def close(self) -> None:
         pass
 
@@ -168,6 +171,11 @@ class LiveExperimentRig(ExperimentRig):
             with Pyro5.api.Proxy(uri) as node:
                 node._pyroTimeout = 2.0
                 node.capture_reference()
+
+    def resume(self) -> None:
+        """After a service the loop commands died and came back: the loop runs again (on Idle)."""
+        self.loop.set_controller(Idle())
+        self.loop.resume()
 
     def close(self) -> None:
         self.loop.stop()

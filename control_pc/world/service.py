@@ -18,8 +18,10 @@ import time
 from typing import Optional
 
 import Pyro5.api
+import Pyro5.errors
 import Pyro5.server
 
+from control_pc.hardware.base import HardwareError
 from control_pc.world.api import WorldAPI
 from control_pc.world.params import WorldParams
 from control_pc.world.world import World
@@ -143,4 +145,17 @@ class WorldClient:
     def __getattr__(self, name: str):
         if name.startswith("_"):
             raise AttributeError(name)
-        return getattr(self._proxy(), name)
+
+        def call(*args, **kwargs):
+            try:  # the attribute too: a proxy that is not connected connects to look it up
+                return getattr(self._proxy(), name)(*args, **kwargs)
+            except Pyro5.errors.CommunicationError as exc:
+                raise WorldUnreachableError(f"world service at {self.uri}: {type(exc).__name__}: {exc}"
+                                            " (did it die?)") from exc
+
+        return call
+
+
+class WorldUnreachableError(HardwareError):
+    """The world service (the simulated rig's hardware) does not answer: it died or is restarting.
+    A Pyro5 proxy connects again on its next call, so a world that is back answers again."""

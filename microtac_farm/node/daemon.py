@@ -4,7 +4,10 @@ The daemon listens on a fixed address and port and registers the sensor under a 
 so its URI (``PYRO:microtac.sensor.index@10.0.0.12:9101``) survives restarts and a client's
 reconnect finds it again. A registrar thread keeps the name-server entry alive: it registers as soon
 as the name server is reachable (a node may start first), re-registers after a name-server restart,
-and unregisters on shutdown.
+and unregisters on shutdown. A node whose frame source has given up (a camera gone, a world
+that stopped answering, too many bad frames in a row) says so in every reading's ``problem`` and in
+``info()``, then unregisters and exits with code 3, so that its supervisor (the embedded default's,
+systemd's, docker's) starts it again.
 
 Run a node::
 
@@ -31,6 +34,7 @@ log = logging.getLogger(__name__)
 
 SENSOR_KIND = "microtac.sensor"  # the name-server metadata every sensor node carries
 NS_OBJECT = "Pyro.NameServer"
+SOURCE_FAILED_EXIT = 3  # `farm sensor` exits with this when its frame source gave up
 
 
 def finger_tag(finger: str) -> str:
@@ -148,15 +152,22 @@ class SensorNode:
                                    retry_s=node.register_retry_s)
         self._stop = threading.Event()
 
-    def serve(self) -> None:
-        """Run until ``stop()`` (or SIGINT/SIGTERM when called from the main thread)."""
+    def serve(self) -> Optional[str]:
+        """Run until ``stop()`` (or SIGINT/SIGTERM when called from the main thread), or until the
+        frame source gives up; returns why it gave up, or None."""
         self.sensor.start()
         self.registrar.start()
         log.info("sensor '%s' serving at %s", self.config.finger, self.uri)
         try:
-            self.daemon.requestLoop(loopCondition=lambda: not self._stop.is_set())
+            self.daemon.requestLoop(
+                loopCondition=lambda: not self._stop.is_set() and self.sensor.source_failed is None)
         finally:
+            failed = self.sensor.source_failed
             self.shutdown()
+        if failed:
+            log.error("sensor '%s': its frame source gave up (%s); unregistered, exiting with code %d"
+                      " for its supervisor to start it again", self.config.finger, failed, SOURCE_FAILED_EXIT)
+        return failed
 
     def stop(self) -> None:
         self._stop.set()
@@ -181,5 +192,4 @@ def run_node(config: SensorConfig) -> int:
 
     signal.signal(signal.SIGTERM, _on_signal)
     signal.signal(signal.SIGINT, _on_signal)
-    node.serve()
-    return 0
+    return SOURCE_FAILED_EXIT if node.serve() else 0

@@ -1,0 +1,171 @@
+"""Supervision and no orphans: a supervised local farm brings back a node, the world and the name
+server that die (SIGKILL), with backoff and a limit; the children of ``farm run`` die with it
+however it ends, SIGKILL included; ``farm ns`` on a busy port says so in one line."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+
+from control_pc.farm.client import SensorFarm
+from control_pc.launcher import LocalFarm, RestartPolicy, ServiceEvent, free_port
+from tests.conftest import PYTHON, REPO, write_sensor_config
+
+
+def _wait(predicate, timeout_s: float, step_s: float = 0.01) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(step_s)
+    return predicate()
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    try:  # a zombie is dead: it only waits for its parent to read its exit status
+        return Path(f"/proc/{pid}/stat").read_text().split(")")[-1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+def test_restart_policy_backs_off_and_checks_its_numbers():
+    p = RestartPolicy(max_restarts=5, backoff_first_s=0.5, backoff_max_s=3.0)
+    assert [p.delay_s(n) for n in range(1, 6)] == [0.0, 0.5, 1.0, 2.0, 3.0]
+    with pytest.raises(ValueError, match="backoff_first_s"):
+        RestartPolicy(backoff_first_s=2.0, backoff_max_s=1.0)
+    with pytest.raises(ValueError, match="max_restarts"):
+        RestartPolicy(max_restarts=-1)
+    event = ServiceEvent("node 'ring'", 10, -9, died_at_s=112.0, attempt=1, restarted_at_s=112.01,
+                         up_at_s=113.5)
+    assert event.describe(t0_s=100.0) == ("node 'ring' died at t=12.0 s (killed by signal 9),"
+                                          " restarted after 1.5 s (restart 1)")
+    spent = ServiceEvent("world", 11, 1, died_at_s=105.0)
+    assert "restarts were spent" in spent.describe(100.0) and "exit code 1" in spent.describe(100.0)
+
+
+@pytest.mark.slow
+def test_supervised_farm_brings_back_a_killed_node_and_name_server_then_gives_up(tmp_path, recording):
+    ns_port, port = free_port(), free_port()
+    cfg = write_sensor_config(tmp_path / "ring.yaml", "ring", recording, port, ns_port)
+    policy = RestartPolicy(max_restarts=2, backoff_first_s=0.2, backoff_max_s=0.2)
+    with LocalFarm(ns_port=ns_port, log_dir=tmp_path / "logs", supervise=policy) as local, \
+            SensorFarm("127.0.0.1", ns_port, stale_after_s=0.1, discovery_period_s=0.2) as farm:
+        local.start_name_server()
+        local.start_node(str(cfg), port=port, finger="ring")
+        assert farm.wait_for(["ring"], timeout_s=30)
+        first = local.nodes["ring"].pid
+        os.kill(first, signal.SIGKILL)
+        assert _wait(lambda: local.events and local.events[-1].up_at_s is not None, 30)
+        assert local.nodes["ring"].pid != first and local.events[-1].attempt == 1
+        assert farm.wait_for(["ring"], timeout_s=30)  # fresh readings again, the same URI
+        old_ns = local.ns.pid
+        os.kill(old_ns, signal.SIGKILL)
+        assert _wait(lambda: len(local.events) == 2 and local.events[-1].up_at_s is not None, 30)
+        assert local.events[-1].service == "name server" and local.ns.pid != old_ns
+        # the node re-registers in the new name server and a fresh client finds it
+        with SensorFarm("127.0.0.1", ns_port, stale_after_s=0.1, discovery_period_s=0.2) as again:
+            assert again.wait_for(["ring"], timeout_s=30)
+        # two more deaths: the second restart, then the limit
+        os.kill(local.nodes["ring"].pid, signal.SIGKILL)
+        assert _wait(lambda: local.restarts()["node 'ring'"] == 2 and local.events[-1].up_at_s, 30)
+        os.kill(local.nodes["ring"].pid, signal.SIGKILL)
+        assert _wait(lambda: local.failed == ["node 'ring'"], 10)
+        time.sleep(0.3)
+        assert local.nodes["ring"].poll() is not None  # it stays down
+    log = (tmp_path / "logs").glob("*.log")
+    assert any("sensor 'ring'" in p.read_text(errors="replace") for p in log)
+
+
+@pytest.mark.slow
+def test_an_unsupervised_farm_leaves_a_dead_node_dead(tmp_path, recording):
+    ns_port, port = free_port(), free_port()
+    cfg = write_sensor_config(tmp_path / "ring.yaml", "ring", recording, port, ns_port)
+    with LocalFarm(ns_port=ns_port, log_dir=tmp_path / "logs") as local:
+        local.start_name_server()
+        local.start_node(str(cfg), port=port, finger="ring")
+        local.kill_node("ring")
+        time.sleep(0.5)
+        assert local.nodes["ring"].poll() is not None and local.events == []
+
+
+def _children_of(pid: int) -> list[int]:
+    out = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            stat = (entry / "stat").read_text()
+        except (FileNotFoundError, ProcessLookupError):
+            continue
+        if int(stat.split(")")[-1].split()[1]) == pid:
+            out.append(int(entry.name))
+    return out
+
+
+def _farm_run(tmp_path: Path) -> subprocess.Popen:
+    return subprocess.Popen([PYTHON, "-m", "control_pc.cli", "run", "exp1", "--trials", "1", "--masses",
+                             "100", "--inputs", "step", "--no-baselines", "--out", str(tmp_path / "out")],
+                            cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("when", ["starting", "running"])
+def test_sigkill_of_farm_run_leaves_no_child(tmp_path, when):
+    """SIGKILL of ``farm run`` (no handler, no finally runs): the kernel's parent-death signal ends
+    every child, during the start-up and once the trials run."""
+    run = _farm_run(tmp_path)
+    try:
+        want = 7 if when == "running" else 2  # name server, world, five nodes
+        assert _wait(lambda: len(_children_of(run.pid)) >= want, 120, 0.05), _children_of(run.pid)
+        if when == "running":
+            # the trials have started once the tick log grows
+            ticks = lambda: list((tmp_path / "out").glob("exp1/*/ticks.csv"))  # noqa: E731
+            assert _wait(lambda: ticks() and ticks()[0].stat().st_size > 20_000, 240, 0.2)
+        children = _children_of(run.pid)
+        run.send_signal(signal.SIGKILL)
+        run.wait(10)
+        assert _wait(lambda: not any(_alive(c) for c in children), 15), [c for c in children if _alive(c)]
+    finally:
+        if run.poll() is None:
+            run.kill()
+
+
+@pytest.mark.slow
+def test_sigint_during_start_up_stops_every_child_and_says_so(tmp_path):
+    run = subprocess.Popen([PYTHON, "-m", "control_pc.cli", "run", "exp1", "--trials", "1", "--masses", "100",
+                            "--inputs", "step", "--no-baselines", "--out", str(tmp_path / "out")],
+                           cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        assert _wait(lambda: len(_children_of(run.pid)) >= 3, 120, 0.05)
+        children = _children_of(run.pid)
+        run.send_signal(signal.SIGINT)
+        out, _ = run.communicate(timeout=60)
+        assert run.returncode == 130
+        assert "Traceback" not in out, out[-3000:]
+        assert not any(_alive(c) for c in children)
+    finally:
+        if run.poll() is None:
+            run.kill()
+
+
+def test_farm_ns_on_a_busy_port_says_so_in_one_line():
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        out = subprocess.run([PYTHON, "-m", "control_pc.cli", "ns", "--port", str(port)], cwd=REPO,
+                             capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2
+    text = (out.stdout + out.stderr).strip()
+    assert "Traceback" not in text and len(text.splitlines()) == 1, text
+    assert f"127.0.0.1:{port}" in text and "in use" in text
