@@ -17,10 +17,12 @@ import time
 from typing import Callable, Optional
 
 import Pyro5.api
+import Pyro5.errors
 
 from control_pc.control.loop import Command, ControlLoop, LoopConfig, TickInputs, TickRecord
 from control_pc.hardware.base import Arm, Hand
 from microtac_farm import FINGERS
+from microtac_farm.errors import NodeUnreachableError
 
 log = logging.getLogger(__name__)
 
@@ -167,10 +169,14 @@ class LiveExperimentRig(ExperimentRig):
             with name_server_proxy(self.farm.ns_host, self.farm.ns_port) as ns:
                 for f in FINGERS:
                     uris[f] = str(ns.lookup(f"microtac.sensor.{f}"))
-        for uri in uris.values():
-            with Pyro5.api.Proxy(uri) as node:
-                node._pyroTimeout = 2.0
-                node.capture_reference()
+        for finger, uri in uris.items():
+            try:
+                with Pyro5.api.Proxy(uri) as node:
+                    node._pyroTimeout = 2.0
+                    node.capture_reference()
+            except Pyro5.errors.CommunicationError as exc:
+                raise NodeUnreachableError(f"sensor '{finger}' at {uri} took no reference frame:"
+                                           f" {type(exc).__name__}: {exc}") from exc
 
     def resume(self) -> None:
         """After a service the loop commands died and came back: the loop runs again (on Idle)."""

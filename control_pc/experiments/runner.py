@@ -53,16 +53,27 @@ def _weights_overrides(runtime: str) -> dict:
 
 
 class _Embedded:
-    """Name server + world + five live nodes + farm, all local; closes them all."""
+    """Name server + world + five live nodes + farm, all local and supervised (a child that dies
+    is started again, ``RestartPolicy``); closes them all, also when the start-up fails or is
+    interrupted."""
 
     def __init__(self, folder: Path, runtime: str, oracle: bool = False, speed: float = 1.0,
                  rate_hz: float = 60.0):
+        from control_pc.launcher import LocalFarm, RestartPolicy, free_port
+
+        self.farm = None
+        self.local = LocalFarm(ns_port=free_port(), log_dir=folder / "processes", supervise=RestartPolicy())
+        try:
+            self._start(runtime, oracle, speed, rate_hz, free_port)
+        except BaseException:
+            self.close()
+            raise
+
+    def _start(self, runtime: str, oracle: bool, speed: float, rate_hz: float, free_port) -> None:
         from control_pc.farm.client import SensorFarm
         from control_pc.hardware.mock import MockArm, MockHand
-        from control_pc.launcher import LocalFarm, free_port
         from control_pc.world.service import WorldClient, find_world
 
-        self.local = LocalFarm(ns_port=free_port(), log_dir=folder / "processes")
         self.local.start_name_server()
         # on a slowed clock the world advances `speed` simulated seconds a second and the cameras
         # take rate_hz frames per simulated second: rate_hz * speed per wall-clock second
@@ -85,9 +96,38 @@ class _Embedded:
         self.world = WorldClient(find_world("127.0.0.1", self.local.ns_port))
         self.hand, self.arm = MockHand(self.world), MockArm(self.world)
 
+    @property
+    def events(self) -> list:
+        return self.local.events
+
+    def recovered(self, timeout_s: float = 60.0) -> bool:
+        """Wait until every service that died is back (True) or one's restarts are spent (False)."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if self.local.failed:
+                return False
+            if all(e.up_at_s is not None for e in self.local.events):
+                return True
+            time.sleep(0.05)
+        return False
+
     def close(self) -> None:
-        self.farm.close()
-        self.local.close()
+        if self.farm is not None:
+            _quietly("the farm client", self.farm.close)
+        self.local.close()  # never raises
+
+
+def _quietly(what: str, close) -> None:
+    """Close ``what`` in a ``finally``: whatever it raises is one line in the log, never an error
+    that hides the one being handled or leaves the rest unclosed."""
+    try:
+        close()
+    except Exception as exc:  # noqa: BLE001 - cleanup must go on whatever this part raises
+        log.error("closing %s: %s: %s", what, type(exc).__name__, exc)
+
+
+class RunEnded(FarmError):
+    """A trial failed and the run cannot go on (a service died for good, or another error)."""
 
 
 def build_rig(args, folder: Path, ticklog: TickLog):
@@ -258,6 +298,9 @@ def run_experiment(args) -> int:
     ticklog = TickLog(folder / "ticks.csv")
     rig = owner = None
     results: list[dict] = []
+    abandoned: list[dict] = []
+    trial_starts: list[tuple[float, str]] = []
+    ended: Optional[str] = None
     t0 = time.monotonic()
     try:
         rig, owner = build_rig(args, folder, ticklog)
@@ -267,34 +310,74 @@ def run_experiment(args) -> int:
         with open(folder / "trials.jsonl", "a") as trials_out:
             for name, run in bar:
                 bar.set_postfix_str(name)
-                result = run(rig, ticklog, cfg, gains)
+                trial_starts.append((time.monotonic(), name))
+                try:
+                    result = run(rig, ticklog, cfg, gains)
+                except FarmError as exc:
+                    # abandoned if a death stopped it and all is back; RunEnded if it cannot go on
+                    why = _after_failure(owner, rig, name, exc, t0, trial_starts[-1][0])
+                    abandoned.append({"trial": name, "abandoned": why})
+                    trials_out.write(json.dumps(abandoned[-1]) + "\n")
+                    tqdm.write(f"  {name}: abandoned ({why})")
+                    continue
                 results.append(result)
                 trials_out.write(json.dumps(result, default=_plain) + "\n")
                 trials_out.flush()
                 tqdm.write(_one_line(result))
                 if not warned:  # said after the first trial that shows it, not only at the end
-                    warned = timing_warning(rig.loop.timer.stats(), ticklog.timing())
+                    warned = timing_warning(rig.loop.timer.stats(), ticklog.timing(),
+                                            _deaths(owner, t0, trial_starts))
                     if warned:
                         log.warning("%s", warned)
+    except RunEnded as exc:
+        ended = str(exc)
     finally:
         if rig is not None:
-            rig.close()
+            _quietly("the experiment rig", rig.close)
         if owner is not None:
-            owner.close()
-        ticklog.close()
+            _quietly("the farm", owner.close)
+        _quietly("the tick log", ticklog.close)
         logging.getLogger().removeHandler(handler)
         handler.close()
     summary = summarise_run(args.exp, cfg, results, wall_s=time.monotonic() - t0,
                             loop_stats=rig.loop.timer.stats() if rig is not None else {},
-                            readings=ticklog.timing())
+                            readings=ticklog.timing(), services=_deaths(owner, t0, trial_starts),
+                            abandoned=abandoned, ended=ended)
     write_summary(folder, summary)
     from control_pc.experiments.plots import plot_run
 
-    for png in plot_run(args.exp, folder / "ticks.csv", folder):
-        print(f"  plot {png}")
+    if results:
+        for png in plot_run(args.exp, folder / "ticks.csv", folder):
+            print(f"  plot {png}")
     print((folder / "summary.md").read_text())
     print(f"wrote {folder}/ (config.json, log.txt, ticks.csv, trials.jsonl, summary.json, summary.md, plots)")
+    if ended:
+        print(f"farm run {args.exp}: run ended after {len(results)} of {len(_plan(args.exp, cfg))} trials:"
+              f" {ended}")
+        return 3
     return 0 if summary.get("passed") else 1
+
+
+def _deaths(owner, t0_s: float, trial_starts: list) -> list[str]:
+    """Each supervised service's death as a sentence, with the trial it happened in."""
+    out = []
+    for event in getattr(owner, "events", None) or []:
+        during = [name for start, name in trial_starts if start <= event.died_at_s]
+        out.append(event.describe(t0_s) + (f" during trial {during[-1]}" if during else " before the trials"))
+    return out
+
+
+def _after_failure(owner, rig, trial: str, exc: FarmError, t0_s: float, trial_start_s: float) -> str:
+    """A trial stopped on ``exc``. If a supervised service died during it and all are back, the
+    trial is abandoned and the run goes on (returns why); otherwise ``RunEnded`` with one line."""
+    events = [e for e in getattr(owner, "events", None) or [] if e.died_at_s >= trial_start_s - 1.0]
+    if not events:
+        raise RunEnded(f"trial {trial}: {exc}") from exc
+    if not owner.recovered():
+        spent = [e.describe(t0_s) for e in owner.events if e.attempt == 0 or e.up_at_s is None]
+        raise RunEnded(f"trial {trial} stopped: " + "; ".join(spent or [str(exc)])) from exc
+    rig.resume()
+    return events[-1].describe(t0_s)
 
 
 def _plain(v):

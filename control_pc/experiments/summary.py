@@ -4,6 +4,7 @@ paper's numbers beside ours; as JSON and as a Markdown table."""
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Optional
 
@@ -22,17 +23,25 @@ LATE_P50_FRAMES = 1.5
 HELD_FRACTION = 0.01
 
 
-def timing_warning(loop_stats: dict, readings: Optional[dict]) -> Optional[str]:
+def timing_warning(loop_stats: dict, readings: Optional[dict], deaths: Sequence[str] = ()) -> Optional[str]:
     """A sentence for the summary when a real-time run did not keep the timing the gains are tuned
-    for (the lock-step rig's latency is what ``--latency-ms`` asked for, and it has no loop timer)."""
+    for (the lock-step rig's latency is what ``--latency-ms`` asked for, and it has no loop timer).
+
+    ``deaths``: the services that died (``LocalFarm.events``). Readings that were young enough at
+    p50 but a loop that held often is then their doing, and said so, not the machine's load."""
     frame_ms = (loop_stats or {}).get("period_target_ms")
     if not readings or not frame_ms or not loop_stats.get("ticks") or readings.get("age_p50_ms") is None:
         return None
     frame_ms *= readings.get("time_scale", 1.0)  # the loop's period is on the wall clock
     p50, p99 = readings["age_p50_ms"], readings["age_p99_ms"]
     held, ticks = readings.get("held_ticks", 0), max(readings.get("ticks", 0), 1)
-    if p50 <= LATE_P50_FRAMES * frame_ms and held <= HELD_FRACTION * ticks:
+    late = p50 > LATE_P50_FRAMES * frame_ms
+    if not late and held <= HELD_FRACTION * ticks:
         return None
+    if deaths and not late:
+        return (f"The loop held the hand on stale readings in {held} of {ticks} ticks because "
+                + "; ".join(deaths) + f". The readings were {p50:.0f} ms old at p50"
+                f" ({p50 / frame_ms:.1f} frames): the timing was kept.")
     return (f"Timing not kept: the readings were {p50:.0f} ms old at p50 and {p99:.0f} ms at p99"
             f" ({p50 / frame_ms:.1f} and {p99 / frame_ms:.1f} frames), and the loop held the hand on"
             f" stale readings in {held} of {ticks} ticks. The shipped gains are tuned for a reading"
@@ -44,15 +53,20 @@ def timing_warning(loop_stats: dict, readings: Optional[dict]) -> Optional[str]:
 
 
 def summarise_run(exp: str, cfg, results: list[dict], wall_s: float, loop_stats: dict,
-                  readings: Optional[dict] = None) -> dict:
+                  readings: Optional[dict] = None, services: Sequence[str] = (),
+                  abandoned: Sequence[dict] = (), ended: Optional[str] = None) -> dict:
+    """``services``: each supervised service's death (a sentence); ``abandoned``: the trials a
+    death stopped (``{"trial", "abandoned"}``); ``ended``: why the run stopped before its plan's
+    end. Either of the last two makes the run fail."""
     main = [r for r in results if not r["trial"].startswith("baseline") and r.get("gravity_scaling", True)
             and r.get("gain_law", "force_modulated") == "force_modulated"]
     baselines = [r for r in results if r not in main]
     out = {"experiment": exp, "wall_s": wall_s, "trials": len(main), "paper": PAPER[exp],
            "control_loop": loop_stats, "readings": readings,
-           "timing_warning": timing_warning(loop_stats, readings),
+           "timing_warning": timing_warning(loop_stats, readings, services),
+           "services": list(services), "abandoned": list(abandoned), "ended": ended,
            "passed_trials": sum(1 for r in main if r.get("passed")), "baselines": baselines}
-    out["passed"] = bool(main) and out["passed_trials"] == len(main)
+    out["passed"] = (bool(main) and out["passed_trials"] == len(main) and not abandoned and not ended)
     if exp == "exp1":
         groups = {}
         for r in main:
@@ -105,6 +119,15 @@ def to_markdown(s: dict) -> str:
         lines += [f"Readings: {readings['age_p50_ms']:.1f} ms old at p50, {readings['age_p90_ms']:.1f} ms"
                   f" at p90, {readings['age_p99_ms']:.1f} ms at p99; the hand held on stale readings in"
                   f" {readings['held_ticks']} of {readings['ticks']} ticks.", ""]
+    if readings.get("degraded_ticks"):
+        lines += [f"The loop ran on fewer fingertips than five (the others' readings stale, the grasp"
+                  f" frame scaled to five) in {readings['degraded_ticks']} of {readings['ticks']} ticks.", ""]
+    if s.get("services"):
+        lines += ["Services that died: " + "; ".join(s["services"]) + ".", ""]
+    for a in s.get("abandoned") or []:
+        lines += [f"Trial {a['trial']} abandoned: {a['abandoned']}.", ""]
+    if s.get("ended"):
+        lines += [f"**The run ended early: {s['ended']}. The tables are of the trials that finished.**", ""]
     if s.get("timing_warning"):
         lines += [f"**{s['timing_warning']}**", ""]
     if exp == "exp1":
