@@ -7,6 +7,7 @@ Examples::
     farm sensor --config configs/sensors/index.yaml --set source.rate_hz=30
     farm status --ns 127.0.0.1:9090                            # what a running farm is doing
     farm demo --duration 20                                    # the embedded default, all local
+    farm ping PYRO:microtac.sensor.index@10.0.0.12:9102        # health check: 0 if it answers
 """
 
 from __future__ import annotations
@@ -95,6 +96,26 @@ def cmd_sensor(args) -> int:
     return run_node(config)
 
 
+def cmd_ping(args) -> int:
+    """A health check (docker, systemd): exit 0 if the Pyro5 object at ``uri`` answers ``ping()``
+    within the timeout, else one line on stderr and exit 1."""
+    import Pyro5.api
+    import Pyro5.errors
+
+    if args.timeout <= 0 or args.timeout > 60:
+        raise FarmError(f"--timeout must be in (0, 60] s, got {args.timeout}")
+    try:
+        with Pyro5.api.Proxy(args.uri) as proxy:
+            proxy._pyroTimeout = args.timeout
+            answer = proxy.ping()
+    except (Pyro5.errors.PyroError, OSError) as exc:
+        print(f"farm ping: {args.uri} did not answer: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return 1
+    if not args.quiet:
+        print(f"{args.uri}: {answer}")
+    return 0
+
+
 def cmd_status(args) -> int:
     from control_pc.status import print_status
 
@@ -129,6 +150,13 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--set", action="append", type=_set_pair, metavar="KEY=VALUE",
                    help="override any config key, e.g. source.rate_hz=30 (repeatable)")
     s.set_defaults(func=cmd_sensor)
+
+    pg = sub.add_parser("ping", help="health check: does the node, world or name server at URI answer?")
+    pg.add_argument("uri", help="e.g. PYRO:microtac.sensor.index@10.0.0.12:9102 or"
+                                " PYRO:Pyro.NameServer@HOST:9090")
+    pg.add_argument("--timeout", type=float, default=2.0, help="seconds (default 2)")
+    pg.add_argument("--quiet", action="store_true")
+    pg.set_defaults(func=cmd_ping)
 
     st = sub.add_parser("status", help="print finger, address, rate, age, SSIM and forces")
     st.add_argument("--ns", type=_host_port, default=("127.0.0.1", 9090), metavar="HOST:PORT")
