@@ -109,7 +109,8 @@ def embedded_run(exp: str, finger: str, after_s: float, out: Path, speed: float 
             if rows and phase_start is None:
                 phase_start = float(rows[0]["time_s"])
             if rows and float(rows[-1]["time_s"]) - phase_start >= after_s:
-                node = [p for p, cmd in _children(run.pid).items() if f"live/{finger}.yaml" in cmd]
+                node = [p for p, cmd in _children(run.pid).items() if f"live/{finger}.yaml" in cmd
+                        and "--standby" not in cmd]
                 os.kill(node[0], signal.SIGKILL)
                 killed_wall = time.monotonic()
         text, _ = run.communicate(timeout=900)

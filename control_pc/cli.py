@@ -93,7 +93,7 @@ def cmd_sensor(args) -> int:
         log.info("sensor '%s': %s", config.finger, config.description)
     if config.model is None:
         log.info("sensor '%s' runs no model: its readings carry SSIM only, no forces", config.finger)
-    return run_node(config)
+    return run_node(config, standby=args.standby)
 
 
 def cmd_ping(args) -> int:
@@ -149,6 +149,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--ns-port", type=int, help="override node.name_server.port")
     s.add_argument("--set", action="append", type=_set_pair, metavar="KEY=VALUE",
                    help="override any config key, e.g. source.rate_hz=30 (repeatable)")
+    s.add_argument("--standby", action="store_true",
+                   help="load everything, bind nothing, serve once a line 'go' arrives on stdin"
+                        " (a supervisor's ready replacement)")
     s.set_defaults(func=cmd_sensor)
 
     pg = sub.add_parser("ping", help="health check: does the node, world or name server at URI answer?")

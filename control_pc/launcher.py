@@ -69,6 +69,9 @@ class RestartPolicy:
     backoff_first_s: float = 0.5
     backoff_max_s: float = 5.0
     poll_s: float = 0.02  # how often the supervisor looks
+    # keep a loaded node ready beside each node (``farm sensor --standby``): a dead node's
+    # replacement then serves within a fraction of a second instead of after its start-up
+    standby_nodes: bool = False
 
     def __post_init__(self) -> None:
         if int(self.max_restarts) < 0:
@@ -129,6 +132,7 @@ class _Service:
     restart_at_s: Optional[float] = None
     pending: Optional[ServiceEvent] = None  # restarted, waiting for its port
     history: list = field(default_factory=list)
+    standby: Optional[subprocess.Popen] = None  # a node loaded and waiting (RestartPolicy.standby_nodes)
 
 
 def free_port(host: str = "127.0.0.1") -> int:
@@ -197,17 +201,23 @@ class LocalFarm:
         with self._lock:
             return {s.label: s.restarts for s in self._services.values()}
 
-    def _spawn(self, name: str, args: list[str]) -> subprocess.Popen:
-        cmd = [sys.executable, "-m", "control_pc.cli", *args]
+    def _spawn(self, name: str, args: list[str], standby: bool = False, nice: int = 0) -> subprocess.Popen:
+        cmd = [sys.executable, "-m", "control_pc.cli", *args, *(["--standby"] if standby else [])]
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         parent = os.getpid()
-        setup = (lambda: _child_setup(parent)) if os.name == "posix" else None
+
+        def setup() -> None:
+            _child_setup(parent)
+            if nice:
+                os.nice(nice)
+
+        stdin = subprocess.PIPE if standby else subprocess.DEVNULL
+        out = subprocess.DEVNULL
         if self.log_dir:
-            fh = open(self.log_dir / f"{name}.log", "ab")  # noqa: SIM115 - closed in close()
-            self._logs.append(fh)
-            return subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, env=env, preexec_fn=setup)
-        return subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env,
-                                preexec_fn=setup)
+            out = open(self.log_dir / f"{name}.log", "ab")  # noqa: SIM115 - closed in close()
+            self._logs.append(out)
+        return subprocess.Popen(cmd, stdin=stdin, stdout=out, stderr=subprocess.STDOUT, env=env,
+                                preexec_fn=setup if os.name == "posix" else None)
 
     def _add(self, key: str, label: str, log_name: str, args: list[str], port: int) -> subprocess.Popen:
         if self._closed:
@@ -257,6 +267,10 @@ class LocalFarm:
             args += ["--set", f"{key}={yaml.safe_dump(value, default_flow_style=True).strip()}"]
         self.node_args[finger] = args
         proc = self._add(f"node:{finger}", f"node '{finger}'", f"sensor-{finger}", args, port)
+        if self.policy is not None and self.policy.standby_nodes:
+            with self._lock:
+                self._services[f"node:{finger}"].standby = self._spawn(f"sensor-{finger}", args, standby=True,
+                                                                       nice=10)
         if wait and not wait_port(self.host, port, proc=proc):
             raise RuntimeError(f"sensor '{finger}' did not come up on {self.host}:{port}"
                                f" (exit code {proc.poll()})")
@@ -291,11 +305,14 @@ class LocalFarm:
             log.info("%s is back (pid %d, %.2f s after its death)", svc.label, svc.proc.pid,
                      svc.pending.restart_s)
             svc.pending = None
+            if self.policy.standby_nodes and svc.key.startswith("node:") and svc.standby is None:
+                # the next one loads at a lower priority, not to slow the nodes that run
+                svc.standby = self._spawn(_log_name(svc.key), svc.args, standby=True, nice=10)
         if svc.restart_at_s is not None:
             if now_s >= svc.restart_at_s and not self._halt.is_set():
                 svc.restart_at_s = None
                 event = svc.history[-1]
-                svc.proc = self._spawn(_log_name(svc.key), svc.args)
+                svc.proc = self._activate_standby(svc) or self._spawn(_log_name(svc.key), svc.args)
                 event.restarted_at_s, event.new_pid = time.monotonic(), svc.proc.pid
                 svc.pending = event
             return
@@ -319,6 +336,21 @@ class LocalFarm:
         svc.restart_at_s = now_s + delay
         self._check(svc, now_s)  # a restart due now starts at once
 
+    def _activate_standby(self, svc: _Service) -> Optional[subprocess.Popen]:
+        standby, svc.standby = svc.standby, None
+        if standby is None or standby.poll() is not None:
+            return None
+        try:
+            standby.stdin.write(b"go\n")
+            standby.stdin.close()
+        except OSError as exc:
+            log.warning("%s: its standby (pid %d) did not take the go (%s); starting a new one",
+                        svc.label, standby.pid, exc)
+            _signal(standby, signal.SIGKILL)
+            return None
+        log.info("%s: its standby (pid %d) takes over", svc.label, standby.pid)
+        return standby
+
     # ---- the end --------------------------------------------------------------------------
     def close(self) -> None:
         """Stop the supervisor, then the nodes (so they can unregister), the world and the name
@@ -329,10 +361,16 @@ class LocalFarm:
             self._supervisor.join(5)
         with self._lock:
             services = list(self._services.values())
+        standbys = [s.standby for s in services if s.standby is not None]
+        for p in standbys:
+            try:
+                p.stdin.close()  # EOF: a standby exits at once
+            except OSError:
+                pass
         groups = ([s for s in services if s.key.startswith("node:")],
                   [s for s in services if s.key == "world"], [s for s in services if s.key == "ns"])
-        for group in groups:
-            procs = [s.proc for s in group]
+        for i, group in enumerate(groups):
+            procs = [s.proc for s in group] + (standbys if i == 0 else [])
             for p in procs:
                 _signal(p, signal.SIGTERM)
             for p in procs:

@@ -8,6 +8,7 @@ services:
     network_mode: host
     networks: !reset null
     command: ["farm", "ns", "--host", "10.0.0.1", "--port", "9090"]
+    healthcheck: {test: ["CMD", "farm", "ping", "--quiet", "PYRO:Pyro.NameServer@10.0.0.1:9090"]}
 
   world:
     profiles: ["simulation"]   # not started on the rig
@@ -18,6 +19,7 @@ services:
     depends_on: !reset [ns]
     devices: ["/dev/v4l/by-id/usb-microtac-thumb-video-index0"]
     command: ["farm", "sensor", "--config", "configs/sensors/rig/thumb.yaml"]
+    healthcheck: {test: ["CMD", "farm", "ping", "--quiet", "PYRO:microtac.sensor.thumb@10.0.0.11:9101"]}
 
   sensor-index:
     network_mode: host
@@ -25,6 +27,7 @@ services:
     depends_on: !reset [ns]
     devices: ["/dev/v4l/by-id/usb-microtac-index-video-index0"]
     command: ["farm", "sensor", "--config", "configs/sensors/rig/index.yaml"]
+    healthcheck: {test: ["CMD", "farm", "ping", "--quiet", "PYRO:microtac.sensor.index@10.0.0.12:9102"]}
 
   sensor-middle:
     network_mode: host
@@ -32,6 +35,7 @@ services:
     depends_on: !reset [ns]
     devices: ["/dev/v4l/by-id/usb-microtac-middle-video-index0"]
     command: ["farm", "sensor", "--config", "configs/sensors/rig/middle.yaml"]
+    healthcheck: {test: ["CMD", "farm", "ping", "--quiet", "PYRO:microtac.sensor.middle@10.0.0.13:9103"]}
 
   sensor-ring:
     network_mode: host
@@ -39,6 +43,7 @@ services:
     depends_on: !reset [ns]
     devices: ["/dev/v4l/by-id/usb-microtac-ring-video-index0"]
     command: ["farm", "sensor", "--config", "configs/sensors/rig/ring.yaml"]
+    healthcheck: {test: ["CMD", "farm", "ping", "--quiet", "PYRO:microtac.sensor.ring@10.0.0.14:9104"]}
 
   sensor-little:
     network_mode: host
@@ -46,6 +51,7 @@ services:
     depends_on: !reset [ns]
     devices: ["/dev/v4l/by-id/usb-microtac-little-video-index0"]
     command: ["farm", "sensor", "--config", "configs/sensors/rig/little.yaml"]
+    healthcheck: {test: ["CMD", "farm", "ping", "--quiet", "PYRO:microtac.sensor.little@10.0.0.15:9105"]}
 
   controller:
     network_mode: host

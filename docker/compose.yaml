@@ -5,10 +5,15 @@
 #
 # Pyro5 URIs carry the address a daemon listens on, so every service has a fixed address on the
 # farm network and listens on it (never 0.0.0.0); the name server is given explicitly everywhere.
+#
+# A service that exits on its own (killed, or a node whose camera gave up: exit code 3) is
+# restarted; `farm ping` is every service's health check (docs/reliability.md).
 x-farm: &farm
   image: microtac-farm
   build: {context: .., dockerfile: docker/Dockerfile}
-  restart: "no"
+  restart: unless-stopped
+
+x-health: &health {interval: 5s, timeout: 4s, retries: 3, start_period: 60s}
 
 x-sensor: &sensor
   <<: *farm
@@ -18,6 +23,9 @@ services:
   ns:
     <<: *farm
     command: ["farm", "ns", "--host", "172.28.0.2", "--port", "9090"]
+    healthcheck:
+      <<: *health
+      test: ["CMD", "farm", "ping", "--quiet", "PYRO:Pyro.NameServer@172.28.0.2:9090"]
     networks: {farm: {ipv4_address: 172.28.0.2}}
 
   world:
@@ -25,6 +33,9 @@ services:
     depends_on: [ns]
     command: ["farm", "world", "--host", "172.28.0.3", "--port", "9110",
               "--ns-host", "172.28.0.2", "--ns-port", "9090"]
+    healthcheck:
+      <<: *health
+      test: ["CMD", "farm", "ping", "--quiet", "PYRO:microtac.world@172.28.0.3:9110"]
     networks: {farm: {ipv4_address: 172.28.0.3}}
 
   sensor-thumb:
@@ -33,6 +44,9 @@ services:
               "--port", "9101", "--ns-host", "172.28.0.2", "--ns-port", "9090",
               "--set", "source.renderer_args.provider_args.ns_host=172.28.0.2",
               "--set", "model={weights: weights/thumb/model.pt, runtime: onnx}"]
+    healthcheck:
+      <<: *health
+      test: ["CMD", "farm", "ping", "--quiet", "PYRO:microtac.sensor.thumb@172.28.0.11:9101"]
     networks: {farm: {ipv4_address: 172.28.0.11}}
 
   sensor-index:
@@ -41,6 +55,9 @@ services:
               "--port", "9102", "--ns-host", "172.28.0.2", "--ns-port", "9090",
               "--set", "source.renderer_args.provider_args.ns_host=172.28.0.2",
               "--set", "model={weights: weights/index/model.pt, runtime: onnx}"]
+    healthcheck:
+      <<: *health
+      test: ["CMD", "farm", "ping", "--quiet", "PYRO:microtac.sensor.index@172.28.0.12:9102"]
     networks: {farm: {ipv4_address: 172.28.0.12}}
 
   sensor-middle:
@@ -49,6 +66,9 @@ services:
               "--port", "9103", "--ns-host", "172.28.0.2", "--ns-port", "9090",
               "--set", "source.renderer_args.provider_args.ns_host=172.28.0.2",
               "--set", "model={weights: weights/middle/model.pt, runtime: onnx}"]
+    healthcheck:
+      <<: *health
+      test: ["CMD", "farm", "ping", "--quiet", "PYRO:microtac.sensor.middle@172.28.0.13:9103"]
     networks: {farm: {ipv4_address: 172.28.0.13}}
 
   sensor-ring:
@@ -57,6 +77,9 @@ services:
               "--port", "9104", "--ns-host", "172.28.0.2", "--ns-port", "9090",
               "--set", "source.renderer_args.provider_args.ns_host=172.28.0.2",
               "--set", "model={weights: weights/ring/model.pt, runtime: onnx}"]
+    healthcheck:
+      <<: *health
+      test: ["CMD", "farm", "ping", "--quiet", "PYRO:microtac.sensor.ring@172.28.0.14:9104"]
     networks: {farm: {ipv4_address: 172.28.0.14}}
 
   sensor-little:
@@ -65,10 +88,14 @@ services:
               "--port", "9105", "--ns-host", "172.28.0.2", "--ns-port", "9090",
               "--set", "source.renderer_args.provider_args.ns_host=172.28.0.2",
               "--set", "model={weights: weights/little/model.pt, runtime: onnx}"]
+    healthcheck:
+      <<: *health
+      test: ["CMD", "farm", "ping", "--quiet", "PYRO:microtac.sensor.little@172.28.0.15:9105"]
     networks: {farm: {ipv4_address: 172.28.0.15}}
 
   controller:
     <<: *farm
+    restart: "no"             # one experiment, then done
     depends_on: [ns, world, sensor-thumb, sensor-index, sensor-middle, sensor-ring, sensor-little]
     command: ["farm", "run", "exp1", "--farm", "172.28.0.2:9090", "--out", "/outputs"]
     volumes: ["../outputs:/outputs"]

@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 import pytest
+import yaml
 
 from control_pc.farm.client import SensorFarm
 from control_pc.launcher import LocalFarm, RestartPolicy, ServiceEvent, free_port
@@ -84,6 +85,29 @@ def test_supervised_farm_brings_back_a_killed_node_and_name_server_then_gives_up
         assert local.nodes["ring"].poll() is not None  # it stays down
     log = (tmp_path / "logs").glob("*.log")
     assert any("sensor 'ring'" in p.read_text(errors="replace") for p in log)
+
+
+@pytest.mark.slow
+def test_a_standby_node_takes_over_from_a_killed_one_and_a_new_standby_loads(tmp_path, recording):
+    ns_port, port = free_port(), free_port()
+    cfg = write_sensor_config(tmp_path / "ring.yaml", "ring", recording, port, ns_port)
+    policy = RestartPolicy(standby_nodes=True)
+    with LocalFarm(ns_port=ns_port, log_dir=tmp_path / "logs", supervise=policy) as local, \
+            SensorFarm("127.0.0.1", ns_port, stale_after_s=0.1, discovery_period_s=0.2) as farm:
+        local.start_name_server()
+        local.start_node(str(cfg), port=port, finger="ring")
+        assert farm.wait_for(["ring"], timeout_s=30)
+        standby = local._services["node:ring"].standby  # noqa: SLF001 - what the test is about
+        assert standby is not None and standby.poll() is None
+        assert _wait(lambda: "on standby" in (tmp_path / "logs" / "sensor-ring.log").read_text(), 30)
+        os.kill(local.nodes["ring"].pid, signal.SIGKILL)
+        assert _wait(lambda: local.events and local.events[-1].up_at_s is not None, 30)
+        assert local.nodes["ring"].pid == standby.pid == local.events[-1].new_pid
+        assert farm.wait_for(["ring"], timeout_s=30)
+        assert _wait(lambda: local._services["node:ring"].standby is not None, 5)  # noqa: SLF001
+        replacement = local._services["node:ring"].standby  # noqa: SLF001
+        assert replacement.pid != standby.pid and os.getpriority(os.PRIO_PROCESS, replacement.pid) >= 10
+    assert standby.poll() is not None and replacement.poll() is not None  # both gone with the farm
 
 
 @pytest.mark.slow
@@ -169,3 +193,31 @@ def test_farm_ns_on_a_busy_port_says_so_in_one_line():
     text = (out.stdout + out.stderr).strip()
     assert "Traceback" not in text and len(text.splitlines()) == 1, text
     assert f"127.0.0.1:{port}" in text and "in use" in text
+
+
+def test_compose_services_restart_and_ping_their_own_address_as_health_check():
+    """Every long-running service restarts and its health check is `farm ping` of its own URI (the
+    address and port its command listens on); the one-shot controller does not restart."""
+    from control_pc.cli import build_parser
+    from tests.test_deployment import COMPOSE, RIG, load
+
+    base, rig = load(COMPOSE)["services"], load(RIG)["services"]
+    for name, svc in base.items():
+        if name == "controller":
+            assert svc["restart"] == "no"
+            continue
+        assert svc["restart"] == "unless-stopped", name
+        test = svc["healthcheck"]["test"]
+        assert test[:3] == ["CMD", "farm", "ping"], name
+        args = build_parser().parse_args(test[2:])
+        cmd = svc["command"]
+        host = cmd[cmd.index("--host") + 1]
+        port = cmd[cmd.index("--port") + 1]
+        assert args.uri.endswith(f"@{host}:{port}"), (name, args.uri)
+        if name.startswith("sensor-"):
+            finger = name.split("-", 1)[1]
+            assert args.uri.startswith(f"PYRO:microtac.sensor.{finger}@")
+            rig_uri = rig[name]["healthcheck"]["test"][-1]
+            rig_cfg = REPO / "configs" / "sensors" / "rig" / f"{finger}.yaml"
+            node = yaml.safe_load(rig_cfg.read_text())["node"]
+            assert rig_uri == f"PYRO:microtac.sensor.{finger}@{node['host']}:{node['port']}"

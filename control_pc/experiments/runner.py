@@ -54,15 +54,16 @@ def _weights_overrides(runtime: str) -> dict:
 
 class _Embedded:
     """Name server + world + five live nodes + farm, all local and supervised (a child that dies
-    is started again, ``RestartPolicy``); closes them all, also when the start-up fails or is
-    interrupted."""
+    is started again, ``RestartPolicy``; each node has a loaded standby that takes over at once);
+    closes them all, also when the start-up fails or is interrupted."""
 
     def __init__(self, folder: Path, runtime: str, oracle: bool = False, speed: float = 1.0,
                  rate_hz: float = 60.0):
         from control_pc.launcher import LocalFarm, RestartPolicy, free_port
 
         self.farm = None
-        self.local = LocalFarm(ns_port=free_port(), log_dir=folder / "processes", supervise=RestartPolicy())
+        self.local = LocalFarm(ns_port=free_port(), log_dir=folder / "processes",
+                               supervise=RestartPolicy(standby_nodes=True))
         try:
             self._start(runtime, oracle, speed, rate_hz, free_port)
         except BaseException:

@@ -178,10 +178,23 @@ class SensorNode:
         self.daemon.close()
 
 
-def run_node(config: SensorConfig) -> int:
-    """Entry point of ``farm sensor``: serve until SIGINT or SIGTERM; returns an exit code."""
+def run_node(config: SensorConfig, standby: bool = False) -> int:
+    """Entry point of ``farm sensor``: serve until SIGINT or SIGTERM; returns an exit code.
+
+    ``standby``: load everything (the model, the source, the imports) but bind nothing, and wait
+    for a line ``go`` on stdin before serving: a supervisor keeps one ready per node and a dead
+    node's replacement then serves within a fraction of a second of being told (EOF: exit 0)."""
+    import sys
+
     try:
-        node = SensorNode(config)
+        sensor = None
+        if standby:
+            sensor = VirtualSensor(config)
+            log.info("sensor '%s' on standby: waiting for 'go' on stdin", config.finger)
+            if sys.stdin.readline().strip() != "go":
+                return 0
+            _undo_nice(config.finger)
+        node = SensorNode(config, sensor=sensor)
     except FarmError as exc:
         log.error("%s", exc)
         return 2
@@ -193,3 +206,15 @@ def run_node(config: SensorConfig) -> int:
     signal.signal(signal.SIGTERM, _on_signal)
     signal.signal(signal.SIGINT, _on_signal)
     return SOURCE_FAILED_EXIT if node.serve() else 0
+
+
+def _undo_nice(finger: str) -> None:
+    """A standby may wait at a lower priority (not to slow the running nodes while it loads);
+    serving, it takes the normal one back where it is allowed to."""
+    import os
+
+    try:
+        if os.getpriority(os.PRIO_PROCESS, 0) > 0:
+            os.setpriority(os.PRIO_PROCESS, 0, 0)
+    except (PermissionError, AttributeError) as exc:
+        log.warning("sensor '%s' keeps its lower priority (%s)", finger, exc)
