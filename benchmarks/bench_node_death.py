@@ -24,49 +24,11 @@ import os
 import signal
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-PHASE = {"exp1": "input", "exp2": "pour"}
-
-
-def lockstep_trial(exp: str, index: int, finger: str = "ring", after_s: float = 2.0,
-                   down_s: float | None = 3.0, oracle: bool = False, mass_g: float = 200.0,
-                   folder: Path | None = None) -> dict:
-    """One trial on the lock-step rig with ``finger`` dead from ``after_s`` into the phase for
-    ``down_s``; returns the trial's metrics plus the outage's times and the loop's tick counts."""
-    from control_pc.cli import build_parser
-    from control_pc.controllers import load_gains
-    from control_pc.experiments import procedures as proc
-    from control_pc.experiments.config import load_experiment_config
-    from control_pc.experiments.faults import FingertipOutage
-    from control_pc.experiments.recording import TickLog
-    from control_pc.experiments.runner import build_rig
-
-    argv = ["run", exp, "--rig", "lockstep", "--no-baselines"] + (["--oracle"] if oracle else [])
-    args = build_parser().parse_args(argv)
-    cfg = load_experiment_config(exp, None, {"trials": 1, "seed": None})
-    gains = load_gains()
-    with tempfile.TemporaryDirectory() as tmp:
-        ticklog = TickLog(Path(folder or tmp) / "ticks.csv")
-        rig, _ = build_rig(args, Path(tmp), ticklog)
-        outage = FingertipOutage(rig.rig.fingertips, ticklog, finger, PHASE[exp], after_s, down_s)
-        rig.loop.on_tick = outage
-        if exp == "exp1":
-            result = proc.exp1_trial(rig, ticklog, cfg, gains, mass_g, "ramp", index)
-        else:
-            result = proc.exp2_trial(rig, ticklog, cfg, gains, index)
-        rows = ticklog.snapshot()
-        timing = ticklog.timing()
-        ticklog.close()
-    result.update(killed_at_s=outage.killed_at_s, revived_at_s=outage.revived_at_s,
-                  degraded_ticks=timing["degraded_ticks"], held_ticks=timing["held_ticks"],
-                  ticks=timing["ticks"],
-                  fingers_used_while_dead=sorted({r.get("fingers_used") for r in rows
-                                                  if r.get("missing", "").startswith(finger)}))
-    return result
+PHASE = {"exp1": "input", "exp2": "pour"}  # the phase the node dies in
 
 
 def _children(pid: int) -> dict[int, str]:
@@ -118,6 +80,8 @@ def embedded_run(exp: str, finger: str, after_s: float, out: Path, speed: float 
         if run.poll() is None:
             run.kill()
     folder = next(out.glob(f"{exp}/*/"))
+    if not (folder / "summary.json").is_file():
+        raise SystemExit(f"farm run wrote no summary (exit code {run.returncode}):\n{text[-3000:]}")
     summary = json.loads((folder / "summary.json").read_text())
     config = json.loads((folder / "config.json").read_text())
     scale = float(config["speed"])
@@ -154,8 +118,11 @@ def main() -> None:
     ap.add_argument("--trials", type=int, default=3, help="lockstep: trials (seeds)")
     ap.add_argument("--oracle", action="store_true", help="lockstep: true forces instead of the models'")
     ap.add_argument("--speed", type=float, default=None, help="embedded: as farm run's --speed")
+    ap.add_argument("--out", default="outputs/bench_node_death", help="embedded: where the run folder goes")
     args = ap.parse_args()
     if args.rig == "lockstep":
+        from control_pc.experiments.faults import lockstep_trial
+
         for i in range(args.trials):
             r = lockstep_trial(args.exp, i, args.finger, args.after_s, args.down_s, args.oracle)
             keys = ("trial", "passed", "dropped", "crushed", "max_grasp_force_true_n", "crush_force_n",
@@ -163,8 +130,8 @@ def main() -> None:
                     "held_ticks", "ticks", "fingers_used_while_dead")
             print(json.dumps({k: r.get(k) for k in keys}, default=str))
         return
-    with tempfile.TemporaryDirectory() as tmp:
-        r = embedded_run(args.exp, args.finger, args.after_s, Path(tmp), args.speed)
+    out = Path(args.out) / time.strftime("%Y%m%d-%H%M%S")
+    r = embedded_run(args.exp, args.finger, args.after_s, out, args.speed)
     print(json.dumps({k: v for k, v in r.items() if k != "tail"}, indent=2, default=str))
     print(r["tail"])
 

@@ -104,6 +104,14 @@ def cmd_ping(args) -> int:
 
     if args.timeout <= 0 or args.timeout > 60:
         raise FarmError(f"--timeout must be in (0, 60] s, got {args.timeout}")
+    if (args.uri is None) == (args.config is None):
+        raise FarmError("farm ping: give a URI or --config (a sensor config: the node it describes)")
+    if args.config is not None:
+        from microtac_farm.config import load_sensor_config
+
+        cfg = load_sensor_config(args.config)
+        node = cfg.node
+        args.uri = f"PYRO:{cfg.object_id}@{node.nat_host or node.host}:{node.nat_port or node.port}"
     try:
         with Pyro5.api.Proxy(args.uri) as proxy:
             proxy._pyroTimeout = args.timeout
@@ -155,8 +163,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_sensor)
 
     pg = sub.add_parser("ping", help="health check: does the node, world or name server at URI answer?")
-    pg.add_argument("uri", help="e.g. PYRO:microtac.sensor.index@10.0.0.12:9102 or"
-                                " PYRO:Pyro.NameServer@HOST:9090")
+    pg.add_argument("uri", nargs="?", help="e.g. PYRO:microtac.sensor.index@10.0.0.12:9102 or"
+                                           " PYRO:Pyro.NameServer@HOST:9090")
+    pg.add_argument("--config", help="instead of a URI: the node a sensor config describes")
     pg.add_argument("--timeout", type=float, default=2.0, help="seconds (default 2)")
     pg.add_argument("--quiet", action="store_true")
     pg.set_defaults(func=cmd_ping)

@@ -267,14 +267,20 @@ class LocalFarm:
             args += ["--set", f"{key}={yaml.safe_dump(value, default_flow_style=True).strip()}"]
         self.node_args[finger] = args
         proc = self._add(f"node:{finger}", f"node '{finger}'", f"sensor-{finger}", args, port)
-        if self.policy is not None and self.policy.standby_nodes:
-            with self._lock:
-                self._services[f"node:{finger}"].standby = self._spawn(f"sensor-{finger}", args, standby=True,
-                                                                       nice=10)
         if wait and not wait_port(self.host, port, proc=proc):
             raise RuntimeError(f"sensor '{finger}' did not come up on {self.host}:{port}"
                                f" (exit code {proc.poll()})")
         return proc
+
+    def start_standbys(self) -> None:
+        """With ``RestartPolicy.standby_nodes``: a loaded standby beside every node that has none,
+        at a lower priority (call it once the nodes run: they load first)."""
+        if self.policy is None or not self.policy.standby_nodes:
+            raise RuntimeError("standby nodes need LocalFarm(supervise=RestartPolicy(standby_nodes=True))")
+        with self._lock:
+            for svc in self._services.values():
+                if svc.key.startswith("node:") and svc.standby is None:
+                    svc.standby = self._spawn(_log_name(svc.key), svc.args, standby=True, nice=10)
 
     def restart_node(self, finger: str, wait: bool = True) -> subprocess.Popen:
         """Start a (dead) node again by hand, on the same port."""

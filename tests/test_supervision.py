@@ -64,6 +64,9 @@ def test_supervised_farm_brings_back_a_killed_node_and_name_server_then_gives_up
         local.start_name_server()
         local.start_node(str(cfg), port=port, finger="ring")
         assert farm.wait_for(["ring"], timeout_s=30)
+        ping = subprocess.run([PYTHON, "-m", "control_pc.cli", "ping", "--config", str(cfg)], cwd=REPO,
+                              capture_output=True, text=True, timeout=60)
+        assert ping.returncode == 0 and ping.stdout.strip().endswith(": ring"), ping.stdout + ping.stderr
         first = local.nodes["ring"].pid
         os.kill(first, signal.SIGKILL)
         assert _wait(lambda: local.events and local.events[-1].up_at_s is not None, 30)
@@ -97,6 +100,7 @@ def test_a_standby_node_takes_over_from_a_killed_one_and_a_new_standby_loads(tmp
         local.start_name_server()
         local.start_node(str(cfg), port=port, finger="ring")
         assert farm.wait_for(["ring"], timeout_s=30)
+        local.start_standbys()
         standby = local._services["node:ring"].standby  # noqa: SLF001 - what the test is about
         assert standby is not None and standby.poll() is None
         assert _wait(lambda: "on standby" in (tmp_path / "logs" / "sensor-ring.log").read_text(), 30)
@@ -221,3 +225,30 @@ def test_compose_services_restart_and_ping_their_own_address_as_health_check():
             rig_cfg = REPO / "configs" / "sensors" / "rig" / f"{finger}.yaml"
             node = yaml.safe_load(rig_cfg.read_text())["node"]
             assert rig_uri == f"PYRO:microtac.sensor.{finger}@{node['host']}:{node['port']}"
+
+
+def test_farm_ping_of_nothing_fails_in_one_line():
+    uri = f"PYRO:microtac.world@127.0.0.1:{free_port()}"
+    out = subprocess.run([PYTHON, "-m", "control_pc.cli", "ping", uri, "--timeout", "1"], cwd=REPO,
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 1 and len(out.stderr.strip().splitlines()) == 1
+    assert "did not answer" in out.stderr
+
+
+def test_systemd_unit_runs_a_rig_node_per_finger_and_restarts_it():
+    import configparser
+
+    from control_pc.cli import build_parser
+
+    unit = configparser.ConfigParser(interpolation=None, strict=False)
+    unit.read(REPO / "deploy" / "systemd" / "microtac-node@.service")
+    service = unit["Service"]
+    assert service["Restart"] == "on-failure" and float(service["RestartSec"]) <= 1.0
+    exec_start = service["ExecStart"].split()
+    assert exec_start[0].endswith("/farm")
+    for finger in ("thumb", "index", "middle", "ring", "little"):
+        argv = [a.replace("%i", finger) for a in exec_start[1:]]
+        args = build_parser().parse_args(argv)
+        assert args.func.__name__ == "cmd_sensor"
+        assert (REPO / args.config).is_file(), args.config
+    assert "farm ping --quiet --config configs/sensors/rig/%i.yaml" in service["ExecStartPost"]

@@ -94,6 +94,7 @@ class _Embedded:
         if not self.farm.wait_for(FINGERS, timeout_s=90):
             raise FarmError("the five sensor nodes did not all start: " + "; ".join(
                 f"{s.finger}: {s.reason}" for s in self.farm.status()))
+        self.local.start_standbys()  # they load while the first trial begins, at a lower priority
         self.world = WorldClient(find_world("127.0.0.1", self.local.ns_port))
         self.hand, self.arm = MockHand(self.world), MockArm(self.world)
 
