@@ -147,6 +147,10 @@ def test_loop_runs_on_four_fresh_fingers_and_holds_on_three(caplog):
     from control_pc.control.loop import ControlLoop
 
     loop = ControlLoop(source, MockHand(api), None, ctrl, LoopConfig())
+    source.stale = {"little"}  # from the start: no reading yet is no drop-out
+    assert set(loop.tick(0.8).missing) == {"little"} and loop.finger_events == []
+    source.stale = set()
+    loop.tick(0.9)
     source.stale = {"ring"}
     with caplog.at_level("WARNING"):
         rec = loop.tick(1.0)

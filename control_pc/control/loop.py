@@ -108,6 +108,7 @@ class ControlLoop:
         # (time_s, finger, "out" or "back", why): each fingertip's drop-out and return
         self.finger_events: list[tuple[float, str, str, str]] = []
         self._missing: dict = {}
+        self._seen: set = set()  # the fingers that have had a fresh reading
         self.ticks = 0
         self.done = threading.Event()
         self.error: Optional[BaseException] = None
@@ -130,14 +131,15 @@ class ControlLoop:
                 out[f] = self.readings.latest(f, self.config.max_reading_age_s)
             except StaleReadingError as exc:
                 missing[f] = str(exc)
-        for f, why in missing.items():
-            if f not in self._missing:
+        for f, why in missing.items():  # a finger that never had a reading (start-up) is no event
+            if f not in self._missing and f in self._seen:
                 log.warning("finger '%s' left out at t=%.3f s: %s", f, now_s, why)
                 self.finger_events.append((now_s, f, "out", why))
         for f in self._missing:
-            if f not in missing:
+            if f not in missing and f in self._seen:
                 log.info("finger '%s' fresh again at t=%.3f s", f, now_s)
                 self.finger_events.append((now_s, f, "back", ""))
+        self._seen.update(out)
         self._missing = missing
         return out, missing
 
