@@ -199,3 +199,19 @@ def test_lockstep_force_feedback_goes_on_through_a_dead_fingertip_and_logs_it(tm
     assert "ring:" in ticks.text("missing")[-1]
     assert sum(1 for r in records if r.command.record.get("rebased")) == 1
     assert records[-1].command.record["grasp_scale"] == 1.25
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("exp", ["exp1", "exp2"])
+def test_a_fingertip_dead_mid_ramp_or_mid_pour_drops_and_crushes_nothing(exp):
+    """The paper's trial on the lock-step rig (shipped models): the ring fingertip dies 2 s into
+    exp1's 200 g ramp or exp2's pour and is back 3 s later (about a cold restart here). The loop
+    runs on the other four meanwhile; the trial completes, nothing is dropped or crushed."""
+    from control_pc.experiments.faults import lockstep_trial
+
+    r = lockstep_trial(exp, 0, "ring", after_s=2.0, down_s=3.0)
+    assert r["killed_at_s"] is not None and r["revived_at_s"] is not None
+    assert not r["dropped"] and not r["crushed"] and r["passed"], r
+    assert r["degraded_ticks"] >= 150  # 3 s at 60 Hz, less the readings still young at the death
+    assert r["held_ticks"] <= 1  # the start-up tick before any reading, no more
+    assert r["fingers_used_while_dead"] == ["thumb+index+middle+little"]
