@@ -4,6 +4,7 @@ however it ends, SIGKILL included; ``farm ns`` on a busy port says so in one lin
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import socket
@@ -252,3 +253,36 @@ def test_systemd_unit_runs_a_rig_node_per_finger_and_restarts_it():
         assert args.func.__name__ == "cmd_sensor"
         assert (REPO / args.config).is_file(), args.config
     assert "farm ping --quiet --config configs/sensors/rig/%i.yaml" in service["ExecStartPost"]
+
+
+@pytest.mark.slow
+def test_the_world_dying_for_good_ends_the_run_in_one_line_with_the_finished_trials(tmp_path):
+    """The world service SIGKILLed in the second trial with no restarts left (``--max-restarts
+    0``): ``farm run`` ends with one line naming it, writes the summary of the first trial, exits
+    3, prints no traceback and leaves no child."""
+    run = subprocess.Popen([PYTHON, "-m", "control_pc.cli", "run", "exp1", "--trials", "2", "--masses", "100",
+                            "--inputs", "step", "--no-baselines", "--max-restarts", "0",
+                            "--out", str(tmp_path / "out")],
+                           cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        trials = lambda: list((tmp_path / "out").glob("exp1/*/trials.jsonl"))  # noqa: E731
+        assert _wait(lambda: trials() and trials()[0].read_text().count("\n") >= 1, 600, 0.2)
+        time.sleep(2.0)  # into the second trial
+        children = _children_of(run.pid)
+        world = [c for c in children if " world " in Path(f"/proc/{c}/cmdline").read_bytes()
+                 .replace(b"\0", b" ").decode()]
+        assert len(world) == 1
+        os.kill(world[0], signal.SIGKILL)
+        out, _ = run.communicate(timeout=120)
+    finally:
+        if run.poll() is None:
+            run.kill()
+    assert run.returncode == 3, out[-3000:]
+    assert "Traceback" not in out
+    last = [line for line in out.splitlines() if line.strip()][-1]
+    assert last.startswith("farm run exp1: run ended after 1 of 2 trials:") and "world died" in last, last
+    folder = next((tmp_path / "out").glob("exp1/*/"))
+    summary = json.loads((folder / "summary.json").read_text())
+    assert summary["trials"] == 1 and summary["ended"] and summary["passed"] is False
+    assert any(s.startswith("world died") for s in summary["services"])
+    assert not any(_alive(c) for c in children)

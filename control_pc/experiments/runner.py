@@ -58,12 +58,12 @@ class _Embedded:
     closes them all, also when the start-up fails or is interrupted."""
 
     def __init__(self, folder: Path, runtime: str, oracle: bool = False, speed: float = 1.0,
-                 rate_hz: float = 60.0):
+                 rate_hz: float = 60.0, max_restarts: int = 5):
         from control_pc.launcher import LocalFarm, RestartPolicy, free_port
 
         self.farm = None
         self.local = LocalFarm(ns_port=free_port(), log_dir=folder / "processes",
-                               supervise=RestartPolicy(standby_nodes=True))
+                               supervise=RestartPolicy(max_restarts=max_restarts, standby_nodes=True))
         try:
             self._start(runtime, oracle, speed, rate_hz, free_port)
         except BaseException:
@@ -155,7 +155,8 @@ def build_rig(args, folder: Path, ticklog: TickLog):
         return LockstepExperimentRig(inner, experimenter), None
     if args.farm is None:
         speed = args.speed
-        emb = _Embedded(folder, args.runtime, oracle=args.oracle, speed=speed, rate_hz=args.rate_hz)
+        emb = _Embedded(folder, args.runtime, oracle=args.oracle, speed=speed, rate_hz=args.rate_hz,
+                        max_restarts=args.max_restarts)
         experimenter = WorldExperimenter(emb.world)
         ticklog.experimenter = experimenter
         ticklog.time_scale = speed
@@ -278,6 +279,8 @@ def run_experiment(args) -> int:
     if args.oracle_noise_mn < 0:
         raise ConfigError(f"--oracle-noise-mn must be >= 0, got {args.oracle_noise_mn}")
     args.speed = _speed(args)
+    if args.max_restarts < 0:
+        raise ConfigError(f"--max-restarts must be >= 0, got {args.max_restarts}")
     if args.latency_ms and (args.rig != "lockstep" or args.farm):
         raise ConfigError("--latency-ms delays the lock-step rig's readings; a live farm has its own latency"
                           " (each reading's age is in the tick log)")
@@ -469,5 +472,8 @@ def register(subparsers) -> None:
                         " cameras and the loop together (1: real time). Default: 1 with 4 cores or"
                         " more, else 0.5 (two cores cannot keep five 60 Hz cameras, their models, the"
                         " world and the loop in real time)")
+    r.add_argument("--max-restarts", type=int, default=5,
+                   help="embedded default: how often each of its services (name server, world, a node)"
+                        " is restarted when it dies before the run ends (default 5)")
     r.add_argument("--out", default="outputs")
     r.set_defaults(func=run_experiment)

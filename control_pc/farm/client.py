@@ -109,12 +109,15 @@ class NodePoller(threading.Thread):
 
 
 class SensorFarm:
-    """All sensor nodes of one name server. Thread-safe reads; start/close from one thread."""
+    """All sensor nodes of one name server. Thread-safe reads; start/close from one thread.
+
+    A poller that lost its node tries again after 20 ms, doubling up to 0.25 s: a restarted node
+    is read again within a quarter of a second of listening."""
 
     def __init__(self, ns_host: str = "127.0.0.1", ns_port: int = 9090,
                  serializer: str = wire.DEFAULT_SERIALIZER, stale_after_s: float = 0.1,
                  poll_timeout_s: float = 0.5, call_timeout_s: float = 1.0,
-                 backoff_s: tuple[float, float] = (0.02, 1.0), discovery_period_s: float = 0.5):
+                 backoff_s: tuple[float, float] = (0.02, 0.25), discovery_period_s: float = 0.5):
         if serializer not in wire.SERIALIZERS:
             raise ValueError(f"serializer {serializer!r} is not one of {wire.SERIALIZERS}")
         self.ns_host, self.ns_port = ns_host, ns_port
