@@ -14,7 +14,7 @@ from microtac_farm.config import load_sensor_config
 from microtac_farm.errors import FrameError, FrameSizeError
 from microtac_farm.sensor import VirtualSensor
 from microtac_farm.sources.base import FrameSource
-from tests.conftest import write_sensor_config
+from tests.helpers import write_sensor_config
 
 
 class _Scripted(FrameSource):

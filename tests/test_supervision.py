@@ -17,7 +17,7 @@ import yaml
 
 from control_pc.farm.client import SensorFarm
 from control_pc.launcher import LocalFarm, RestartPolicy, ServiceEvent, free_port
-from tests.conftest import PYTHON, REPO, write_sensor_config
+from tests.helpers import PYTHON, REPO, write_sensor_config
 
 
 def _wait(predicate, timeout_s: float, step_s: float = 0.01) -> bool:

@@ -375,7 +375,14 @@ def _deaths(owner, t0_s: float, trial_starts: list) -> list[str]:
 def _after_failure(owner, rig, trial: str, exc: FarmError, t0_s: float, trial_start_s: float) -> str:
     """A trial stopped on ``exc``. If a supervised service died during it and all are back, the
     trial is abandoned and the run goes on (returns why); otherwise ``RunEnded`` with one line."""
-    events = [e for e in getattr(owner, "events", None) or [] if e.died_at_s >= trial_start_s - 1.0]
+    def deaths() -> list:
+        return [e for e in getattr(owner, "events", None) or [] if e.died_at_s >= trial_start_s - 1.0]
+
+    events = deaths()
+    deadline = time.monotonic() + 2.0  # the supervisor looks every 20 ms; the error may come first
+    while not events and hasattr(owner, "events") and time.monotonic() < deadline:
+        time.sleep(0.05)
+        events = deaths()
     if not events:
         raise RunEnded(f"trial {trial}: {exc}") from exc
     if not owner.recovered():
