@@ -1,6 +1,7 @@
 """The embedded default: a name server, five sensor nodes and the farm client, all on this machine.
 
-``farm demo`` starts them as separate processes (as on the rig), shows the farm's live status, samples
+``farm demo`` starts them as separate processes (as on the rig) and restarts one that dies
+(``RestartPolicy``, docs/reliability.md), shows the farm's live status, samples
 what a 60 Hz control loop would see (age, rate, SSIM of every finger at every tick), and writes the
 run folder ``outputs/demo/<timestamp>/``: ``config.json`` (resolved), ``log.txt`` and the nodes'
 logs, ``ticks.csv``, ``summary.json`` and ``farm_timing.png``.
@@ -23,7 +24,7 @@ from typing import Optional
 import numpy as np
 
 from control_pc.farm.client import SensorFarm
-from control_pc.launcher import LocalFarm
+from control_pc.launcher import LocalFarm, RestartPolicy
 from control_pc.status import format_table
 from microtac_farm import FINGERS
 from microtac_farm.config import load_sensor_config
@@ -134,7 +135,7 @@ def run_demo(duration_s: float = 20.0, configs_dir: Optional[str] = None, ns_por
 
     rows: list[dict] = []
     fingers = list(configs)
-    with LocalFarm(ns_port=ns_port, log_dir=folder / "logs") as local:
+    with LocalFarm(ns_port=ns_port, log_dir=folder / "logs", supervise=RestartPolicy()) as local:
         local.start_name_server()
         for i, (finger, (path, _cfg)) in enumerate(configs.items()):
             local.start_node(str(path), port=base_port + i, finger=finger, wait=False)
@@ -171,13 +172,17 @@ def run_demo(duration_s: float = 20.0, configs_dir: Optional[str] = None, ns_por
                 except KeyboardInterrupt:
                     print("\ninterrupted; writing what was recorded")
             elapsed = time.monotonic() - t0
+        deaths = [e.describe(t0) for e in local.events]
     summary = summarise(rows, fingers, elapsed)
+    summary["services"] = deaths  # each node or name server that died, and its restart
     summary["sampler"] = timer.stats()
     (folder / "summary.json").write_text(json.dumps(summary, indent=2))
     plot_timing(rows, fingers, folder / "farm_timing.png")
     logging.getLogger().removeHandler(handler)
     handler.close()
     print(format_summary(summary))
+    for line in deaths:
+        print(f"  {line}")
     print(f"wrote {folder}/ (config.json, log.txt, logs/, ticks.csv, summary.json, farm_timing.png)")
     return 0
 

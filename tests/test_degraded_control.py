@@ -215,3 +215,24 @@ def test_a_fingertip_dead_mid_ramp_or_mid_pour_drops_and_crushes_nothing(exp):
     assert r["degraded_ticks"] >= 150  # 3 s at 60 Hz, less the readings still young at the death
     assert r["held_ticks"] <= 1  # the start-up tick before any reading, no more
     assert r["fingers_used_while_dead"] == ["thumb+index+middle+little"]
+
+
+def test_the_summary_names_a_dead_node_as_the_cause_never_the_load():
+    from control_pc.experiments.summary import summarise_run, timing_warning, to_markdown
+
+    loop = {"ticks": 600, "overruns": 0, "period_target_ms": 1000 / 60, "period_p50_ms": 16.7,
+            "period_p99_ms": 30.0, "jitter_p50_ms": 0.5, "jitter_p99_ms": 10.0}
+    readings = {"ticks": 600, "held_ticks": 40, "degraded_ticks": 120, "time_scale": 1.0,
+                "age_p50_ms": 17.0, "age_p90_ms": 30.0, "age_p99_ms": 60.0}
+    death = "node 'ring' died at t=12.3 s (killed by signal 9), restarted after 0.6 s (restart 1)"
+    assert "load" in timing_warning(loop, readings)  # no death known: the held ticks are the load's
+    text = timing_warning(loop, readings, [death])
+    assert text.startswith(death) and "load" not in text
+    assert "fewer fingertips than five in 120 of 600 ticks" in text and "stale readings in 40" in text
+    late = timing_warning(loop, dict(readings, age_p50_ms=40.0), [death])
+    assert late.startswith(death) and "load" not in late and "40 ms old at p50" in late
+    summary = summarise_run("exp3", None, [], 1.0, loop, readings, services=[death],
+                            abandoned=[{"trial": "lead-2", "abandoned": death}], ended=None)
+    md = to_markdown(summary)
+    assert summary["passed"] is False and "Services that died: " + death in md
+    assert "Trial lead-2 abandoned" in md and "in 120 of 600 ticks" in md

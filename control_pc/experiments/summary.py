@@ -27,8 +27,8 @@ def timing_warning(loop_stats: dict, readings: Optional[dict], deaths: Sequence[
     """A sentence for the summary when a real-time run did not keep the timing the gains are tuned
     for (the lock-step rig's latency is what ``--latency-ms`` asked for, and it has no loop timer).
 
-    ``deaths``: the services that died (``LocalFarm.events``). Readings that were young enough at
-    p50 but a loop that held often is then their doing, and said so, not the machine's load."""
+    ``deaths``: the services that died (``LocalFarm.events``): they are then named as the cause
+    of the ticks held or run on fewer fingertips, with the readings' age beside them."""
     frame_ms = (loop_stats or {}).get("period_target_ms")
     if not readings or not frame_ms or not loop_stats.get("ticks") or readings.get("age_p50_ms") is None:
         return None
@@ -38,10 +38,15 @@ def timing_warning(loop_stats: dict, readings: Optional[dict], deaths: Sequence[
     late = p50 > LATE_P50_FRAMES * frame_ms
     if not late and held <= HELD_FRACTION * ticks:
         return None
-    if deaths and not late:
-        return (f"The loop held the hand on stale readings in {held} of {ticks} ticks because "
-                + "; ".join(deaths) + f". The readings were {p50:.0f} ms old at p50"
-                f" ({p50 / frame_ms:.1f} frames): the timing was kept.")
+    if deaths:
+        degraded = readings.get("degraded_ticks", 0)
+        text = ("; ".join(deaths) + f": the loop ran on fewer fingertips than five in {degraded} of"
+                f" {ticks} ticks and held the hand on stale readings in {held}.")
+        if late:
+            return text + (f" The readings were also {p50:.0f} ms old at p50 and {p99:.0f} ms at p99"
+                           f" ({p50 / frame_ms:.1f} and {p99 / frame_ms:.1f} frames), more than the"
+                           " one frame the shipped gains are tuned for.")
+        return text + f" The readings were {p50:.0f} ms old at p50 ({p50 / frame_ms:.1f} frames)."
     return (f"Timing not kept: the readings were {p50:.0f} ms old at p50 and {p99:.0f} ms at p99"
             f" ({p50 / frame_ms:.1f} and {p99 / frame_ms:.1f} frames), and the loop held the hand on"
             f" stale readings in {held} of {ticks} ticks. The shipped gains are tuned for a reading"
