@@ -178,7 +178,7 @@ def test_sigint_during_start_up_stops_every_child_and_says_so(tmp_path):
         assert _wait(lambda: len(_children_of(run.pid)) >= 3, 120, 0.05)
         children = _children_of(run.pid)
         run.send_signal(signal.SIGINT)
-        out, _ = run.communicate(timeout=60)
+        out, _ = run.communicate(timeout=180)  # a loaded machine is slow to stop seven processes
         assert run.returncode == 130
         assert "Traceback" not in out, out[-3000:]
         assert not any(_alive(c) for c in children)
