@@ -43,6 +43,8 @@ from typing import Optional
 
 import yaml
 
+from microtac_farm.errors import NodeUnreachableError
+
 log = logging.getLogger(__name__)
 
 PR_SET_PDEATHSIG = 1
@@ -175,6 +177,10 @@ class LocalFarm:
         self._halt = threading.Event()
         self._supervisor: Optional[threading.Thread] = None
         self._closed = False
+        self.start_timeout_s = 60.0  # for a process to listen (a loaded machine imports slowly)
+
+    def _see(self, log_name: str) -> str:
+        return f"; see {self.log_dir / (log_name + '.log')}" if self.log_dir else ""
 
     # ---- the children, as before ----------------------------------------------------------
     @property
@@ -233,8 +239,9 @@ class LocalFarm:
     def start_name_server(self, wait: bool = True) -> subprocess.Popen:
         proc = self._add("ns", "name server", "nameserver",
                          ["ns", "--host", self.host, "--port", str(self.ns_port)], self.ns_port)
-        if wait and not wait_port(self.host, self.ns_port, proc=proc):
-            raise RuntimeError(f"name server did not come up on {self.host}:{self.ns_port}")
+        if wait and not wait_port(self.host, self.ns_port, self.start_timeout_s, proc=proc):
+            raise NodeUnreachableError(f"name server did not come up on {self.host}:{self.ns_port}"
+                                       f" within {self.start_timeout_s:.0f} s{self._see('nameserver')}")
         return proc
 
     def start_world(self, port: int, config: Optional[str] = None, extra: Optional[list[str]] = None,
@@ -244,9 +251,10 @@ class LocalFarm:
                 "--ns-port", str(self.ns_port), *(["--config", str(config)] if config else []),
                 *(extra or [])]
         proc = self._add("world", "world", "world", args, port)
-        if wait and not wait_port(self.host, port, proc=proc):
-            raise RuntimeError(f"world service did not come up on {self.host}:{port}"
-                               f" (exit code {proc.poll()})")
+        if wait and not wait_port(self.host, port, self.start_timeout_s, proc=proc):
+            raise NodeUnreachableError(f"world service did not come up on {self.host}:{port} within"
+                                       f" {self.start_timeout_s:.0f} s (exit code {proc.poll()})"
+                                       f"{self._see('world')}")
         return proc
 
     def stop_name_server(self, sig: int = signal.SIGTERM) -> None:
@@ -267,9 +275,10 @@ class LocalFarm:
             args += ["--set", f"{key}={yaml.safe_dump(value, default_flow_style=True).strip()}"]
         self.node_args[finger] = args
         proc = self._add(f"node:{finger}", f"node '{finger}'", f"sensor-{finger}", args, port)
-        if wait and not wait_port(self.host, port, proc=proc):
-            raise RuntimeError(f"sensor '{finger}' did not come up on {self.host}:{port}"
-                               f" (exit code {proc.poll()})")
+        if wait and not wait_port(self.host, port, self.start_timeout_s, proc=proc):
+            raise NodeUnreachableError(f"sensor '{finger}' did not come up on {self.host}:{port} within"
+                                       f" {self.start_timeout_s:.0f} s (exit code {proc.poll()})"
+                                       f"{self._see(f'sensor-{finger}')}")
         return proc
 
     def start_standbys(self) -> None:
@@ -288,8 +297,9 @@ class LocalFarm:
             svc = self._services[f"node:{finger}"]
             svc.proc = self._spawn(f"sensor-{finger}", svc.args)
             svc.expected_exit = False
-        if wait and not wait_port(self.host, svc.port, proc=svc.proc):
-            raise RuntimeError(f"sensor '{finger}' did not come back on port {svc.port}")
+        if wait and not wait_port(self.host, svc.port, self.start_timeout_s, proc=svc.proc):
+            raise NodeUnreachableError(f"sensor '{finger}' did not come back on port {svc.port}"
+                                       f"{self._see(f'sensor-{finger}')}")
         return svc.proc
 
     def kill_node(self, finger: str, sig: int = signal.SIGKILL) -> None:
