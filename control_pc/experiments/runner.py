@@ -4,7 +4,10 @@ Rigs:
 
 - ``embedded`` (default): everything started here as separate processes, as on the rig: a name
   server, the world service, five sensor nodes rendering the world live with the twin and running
-  the shipped models, the farm client, the control loop at 60 Hz on the mock hand and arm.
+  the shipped models, the farm client, the control loop at 60 Hz on the mock hand and arm. A
+  process that dies is restarted (a node by its loaded standby, at once); a trial a death stopped
+  is abandoned, and a death past ``--max-restarts`` ends the run in one line with the summary of
+  the trials that finished (docs/reliability.md).
 - ``lockstep``: the same world, fingertips (the nodes' pipeline and models, in-process) and loop
   on the simulated clock.
 - ``--farm HOST:PORT``: an existing farm; with ``--hand`` / ``--arm`` real hardware
