@@ -8,6 +8,8 @@ Examples::
     farm status --ns 127.0.0.1:9090                            # what a running farm is doing
     farm demo --duration 20                                    # the embedded default, all local
     farm ping PYRO:microtac.sensor.index@10.0.0.12:9102        # health check: 0 if it answers
+    farm hand /dev/ttyUSB0                                     # what the SoftHand reports
+    farm paths                                                 # where configs and weights are found
 """
 
 from __future__ import annotations
@@ -68,13 +70,19 @@ def cmd_ns(args) -> int:
     return 0
 
 
-def cmd_sensor(args) -> int:
-    import Pyro5
-
-    from microtac_farm.config import load_sensor_config
-    from microtac_farm.node.daemon import run_node
+def sensor_config(args):
+    """``farm sensor``'s config: the file, then ``--set`` and the address options over it; the paths
+    given here resolve against the working folder, else the data root (``microtac_farm.resources``)."""
+    from microtac_farm import resources
+    from microtac_farm.config import PATH_KEYS, load_sensor_config
 
     overrides = _nested(args.set or [])
+    for keys in PATH_KEYS:  # paths given here: the working folder's, else the data root's
+        holder = overrides
+        for key in keys[:-1]:
+            holder = holder.get(key) if isinstance(holder, dict) else None
+        if isinstance(holder, dict) and isinstance(holder.get(keys[-1]), str):
+            holder[keys[-1]] = str(resources.user_path(holder[keys[-1]]))
     node = overrides.setdefault("node", {})
     if args.host:
         node["host"] = args.host
@@ -86,7 +94,15 @@ def cmd_sensor(args) -> int:
             ns["host"] = args.ns_host
         if args.ns_port:
             ns["port"] = args.ns_port
-    config = load_sensor_config(args.config, overrides)
+    return load_sensor_config(resources.user_path(args.config), overrides)
+
+
+def cmd_sensor(args) -> int:
+    import Pyro5
+
+    from microtac_farm.node.daemon import run_node
+
+    config = sensor_config(args)
     Pyro5.config.POLLTIMEOUT = 0.2  # the request loop notices a stop request within 0.2 s
     log = logging.getLogger("farm.sensor")
     if config.description:
@@ -131,10 +147,28 @@ def cmd_status(args) -> int:
                         serializer=args.serializer)
 
 
+def cmd_paths(args) -> int:
+    from pathlib import Path
+
+    from microtac_farm import resources
+
+    root = resources.data_root()
+    if args.root:
+        print(root)
+        return 0
+    print(f"data root   {root}  ({resources.data_source()}; set ${resources.ENV} to use another)")
+    for folder in resources.FOLDERS:
+        print(f"{folder:<11} {root / folder}")
+    print(f"outputs     {Path.cwd() / 'outputs'}  (the working folder's; --out to change)")
+    return 0
+
+
 def cmd_demo(args) -> int:
     from control_pc.embedded import run_demo
+    from microtac_farm import resources
 
-    return run_demo(duration_s=args.duration, configs_dir=args.configs, ns_port=args.ns_port,
+    configs = resources.user_path(args.configs) if args.configs else None
+    return run_demo(duration_s=args.duration, configs_dir=configs, ns_port=args.ns_port,
                     base_port=args.base_port, out_root=args.out, live=not args.quiet)
 
 
@@ -177,16 +211,24 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--serializer", default="msgpack")
     st.set_defaults(func=cmd_status)
 
+    pa = sub.add_parser("paths", help="where the configs, weights and recordings are found")
+    pa.add_argument("--root", action="store_true", help="print only the data root (for scripts)")
+    pa.set_defaults(func=cmd_paths)
+
     # the twin's and the data collection's commands live beside their code
     from control_pc.experiments import runner as experiment_commands
+    from control_pc.replay import replay as replay_commands
     from control_pc.world import commands as world_commands
     from microtac_farm.collection import commands as collection_commands
     from microtac_farm.learning import commands as learning_commands
     from microtac_farm.twin import commands as twin_commands
 
     for module in (collection_commands, twin_commands, learning_commands, world_commands,
-                   experiment_commands):
+                   experiment_commands, replay_commands):
         module.register(sub)
+    from control_pc.hardware import commands as hand_commands
+
+    hand_commands.register(sub)
 
     d = sub.add_parser("demo", help="embedded default: name server + five replay nodes + client")
     d.add_argument("--duration", type=float, default=20.0, help="seconds to run (0: until Ctrl-C)")
