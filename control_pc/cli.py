@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 from typing import Optional
 
@@ -55,18 +56,13 @@ def _nested(pairs: list[tuple[str, object]]) -> dict:
 
 
 def cmd_ns(args) -> int:
-    import errno
+    from microtac_farm.node import security
 
-    import Pyro5.nameserver
-
-    try:  # Pyro5 says where it listens once it does
-        Pyro5.nameserver.start_ns_loop(host=args.host, port=args.port, enableBroadcast=args.broadcast)
-    except OSError as exc:
-        if exc.errno == errno.EADDRINUSE:
-            raise FarmError(f"name server: {args.host}:{args.port} is in use (another name server, or"
-                            " another program); stop it or give --port") from exc
-        raise FarmError(f"name server: cannot listen on {args.host}:{args.port}:"
-                        f" {exc.strerror or exc}") from exc
+    security.harden()
+    if args.tls:
+        security.enable_tls(args.tls, "ns")
+    logging.getLogger(__name__).info("name server on %s:%d", args.host, args.port)
+    security.serve_name_server(args.host, args.port, broadcast=args.broadcast)
     return 0
 
 
@@ -88,6 +84,8 @@ def sensor_config(args):
         node["host"] = args.host
     if args.port:
         node["port"] = args.port
+    if args.tls:
+        node["tls_dir"] = os.path.abspath(args.tls)  # the working folder's, not the config's
     if args.ns_host or args.ns_port:
         ns = node.setdefault("name_server", {})
         if args.ns_host:
@@ -122,11 +120,17 @@ def cmd_ping(args) -> int:
         raise FarmError(f"--timeout must be in (0, 60] s, got {args.timeout}")
     if (args.uri is None) == (args.config is None):
         raise FarmError("farm ping: give a URI or --config (a sensor config: the node it describes)")
+    from microtac_farm.node.security import enable_tls
+
+    if args.tls:  # the rig's nodes and name server refuse a client without the farm's certificate
+        enable_tls(args.tls, args.tls_as)
     if args.config is not None:
         from microtac_farm.config import load_sensor_config
 
         cfg = load_sensor_config(args.config)
         node = cfg.node
+        if node.tls_dir and not args.tls:  # the node's own certificate, as its config says
+            enable_tls(node.tls_dir, cfg.finger)
         args.uri = f"PYRO:{cfg.object_id}@{node.nat_host or node.host}:{node.nat_port or node.port}"
     try:
         with Pyro5.api.Proxy(args.uri) as proxy:
@@ -143,6 +147,10 @@ def cmd_ping(args) -> int:
 def cmd_status(args) -> int:
     from control_pc.status import print_status
 
+    if args.tls:
+        from microtac_farm.node.security import enable_tls
+
+        enable_tls(args.tls, "controller")
     return print_status(args.ns[0], args.ns[1], watch=args.watch, wait_s=args.wait,
                         serializer=args.serializer)
 
@@ -172,7 +180,12 @@ def cmd_demo(args) -> int:
                     base_port=args.base_port, out_root=args.out, live=not args.quiet)
 
 
-def build_parser() -> argparse.ArgumentParser:
+#: Commands a sensor node's install runs (numpy, OpenCV, Pyro5, ONNX Runtime): their parser alone is
+#: built for them, so a node imports neither the control PC's nor the learning code.
+NODE_COMMANDS = ("ns", "sensor", "status", "paths", "ping")
+
+
+def build_parser(full: bool = True) -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="farm", description="microTac sensor farm and control PC")
     p.add_argument("--log-level", default="INFO", help="DEBUG, INFO, WARNING (default INFO)")
     sub = p.add_subparsers(dest="command", required=True)
@@ -181,6 +194,7 @@ def build_parser() -> argparse.ArgumentParser:
     ns.add_argument("--host", default="127.0.0.1", help="address to listen on (never 0.0.0.0)")
     ns.add_argument("--port", type=int, default=9090)
     ns.add_argument("--broadcast", action="store_true", help="also answer broadcast lookups")
+    ns.add_argument("--tls", metavar="DIR", help="mutual TLS with ns.crt from `farm certs DIR`")
     ns.set_defaults(func=cmd_ns)
 
     s = sub.add_parser("sensor", help="run one sensor node (a Pyro5 daemon)")
@@ -189,6 +203,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--port", type=int, help="override node.port")
     s.add_argument("--ns-host", help="override node.name_server.host")
     s.add_argument("--ns-port", type=int, help="override node.name_server.port")
+    s.add_argument("--tls", metavar="DIR", help="override node.tls_dir: mutual TLS with <finger>.crt"
+                                                " from `farm certs DIR`")
     s.add_argument("--set", action="append", type=_set_pair, metavar="KEY=VALUE",
                    help="override any config key, e.g. source.rate_hz=30 (repeatable)")
     s.add_argument("--standby", action="store_true",
@@ -202,6 +218,9 @@ def build_parser() -> argparse.ArgumentParser:
     pg.add_argument("--config", help="instead of a URI: the node a sensor config describes")
     pg.add_argument("--timeout", type=float, default=2.0, help="seconds (default 2)")
     pg.add_argument("--quiet", action="store_true")
+    pg.add_argument("--tls", metavar="DIR", help="mutual TLS with a certificate from `farm certs DIR`")
+    pg.add_argument("--tls-as", default="controller",
+                    help="whose certificate in DIR (default controller; a node's own: its finger)")
     pg.set_defaults(func=cmd_ping)
 
     st = sub.add_parser("status", help="print finger, address, rate, age, SSIM and forces")
@@ -209,13 +228,18 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--watch", action="store_true", help="refresh until Ctrl-C")
     st.add_argument("--wait", type=float, default=1.5, help="seconds to measure before printing")
     st.add_argument("--serializer", default="msgpack")
+    st.add_argument("--tls", metavar="DIR", help="mutual TLS as the controller (`farm certs DIR`)")
     st.set_defaults(func=cmd_status)
 
     pa = sub.add_parser("paths", help="where the configs, weights and recordings are found")
     pa.add_argument("--root", action="store_true", help="print only the data root (for scripts)")
     pa.set_defaults(func=cmd_paths)
+    if not full:
+        return p
 
     # the twin's and the data collection's commands live beside their code
+    from control_pc import bench as bench_commands
+    from control_pc import certs as certs_commands
     from control_pc.experiments import runner as experiment_commands
     from control_pc.replay import replay as replay_commands
     from control_pc.world import commands as world_commands
@@ -224,7 +248,7 @@ def build_parser() -> argparse.ArgumentParser:
     from microtac_farm.twin import commands as twin_commands
 
     for module in (collection_commands, twin_commands, learning_commands, world_commands,
-                   experiment_commands, replay_commands):
+                   experiment_commands, replay_commands, bench_commands, certs_commands):
         module.register(sub)
     from control_pc.hardware import commands as hand_commands
 
@@ -241,8 +265,29 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _command(argv: list[str]) -> Optional[str]:
+    """The subcommand's name: the first argument that is no option (nor --log-level's value)."""
+    skip = False
+    for arg in argv:
+        if skip:
+            skip = False
+        elif arg == "--log-level":
+            skip = True
+        elif not arg.startswith("-"):
+            return arg
+    return None
+
+
 def main(argv: Optional[list[str]] = None) -> int:
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    try:
+        parser = build_parser(full=_command(argv) not in NODE_COMMANDS)
+    except ImportError as exc:  # a node's install: the control and learning extras are not there
+        print(f"farm: only {', '.join(NODE_COMMANDS)} run on this install: the other commands need "
+              f"the control and train extras (module {exc.name!r} is missing): "
+              "pip install 'microtac-farm[control,train]'", file=sys.stderr)
+        return 2
+    args = parser.parse_args(argv)
     logging.basicConfig(level=args.log_level.upper(), format=LOG_FORMAT)
     try:
         return args.func(args) or 0

@@ -31,6 +31,7 @@ import ctypes
 import ctypes.util
 import logging
 import os
+import secrets
 import signal
 import socket
 import subprocess
@@ -44,6 +45,7 @@ from typing import Optional
 import yaml
 
 from microtac_farm.errors import NodeUnreachableError
+from microtac_farm.node.security import CONTROL_TOKEN_ENV
 
 log = logging.getLogger(__name__)
 
@@ -159,6 +161,10 @@ def wait_port(host: str, port: int, timeout_s: float = 10.0, proc: Optional[subp
 class LocalFarm:
     """Owns the processes it starts; ``close()`` terminates them all (SIGTERM, then SIGKILL).
 
+    ``control_token``: this run's secret, handed to every process it starts in the environment
+    (``MICROTAC_CONTROL_TOKEN``); the nodes and the world take state-changing calls only from a
+    client that presents it (``microtac_farm.node.security.controller_proxy``).
+
     ``supervise``: restart children that die (``RestartPolicy``); None (the tests of a node's
     death) leaves them dead."""
 
@@ -178,6 +184,7 @@ class LocalFarm:
         self._supervisor: Optional[threading.Thread] = None
         self._closed = False
         self.start_timeout_s = 60.0  # for a process to listen (a loaded machine imports slowly)
+        self.control_token = secrets.token_urlsafe(32)
 
     def _see(self, log_name: str) -> str:
         return f"; see {self.log_dir / (log_name + '.log')}" if self.log_dir else ""
@@ -209,7 +216,7 @@ class LocalFarm:
 
     def _spawn(self, name: str, args: list[str], standby: bool = False, nice: int = 0) -> subprocess.Popen:
         cmd = [sys.executable, "-m", "control_pc.cli", *args, *(["--standby"] if standby else [])]
-        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        env = dict(os.environ, PYTHONUNBUFFERED="1", **{CONTROL_TOKEN_ENV: self.control_token})
         parent = os.getpid()
 
         def setup() -> None:

@@ -6,12 +6,18 @@
 # Pyro5 URIs carry the address a daemon listens on, so every service has a fixed address on the
 # farm network and listens on it (never 0.0.0.0); the name server is given explicitly everywhere.
 #
+# The world and the nodes take state-changing calls (move the hand, take a reference) only from the
+# controller, which presents the run's control token: set one before `up`, e.g.
+# `export MICROTAC_CONTROL_TOKEN=$(openssl rand -hex 16)` (docs/security.md).
+#
 # A service that exits on its own (killed, or a node whose camera gave up: exit code 3) is
 # restarted; `farm ping` is every service's health check (docs/reliability.md).
 x-farm: &farm
   image: microtac-farm
   build: {context: .., dockerfile: docker/Dockerfile}
   restart: unless-stopped
+  environment:
+    MICROTAC_CONTROL_TOKEN: "${MICROTAC_CONTROL_TOKEN:?set MICROTAC_CONTROL_TOKEN to a secret (docs/security.md)}"
 
 x-health: &health {interval: 5s, timeout: 4s, retries: 3, start_period: 60s}
 

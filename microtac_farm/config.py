@@ -81,7 +81,7 @@ class SourceConfig:
     rate_hz: Optional[float] = None  # None: the recorded timestamps (time_s column)
     loop: bool = True
     start: int = 0
-    preload: bool = False  # decode every frame at start (short recordings of large frames)
+    preload: Optional[bool] = None  # decode every frame at start; null: when they fit 256 MB decoded
     # simulated
     renderer: Optional[str] = None  # "package.module:factory"
     renderer_args: dict = field(default_factory=dict)
@@ -128,6 +128,7 @@ class NodeConfig:
     register_retry_s: float = 0.5
     nat_host: Optional[str] = None
     nat_port: Optional[int] = None
+    tls_dir: Optional[str] = None  # a `farm certs` folder: mutual TLS as this finger (docs/security.md)
 
     def __post_init__(self) -> None:
         if self.host in ("0.0.0.0", "::", ""):
@@ -170,7 +171,7 @@ def _to_plain(value: Any) -> Any:
 # -- loading -----------------------------------------------------------------------------------
 
 #: the keys that hold paths; a file's relative ones resolve against that file's folder
-PATH_KEYS = {("source", "path"), ("reference",), ("model", "weights")}
+PATH_KEYS = {("source", "path"), ("reference",), ("model", "weights"), ("node", "tls_dir")}
 
 
 def load_sensor_config(path: Union[str, os.PathLike], overrides: Optional[dict] = None) -> SensorConfig:

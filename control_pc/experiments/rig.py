@@ -16,7 +16,6 @@ import logging
 import time
 from typing import Callable, Optional
 
-import Pyro5.api
 import Pyro5.errors
 
 from control_pc.control.loop import Command, ControlLoop, LoopConfig, TickInputs, TickRecord
@@ -101,6 +100,9 @@ class ExperimentRig:
     def resume(self) -> None:
         """Go on after a service the rig depends on died and came back (the live rig)."""
 
+    def begin_pregrasp(self) -> None:
+        """The hand is about to open to the pre-grasp pose: the fingertips may take a reference."""
+
     def close(self) -> None:
         pass
 
@@ -136,7 +138,8 @@ class LiveExperimentRig(ExperimentRig):
 
     def __init__(self, farm, hand: Hand, arm: Arm, experimenter, loop_config: LoopConfig,
                  on_tick: Optional[Callable[[TickRecord], None]] = None,
-                 node_uris: Optional[dict] = None, time_scale: float = 1.0):
+                 node_uris: Optional[dict] = None, time_scale: float = 1.0,
+                 control_token: Optional[str] = None):
         if not 0 < time_scale <= 1:
             raise ValueError(f"time_scale must be in (0, 1], got {time_scale!r}")
         self.farm = farm
@@ -145,6 +148,7 @@ class LiveExperimentRig(ExperimentRig):
         self.time_scale = float(time_scale)
         self.loop = ControlLoop(farm, hand, arm, Idle(), loop_config, on_tick, clock=self.now)
         self.node_uris = node_uris or {}
+        self.control_token = control_token  # None: the environment's, or the controller's certificate
         # called with {finger: reference image payload} after each capture (``--record`` keeps them)
         self.on_references: Optional[Callable[[dict], None]] = None
         self.loop.start()
@@ -162,35 +166,43 @@ class LiveExperimentRig(ExperimentRig):
             time.sleep(0.005)
         return until is None or until()
 
-    def capture_references(self) -> None:
-        """Every node takes its next frame as the no-contact reference (the hand is open)."""
-        from microtac_farm.node.daemon import name_server_proxy
+    def _node_uris(self) -> dict:
+        uris = dict(self.node_uris) or dict(getattr(self.farm, "pinned_uris", {}))
+        if not all(f in uris for f in FINGERS):
+            from microtac_farm.node.daemon import name_server_proxy
 
-        uris = dict(self.node_uris)
-        if not uris:
             with name_server_proxy(self.farm.ns_host, self.farm.ns_port) as ns:
                 for f in FINGERS:
-                    uris[f] = str(ns.lookup(f"microtac.sensor.{f}"))
-        references = {}
-        for finger, uri in uris.items():
+                    uris.setdefault(f, str(ns.lookup(f"microtac.sensor.{f}")))
+        return uris
+
+    def _each_node(self, call) -> dict:
+        """``{finger: call(node)}`` for every node, each through a controller's proxy."""
+        from microtac_farm.node.security import controller_proxy
+
+        out = {}
+        for finger, uri in self._node_uris().items():
             try:
-                with Pyro5.api.Proxy(uri) as node:
-                    node._pyroTimeout = 2.0
-                    references[finger] = node.capture_reference()
-            except Pyro5.errors.CommunicationError as exc:
-                raise NodeUnreachableError(f"sensor '{finger}' at {uri} took no reference frame:"
+                with controller_proxy(uri, self.control_token, timeout_s=2.0) as node:
+                    out[finger] = call(node)
+            except Pyro5.errors.CommunicationError as exc:  # dead, or restarting: a typed error
+                raise NodeUnreachableError(f"sensor '{finger}' at {uri} did not answer:"
                                            f" {type(exc).__name__}: {exc}") from exc
+        return out
+
+    def begin_pregrasp(self) -> None:
+        self._each_node(lambda node: node.set_phase("pregrasp"))
+
+    def capture_references(self) -> None:
+        """Every node takes its next frame as the no-contact reference (the hand is open); that
+        ends each node's pregrasp phase."""
+        references = self._each_node(lambda node: node.capture_reference())
         if self.on_references is not None:
             self.on_references(references)
 
     def sensor_uris(self) -> dict:
-        """Each finger's node URI: as given, or as the name server has it."""
-        from microtac_farm.node.daemon import name_server_proxy
-
-        if self.node_uris:
-            return dict(self.node_uris)
-        with name_server_proxy(self.farm.ns_host, self.farm.ns_port) as ns:
-            return {f: str(ns.lookup(f"microtac.sensor.{f}")) for f in FINGERS}
+        """Each finger's node URI: as given, as pinned, or as the name server has it."""
+        return self._node_uris()
 
     def resume(self) -> None:
         """After a service the loop commands died and came back: the loop runs again (on Idle)."""
