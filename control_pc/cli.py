@@ -61,7 +61,6 @@ def cmd_ns(args) -> int:
     security.harden()
     if args.tls:
         security.enable_tls(args.tls, "ns")
-    logging.getLogger(__name__).info("name server on %s:%d", args.host, args.port)
     security.serve_name_server(args.host, args.port, broadcast=args.broadcast)
     return 0
 
