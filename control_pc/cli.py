@@ -10,6 +10,7 @@ Examples::
     farm ping PYRO:microtac.sensor.index@10.0.0.12:9102        # health check: 0 if it answers
     farm hand /dev/ttyUSB0                                     # what the SoftHand reports
     farm paths                                                 # where configs and weights are found
+    farm rig-check --ns 10.0.0.1:9090 --hand softhand:/dev/ttyUSB0 --arm ur5:10.0.0.2 --move
 """
 
 from __future__ import annotations
@@ -239,6 +240,7 @@ def build_parser(full: bool = True) -> argparse.ArgumentParser:
     # the twin's and the data collection's commands live beside their code
     from control_pc import bench as bench_commands
     from control_pc import certs as certs_commands
+    from control_pc import rig_check
     from control_pc.experiments import runner as experiment_commands
     from control_pc.replay import replay as replay_commands
     from control_pc.world import commands as world_commands
@@ -247,7 +249,7 @@ def build_parser(full: bool = True) -> argparse.ArgumentParser:
     from microtac_farm.twin import commands as twin_commands
 
     for module in (collection_commands, twin_commands, learning_commands, world_commands,
-                   experiment_commands, replay_commands, bench_commands, certs_commands):
+                   experiment_commands, replay_commands, bench_commands, certs_commands, rig_check):
         module.register(sub)
     from control_pc.hardware import commands as hand_commands
 

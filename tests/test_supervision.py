@@ -259,7 +259,7 @@ def test_systemd_unit_runs_a_rig_node_per_finger_and_restarts_it():
 def test_the_world_dying_for_good_ends_the_run_in_one_line_with_the_finished_trials(tmp_path):
     """The world service SIGKILLed in the second trial with no restarts left (``--max-restarts
     0``): ``farm run`` ends with one line naming it, writes the summary of the first trial, exits
-    3, prints no traceback and leaves no child."""
+    4, prints no traceback and leaves no child."""
     run = subprocess.Popen([PYTHON, "-m", "control_pc.cli", "run", "exp1", "--trials", "2", "--masses", "100",
                             "--inputs", "step", "--no-baselines", "--max-restarts", "0",
                             "--out", str(tmp_path / "out")],
@@ -277,7 +277,7 @@ def test_the_world_dying_for_good_ends_the_run_in_one_line_with_the_finished_tri
     finally:
         if run.poll() is None:
             run.kill()
-    assert run.returncode == 3, out[-3000:]
+    assert run.returncode == 4, out[-3000:]
     assert "Traceback" not in out
     last = [line for line in out.splitlines() if line.strip()][-1]
     assert last.startswith("farm run exp1: run ended after 1 of 2 trials:") and "world died" in last, last
