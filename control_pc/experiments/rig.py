@@ -20,9 +20,12 @@ import sys
 import time
 from typing import TYPE_CHECKING, Callable, Optional, TextIO
 
+import Pyro5.errors
+
 from control_pc.control.loop import Command, ControlLoop, LoopConfig, TickInputs, TickRecord
 from control_pc.hardware.base import Arm, Hand
 from microtac_farm import FINGERS
+from microtac_farm.common.errors import NodeUnreachableError
 
 if TYPE_CHECKING:
     from microtac_farm.sim.world.experimenter import WorldExperimenter
@@ -198,6 +201,9 @@ class ExperimentRig:
     def capture_references(self) -> None:
         raise NotImplementedError
 
+    def resume(self) -> None:
+        """Go on after a service the rig depends on died and came back (the live rig)."""
+
     def begin_pregrasp(self) -> None:
         """The hand is about to open to the pre-grasp pose: the fingertips may take a reference."""
 
@@ -280,8 +286,12 @@ class LiveExperimentRig(ExperimentRig):
 
         out = {}
         for finger, uri in self._node_uris().items():
-            with controller_proxy(uri, self.control_token, timeout_s=2.0) as node:
-                out[finger] = call(node)
+            try:
+                with controller_proxy(uri, self.control_token, timeout_s=2.0) as node:
+                    out[finger] = call(node)
+            except Pyro5.errors.CommunicationError as exc:  # dead, or restarting: a typed error
+                raise NodeUnreachableError(f"sensor '{finger}' at {uri} did not answer:"
+                                           f" {type(exc).__name__}: {exc}") from exc
         return out
 
     def begin_pregrasp(self) -> None:
@@ -297,6 +307,11 @@ class LiveExperimentRig(ExperimentRig):
     def sensor_uris(self) -> dict:
         """Each finger's node URI: as given, as pinned, or as the name server has it."""
         return self._node_uris()
+
+    def resume(self) -> None:
+        """After a service the loop commands died and came back: the loop runs again (on Idle)."""
+        self.loop.set_controller(Idle())
+        self.loop.resume()
 
     def close(self) -> None:
         self.loop.stop()
