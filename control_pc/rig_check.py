@@ -357,6 +357,16 @@ def register(subparsers) -> None:
     r.add_argument("--hand-step", type=int, default=300, help="ticks of the hand's test move (1-1000)")
     r.add_argument("--arm-step-mm", type=float, default=5.0, help="mm of the arm's test move up (under 20)")
     r.add_argument("--arm-speed-mm-s", type=float, default=10.0, help="its speed, mm/s (at most 50)")
-    r.set_defaults(func=lambda a: run_rig_check(a.ns, a.hand, a.arm, a.move, a.wait, a.hand_step,
-                                                a.arm_step_mm / 1000.0, a.arm_speed_mm_s / 1000.0,
-                                                a.max_age_ms / 1000.0))
+    r.add_argument("--tls", default=None, metavar="DIR",
+                   help="mutual TLS as the controller, certificates from `farm certs DIR` (the rig's"
+                        " name server and nodes refuse a client without them)")
+    r.set_defaults(func=_cmd)
+
+
+def _cmd(a) -> int:
+    if a.tls:
+        from microtac_farm.node.security import enable_tls
+
+        enable_tls(a.tls, "controller")
+    return run_rig_check(a.ns, a.hand, a.arm, a.move, a.wait, a.hand_step, a.arm_step_mm / 1000.0,
+                         a.arm_speed_mm_s / 1000.0, a.max_age_ms / 1000.0)

@@ -161,7 +161,18 @@ class WorldClient:
 
         def call(*args, **kwargs):
             try:  # the attribute too: a proxy that is not connected connects to look it up
-                return getattr(self._proxy(), name)(*args, **kwargs)
+                try:
+                    return getattr(self._proxy(), name)(*args, **kwargs)
+                except Pyro5.errors.ConnectionClosedError as exc:
+                    if not str(exc).startswith("sending"):
+                        raise
+                    # the world had closed this connection before the call went out, so the call
+                    # never reached it: once more on a fresh connection
+                    log.warning("world service at %s: %s; calling %s again on a new connection",
+                                self.uri, exc, name)
+                    self._local.proxy._pyroRelease()
+                    self._local.proxy = None
+                    return getattr(self._proxy(), name)(*args, **kwargs)
             except Pyro5.errors.CommunicationError as exc:
                 raise WorldUnreachableError(f"world service at {self.uri}: {type(exc).__name__}: {exc}"
                                             " (did it die?)") from exc
