@@ -33,7 +33,9 @@ from microtac_farm.node.sensor import image_from_payload
 
 log = logging.getLogger(__name__)
 
-PNG = [cv2.IMWRITE_PNG_COMPRESSION, 9, cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_FILTERED]
+# OpenCV's default PNG settings: for these frames both the fastest (0.17 ms a 160x90 frame) and the
+# smallest (5.3 kB); compression 9 with the filtered strategy took 4.9 ms for 5.4 kB
+PNG: list = []
 TARGETS_COLUMNS = ("sensor_image", "time_s", "frame_index", "trial", "phase")
 
 
