@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 import time
 
 import cv2
@@ -30,8 +31,7 @@ def test_the_recorder_keeps_every_processed_frame_losslessly(tmp_path, recording
         local.start_node(str(cfg), port=port, finger="thumb", wait=False)
         assert wait_port("127.0.0.1", port, timeout_s=60, proc=local.nodes["thumb"])
         uri = f"PYRO:microtac.sensor.thumb@127.0.0.1:{port}"
-        recorder = FrameRecorder(tmp_path / "record", {"thumb": uri}, context=lambda: ("trial-1", "hold"),
-                                 poll_s=0.1).start()
+        recorder = FrameRecorder(tmp_path / "record", {"thumb": uri}, poll_s=0.1).start()
         deadline = time.monotonic() + 30
         while recorder.written()["thumb"] < 90 and time.monotonic() < deadline:
             time.sleep(0.1)
@@ -43,7 +43,6 @@ def test_the_recorder_keeps_every_processed_frame_losslessly(tmp_path, recording
     assert len(rec) == kept["frames"]
     with open(tmp_path / "record" / "frames" / "thumb" / "targets.csv", newline="") as fh:
         rows = list(csv.DictReader(fh))
-    assert {r["trial"] for r in rows} == {"trial-1"}
     times = np.array([float(r["time_s"]) for r in rows])
     assert np.all(np.diff(times) > 0)  # capture times, in order
     # the replayed recording loops over its 120 frames: node frame k is recording frame k mod 120
@@ -71,3 +70,35 @@ def test_every_hand_and_arm_command_is_logged_as_sent(tmp_path):
         (4.0, "arm", "stop")]
     assert lines[1]["args"] == {"position_ticks": 25000.7} and lines[1]["sent"] == 19000
     assert lines[2]["args"]["velocity"] == [0.01, 0, 0, 0, 0, 0]
+
+
+@pytest.mark.slow
+def test_a_runs_recording_fetches_frames_in_a_process_of_its_own(tmp_path, recording):
+    from control_pc.replay.record import RunRecording
+
+    ns_port, port = free_port(), free_port()
+    cfg = write_sensor_config(tmp_path / "thumb.yaml", "thumb", recording, port, ns_port)
+    local = LocalFarm(ns_port=ns_port, log_dir=tmp_path / "logs")
+    local.start_name_server()
+    try:
+        local.start_node(str(cfg), port=port, finger="thumb", wait=False)
+        assert wait_port("127.0.0.1", port, timeout_s=60, proc=local.nodes["thumb"])
+        run = RunRecording(tmp_path / "run", clock=time.monotonic)
+        run.start_frames({"thumb": f"PYRO:microtac.sensor.thumb@127.0.0.1:{port}"})
+        recorder = run._recorder
+        assert recorder.pid != os.getpid() and recorder.poll() is None
+        targets = tmp_path / "run" / "record" / "frames" / "thumb" / "targets.csv"
+        deadline = time.monotonic() + 30
+        def rows() -> int:
+            return len(targets.read_text().splitlines()) - 1 if targets.exists() else 0
+
+        while rows() < 60 and time.monotonic() < deadline:
+            time.sleep(0.2)
+        kept = run.close()
+    finally:
+        local.close()
+    assert recorder.poll() == 0  # stopped on close, after writing its account
+    assert kept["frames"]["thumb"]["frames"] >= 60 and kept["frames"]["thumb"]["missed"] == 0
+    assert json.loads((tmp_path / "run" / "record" / "recorded.json").read_text())["frames"] == kept["frames"]
+    nodes = json.loads((tmp_path / "run" / "record" / "nodes.json").read_text())
+    assert nodes["thumb"]["processing"]["size"] == [240, 135]

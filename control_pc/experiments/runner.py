@@ -345,7 +345,7 @@ def run_experiment(args) -> int:
             recording = RunRecording(folder, clock)
         rig, owner = build_rig(args, folder, ticklog, recording)
         if recording:
-            recording.start_frames(rig.sensor_uris(), lambda: (ticklog.trial, ticklog.phase))
+            recording.start_frames(rig.sensor_uris())
             rig.on_references = lambda refs: save_references(recording.folder, ticklog.trial, refs)
         plan = _plan(args.exp, cfg)
         bar = tqdm(plan, desc=args.exp, unit="trial")

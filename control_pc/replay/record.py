@@ -1,14 +1,15 @@
 """``farm run ... --record``: every frame each node processed, and every hand and arm command.
 
 The frames are fetched from each node's buffer of its newest processed frames (``frames()``, about
-4 s deep) by one thread per node, off the control loop, and written as lossless PNGs in the lab
-layout that the replay source reads. The commands are logged by thin wrappers around the real hand
-and arm adapters, as they are sent.
+4 s deep) by one thread per node in a process of its own (``python -m control_pc.replay.record``),
+so that none of that work shares the control loop's interpreter, and written as lossless PNGs in
+the lab layout that the replay source reads. The commands are logged by thin wrappers around the
+real hand and arm adapters, as they are sent.
 
 Example::
 
     hand, arm = RecordingHand(hand, log), RecordingArm(arm, log)
-    with FrameRecorder(folder / "record", node_uris, context=lambda: (ticklog.trial, ticklog.phase)):
+    with FrameRecorder(folder / "record", node_uris):
         ...  # the run
 """
 
@@ -17,6 +18,10 @@ from __future__ import annotations
 import csv
 import json
 import logging
+import os
+import signal
+import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
@@ -36,7 +41,8 @@ log = logging.getLogger(__name__)
 # OpenCV's default PNG settings: for these frames both the fastest (0.17 ms a 160x90 frame) and the
 # smallest (5.3 kB); compression 9 with the filtered strategy took 4.9 ms for 5.4 kB
 PNG: list = []
-TARGETS_COLUMNS = ("sensor_image", "time_s", "frame_index", "trial", "phase")
+# which trial a frame belongs to is in ticks.csv (``<finger>_frame``), where the trial is known
+TARGETS_COLUMNS = ("sensor_image", "time_s", "frame_index")
 
 
 class CommandLog:
@@ -138,10 +144,9 @@ class RecordingArm(Arm):
 
 
 class _FingerRecorder(threading.Thread):
-    def __init__(self, finger: str, uri: str, folder: Path, context: Callable[[], tuple[str, str]],
-                 poll_s: float):
+    def __init__(self, finger: str, uri: str, folder: Path, poll_s: float):
         super().__init__(name=f"record-{finger}", daemon=True)
-        self.finger, self.uri, self.context, self.poll_s = finger, uri, context, poll_s
+        self.finger, self.uri, self.poll_s = finger, uri, poll_s
         self.folder = folder
         (folder / "processed_images").mkdir(parents=True, exist_ok=True)
         self._fh = open(folder / "targets.csv", "w", newline="")  # noqa: SIM115 - closed in run()
@@ -164,7 +169,6 @@ class _FingerRecorder(threading.Thread):
 
     def _fetch_and_write(self, node) -> int:
         items = node.frames(self.last_index, 120)
-        trial, phase = self.context()
         for item in items:
             index, n = int(item["frame_index"]), int(item["processed_n"])
             if self.last_n is not None and n > self.last_n + 1:
@@ -172,7 +176,7 @@ class _FingerRecorder(threading.Thread):
             self.last_n = n
             name = f"image_{index}.png"
             cv2.imwrite(str(self.folder / "processed_images" / name), image_from_payload(item), PNG)
-            self._csv.writerow((name, repr(float(item["capture_time_s"])), index, trial, phase))
+            self._csv.writerow((name, repr(float(item["capture_time_s"])), index))
             self.last_index = index
             self.written += 1
         return len(items)
@@ -201,10 +205,9 @@ class _FingerRecorder(threading.Thread):
 class FrameRecorder:
     """One thread per node fetching every processed frame into ``folder/frames/<finger>/``."""
 
-    def __init__(self, folder: Path, node_uris: dict, context: Callable[[], tuple[str, str]],
-                 poll_s: float = 0.25):
+    def __init__(self, folder: Path, node_uris: dict, poll_s: float = 0.25):
         self.folder = Path(folder)
-        self._threads = {f: _FingerRecorder(f, uri, self.folder / "frames" / f, context, poll_s)
+        self._threads = {f: _FingerRecorder(f, uri, self.folder / "frames" / f, poll_s)
                          for f, uri in node_uris.items()}
 
     def start(self) -> FrameRecorder:
@@ -248,13 +251,14 @@ class RunRecording:
         self.folder = Path(run_folder) / "record"
         self.folder.mkdir(parents=True, exist_ok=True)
         self.commands = CommandLog(self.folder / "commands.jsonl", clock)
-        self.frames: Optional[FrameRecorder] = None
+        self._recorder: Optional[subprocess.Popen] = None
 
     def wrap(self, hand: Hand, arm: Arm) -> tuple[Hand, Arm]:
         (self.folder / "hand.json").write_text(json.dumps({"limits_ticks": list(hand.limits_ticks)}))
         return RecordingHand(hand, self.commands), RecordingArm(arm, self.commands)
 
-    def start_frames(self, node_uris: dict, context: Callable[[], tuple[str, str]]) -> None:
+    def start_frames(self, node_uris: dict) -> None:
+        """The nodes' settings in ``nodes.json``, and the frame recorder's process started."""
         nodes = {}
         for finger, uri in node_uris.items():
             with Pyro5.api.Proxy(uri) as node:
@@ -263,10 +267,30 @@ class RunRecording:
             nodes[finger] = {"uri": uri, "processing": info["config"]["processing"],
                              "model": info["config"].get("model"), "has_reference": info["has_reference"]}
         (self.folder / "nodes.json").write_text(json.dumps(nodes, indent=2))
-        self.frames = FrameRecorder(self.folder, node_uris, context).start()
+        from control_pc.launcher import _child_setup
+
+        parent = os.getpid()
+        args = [f"{f}={uri}" for f, uri in node_uris.items()]
+        with open(self.folder / "recorder.log", "ab") as out:
+            self._recorder = subprocess.Popen(
+                [sys.executable, "-m", "control_pc.replay.record", str(self.folder), *args],
+                stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT,
+                preexec_fn=(lambda: _child_setup(parent)) if os.name == "posix" else None)
 
     def close(self) -> dict:
-        kept = self.frames.close() if self.frames is not None else {}
+        kept = {}
+        if self._recorder is not None:
+            self._recorder.send_signal(signal.SIGTERM)  # it fetches what is left, then writes frames.json
+            try:
+                self._recorder.wait(15)
+            except subprocess.TimeoutExpired:
+                self._recorder.kill()
+                self._recorder.wait(5)
+            try:
+                kept = json.loads((self.folder / "frames.json").read_text())
+            except (OSError, json.JSONDecodeError) as exc:
+                log.error("record: the frame recorder left no account of its frames (%s); see %s",
+                          exc, self.folder / "recorder.log")
         self.commands.close()
         summary = {"frames": kept, "commands": self.commands.n}
         (self.folder / "recorded.json").write_text(json.dumps(summary, indent=2))
@@ -275,3 +299,25 @@ class RunRecording:
                 log.warning("record: %d frames of '%s' left its node's buffer before they were fetched",
                             k["missed"], finger)
         return summary
+
+
+def main(argv: Optional[list] = None) -> int:
+    """The frame recorder's process: ``python -m control_pc.replay.record FOLDER FINGER=URI ...``
+    records until SIGTERM or SIGINT, then writes ``FOLDER/frames.json``."""
+    argv = sys.argv[1:] if argv is None else argv
+    folder, pairs = Path(argv[0]), argv[1:]
+    uris = dict(pair.split("=", 1) for pair in pairs)
+    logging.basicConfig(level="INFO", format="%(asctime)s %(levelname)-7s %(name)s: %(message)s")
+    done = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: done.set())
+    signal.signal(signal.SIGINT, lambda *_: done.set())
+    recorder = FrameRecorder(folder, uris).start()
+    while not done.wait(0.5):
+        pass
+    kept = recorder.close()
+    (folder / "frames.json").write_text(json.dumps(kept, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
