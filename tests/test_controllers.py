@@ -628,6 +628,15 @@ def test_leader_follower_deadband_below_0_2_n():
     assert lf.step(GraspFrame(0.2, 0.1, 0.0)).velocity_m_s == pytest.approx((0.001, 0.0, 0.0))
 
 
+def test_leader_follower_constant_gain_baseline_keeps_the_deadband():
+    """The constant-gain baseline differs from k(F) in the gain alone: the same 0.2 N deadband."""
+    lf = _follower(gain_law="constant")
+    assert lf.step(GraspFrame(0.19, -0.19, 0.199)).velocity_m_s == (0.0, 0.0, 0.0)
+    # at and above 0.2 N the constant gain: 500 / 20 * 0.2 = 5 mm/s; 1500 / 60 * -0.5 = -12.5 mm/s
+    assert lf.step(GraspFrame(0.2, 0.1, -0.5)).velocity_m_s == pytest.approx((0.005, 0.0, -0.0125))
+    assert lf.step(GraspFrame(2.0, 0.0, 0.0)).velocity_m_s == pytest.approx((0.05, 0.0, 0.0))  # linear
+
+
 def test_leader_follower_sign_and_f_abs_f_symmetry():
     lf = _follower()
     forward = lf.step(GraspFrame(1.5, -0.8, 2.0)).velocity_m_s

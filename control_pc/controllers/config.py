@@ -209,7 +209,7 @@ class LeaderFollowerConfig:
     axis_signs: tuple[float, float, float] = (1.0, 1.0, 1.0)  # flip an axis if the sensors read it reversed
     subtract_shear_baseline: bool = True  # also zero Fx, Fy at the start (the held object's weight)
     # "force_modulated": the paper's k(F) = k0 |F| / F_max; "constant": k = k0 / F_max x 1 N (the same
-    # speed at 1 N) and no deadband, the baseline that shows why k(F) is there
+    # speed at 1 N) and the same deadband, the baseline that shows why k(F) is there
     gain_law: str = "force_modulated"
 
     def __post_init__(self) -> None:

@@ -23,6 +23,7 @@ default, a usual collaborative-robot speed), keeping its direction.
 
 **Deadband.** An axis whose (relative) force magnitude is under ``deadband_n`` (0.2 N, "no motion
 below 0.2 N") gives zero velocity; at and above it the law applies unchanged (it is not shifted).
+The constant-gain baseline keeps the same deadband, so the two differ in k(F) alone.
 
 **Baseline.** The grasp itself presses the fingertips on the object (a summed normal force of some
 newtons), and the held object's weight loads the shear; neither is the leader's push. The forces
@@ -102,10 +103,10 @@ def follow_velocity(force_n: tuple[float, float, float],
     c = config
     velocity = np.zeros(3)
     for i, f in enumerate(force_n):
+        if abs(f) < c.deadband_n:  # both laws: the baseline differs from k(F) in the gain alone
+            continue
         if c.gain_law == "constant":  # baseline: a constant gain, equal to k(F) at 1 N
             velocity[i] = c.axis_signs[i] * c.k0[i] * f / c.f_max_n[i] * c.velocity_unit_m_s
-            continue
-        if abs(f) < c.deadband_n:
             continue
         velocity[i] = c.axis_signs[i] * c.k0[i] * abs(f) * f / c.f_max_n[i] * c.velocity_unit_m_s
     speed = float(np.linalg.norm(velocity))
