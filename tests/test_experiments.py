@@ -260,6 +260,10 @@ def test_exp1_reduced_run_writes_its_folder(tmp_path):
     assert trial["max_error_during_input_true_n_per_s"] == pytest.approx(
         trial["max_error_during_input_n_per_s"], rel=0.1)
     assert cond["settling_time_true_s"]["n"] == 1
+    # judged to the trial's end, and the steady-state error put beside the paper's
+    assert trial["max_error_to_end_n_per_s"] >= trial["max_error_during_input_n_per_s"]
+    assert trial["steady_state_error_within_paper"] == (trial["steady_state_error_n_per_s"] <= 0.0023)
+    assert [r["trial"] for r in summary["per_trial"]] == ["step-100g-1"]
     assert code in (0, 1) and (code == 0) == summary["passed"]
 
 

@@ -24,6 +24,40 @@ PAPER = {
 }
 
 
+def exp1_passed(kind: str, grasped: bool, settling_s: float, max_error_to_end_n_per_s: float,
+                dropped: Optional[bool], crushed: Optional[bool]) -> bool:
+    """The paper's criteria for one trial of experiment 1, no looser: never dropped, never crushed,
+    and a step settles into +-0.05 N/s within 0.5 s, a ramp's error stays under 0.25 N/s from the
+    input's start to the trial's end (not only while the rice goes in). nan fails."""
+    p = PAPER["exp1"]
+    if not grasped or dropped or crushed:
+        return False
+    if kind == "step":
+        return bool(settling_s <= p["settling_limit_s"])
+    if kind == "ramp":
+        return bool(max_error_to_end_n_per_s <= p["ramp_limit_n_per_s"])
+    raise ValueError(f"exp1 input must be 'step' or 'ramp', got {kind!r}")
+
+
+def within_paper_steady_state(error_n_per_s: Optional[float]) -> Optional[bool]:
+    """Whether a trial's steady-state error is at or under the paper's 0.0023 N/s (None when it has
+    none: a ramp, or a step that never settled). Reported beside the criteria, not one of them: the
+    paper gives it as its mean result."""
+    if error_n_per_s is None or not np.isfinite(error_n_per_s):
+        return None
+    return bool(error_n_per_s <= PAPER["exp1"]["steady_state_error_n_per_s"])
+
+
+def crush_force_at(crush_force_n: Sequence[float], crushed: Sequence[float]) -> Optional[float]:
+    """The crush force the world is calibrated to, for one trial: at the tick the cup was crushed,
+    else the lowest over the trial (it falls as the cup empties). None without the truth."""
+    c, k = np.asarray(crush_force_n, float), np.asarray(crushed, float)
+    if not np.any(np.isfinite(c)):
+        return None
+    hit = np.flatnonzero(np.isfinite(c) & (k > 0.5))
+    return float(c[hit[0]]) if hit.size else float(np.nanmin(c))
+
+
 def settling_time_s(t: Sequence[float], error: Sequence[float], end_of_input_s: float,
                     band: float = 0.05) -> float:
     """Time from the end of the input until the error enters ``+-band`` for good (0 when it never

@@ -148,6 +148,9 @@ def exp1_trial(rig: ExperimentRig, ticklog: TickLog, cfg: Exp1Config, gains: Con
         "trial": trial, "mass_g": mass_g, "input": kind, "duration_s": duration, "grasp_established": grasped,
         "settling_time_s": settle, "steady_state_error_n_per_s": sse,
         "max_error_during_input_n_per_s": m.max_abs_between(t, dfy, t_start, t_end),
+        # the ramp's criterion: from the input's start to the trial's end
+        "max_error_to_end_n_per_s": m.max_abs_between(t, dfy, t_start, t[-1]),
+        "steady_state_error_within_paper": m.within_paper_steady_state(sse),
         "max_grasp_force_pred_n": float(np.nanmax(fz_pred)) if np.any(np.isfinite(fz_pred)) else None,
         "max_grasp_force_true_n": float(np.nanmax(fz_true)) if np.any(np.isfinite(fz_true)) else None,
         "crush_force_n": float(np.nanmax(_f(rows, "true_crush_force_n"))) if rows else None,
@@ -158,13 +161,10 @@ def exp1_trial(rig: ExperimentRig, ticklog: TickLog, cfg: Exp1Config, gains: Con
     }
     ff = gains.force_feedback
     out.update(_true_shear_metrics(rows, t, t_start, t_end, ff.window, ff.rate, ff.window_s))
-    if kind == "step":
-        out["passed"] = bool(grasped and settle <= 0.5 and not out["dropped"] and not out["crushed"])
-    else:
-        out["passed"] = bool(grasped and out["max_error_during_input_n_per_s"] <= 0.25
-                             and not out["dropped"] and not out["crushed"])
+    out["passed"] = m.exp1_passed(kind, grasped, settle, out["max_error_to_end_n_per_s"], out["dropped"],
+                                  out["crushed"])
     log.info("%s: settle %.2f s, max error %.3f N/s, max Fz %.2f N (crush %.1f), dropped %s, crushed %s",
-             trial, settle, out["max_error_during_input_n_per_s"], out["max_grasp_force_true_n"] or np.nan,
+             trial, settle, out["max_error_to_end_n_per_s"], out["max_grasp_force_true_n"] or np.nan,
              out["crush_force_n"] or np.nan, out["dropped"], out["crushed"])
     return out
 
@@ -177,10 +177,11 @@ def _true_shear_metrics(rows: list, t: np.ndarray, t_start: float, t_end: float,
     true_fy = _f(rows, "true_fy_sum_n")
     if not np.any(np.isfinite(true_fy)):
         return {"settling_time_true_s": None, "max_error_during_input_true_n_per_s": None,
-                "shear_read_over_true": None}
+                "max_error_to_end_true_n_per_s": None, "shear_read_over_true": None}
     rate = m.backward_rate(t, true_fy, window, rate_method, window_s)
     return {"settling_time_true_s": m.settling_time_s(t, rate, t_end, 0.05),
             "max_error_during_input_true_n_per_s": m.max_abs_between(t, rate, t_start, t_end),
+            "max_error_to_end_true_n_per_s": m.max_abs_between(t, rate, t_start, t[-1]),
             # from just before the rice to the end of the trial, the grasp at rest at both ends
             "shear_read_over_true": m.read_over_true(t, true_fy, _f(rows, "fy_sum_n"), t_start, t[-1])}
 
@@ -206,6 +207,7 @@ def exp1_baseline_constant(rig: ExperimentRig, ticklog: TickLog, cfg: Exp1Config
     return {"trial": name, "hand_ticks": hand_ticks, "mass_g": mass_g,
             "grasp_force_true_n": float(np.nanmax(_f(rows, "true_fz_sum_n"))),
             "grasp_force_pred_n": float(np.nanmax(_f(rows, "fz_sum_n"))),
+            "crush_force_n": m.crush_force_at(_f(rows, "true_crush_force_n"), _f(rows, "true_crushed")),
             "dropped": _truth_flag(rows, "true_dropped"), "crushed": _truth_flag(rows, "true_crushed")}
 
 
@@ -247,6 +249,7 @@ def exp2_trial(rig: ExperimentRig, ticklog: TickLog, cfg: Exp2Config, gains: Con
     out = {"trial": trial, "gravity_scaling": scaling, "grasp_established": grasped, "fill_s": fill_s,
            "dropped": _truth_flag(rows, "true_dropped"), "crushed": _truth_flag(rows, "true_crushed"),
            "max_grasp_force_true_n": float(np.nanmax(fz_true)),
+           "crush_force_n": m.crush_force_at(_f(rows, "true_crush_force_n"), _f(rows, "true_crushed")),
            "fz_start_n": float(_f([r for r in rows if r["phase"] == "fill"], "true_fz_sum_n")[0]),
            "fz_before_rotation_n": float(_f([r for r in rows if r["phase"] == "fill"], "true_fz_sum_n")[-1]),
            "fz_max_during_rotation_n": float(np.nanmax(_f(rot, "true_fz_sum_n"))) if rot else None,

@@ -43,6 +43,11 @@ def timing_warning(loop_stats: dict, readings: Optional[dict]) -> Optional[str]:
             " `--rig lockstep` runs the same code on the simulated clock.")
 
 
+#: each exp1 trial's line in the summary: the criteria and the steady-state error against the paper's
+PER_TRIAL_KEYS = ("trial", "passed", "settling_time_s", "max_error_to_end_n_per_s", "steady_state_error_n_per_s",
+                  "steady_state_error_within_paper", "max_grasp_force_true_n", "crush_force_n")
+
+
 def summarise_run(exp: str, cfg, results: list[dict], wall_s: float, loop_stats: dict,
                   readings: Optional[dict] = None) -> dict:
     main = [r for r in results if not r["trial"].startswith("baseline") and r.get("gravity_scaling", True)
@@ -62,6 +67,8 @@ def summarise_run(exp: str, cfg, results: list[dict], wall_s: float, loop_stats:
             "settling_time_s": _stat(rs, "settling_time_s"),
             "steady_state_error_n_per_s": _stat(rs, "steady_state_error_n_per_s"),
             "max_error_during_input_n_per_s": _stat(rs, "max_error_during_input_n_per_s"),
+            "max_error_to_end_n_per_s": _stat(rs, "max_error_to_end_n_per_s"),
+            "steady_state_error_within_paper": sum(1 for r in rs if r.get("steady_state_error_within_paper")),
             "settling_time_true_s": _stat(rs, "settling_time_true_s"),
             "max_error_during_input_true_n_per_s": _stat(rs, "max_error_during_input_true_n_per_s"),
             "shear_read_over_true": _stat(rs, "shear_read_over_true"),
@@ -70,6 +77,7 @@ def summarise_run(exp: str, cfg, results: list[dict], wall_s: float, loop_stats:
             "crush_force_n": _stat(rs, "crush_force_n"), "hand_rise_ticks": _stat(rs, "hand_rise_ticks"),
             "dropped": sum(1 for r in rs if r["dropped"]), "crushed": sum(1 for r in rs if r["crushed"]),
         } for (kind, mass), rs in sorted(groups.items())]
+        out["per_trial"] = [{k: r.get(k) for k in PER_TRIAL_KEYS} for r in main]
     elif exp == "exp2":
         out["dropped"] = sum(1 for r in main if r["dropped"])
         out["crushed"] = sum(1 for r in main if r["crushed"])
@@ -108,13 +116,13 @@ def to_markdown(s: dict) -> str:
     if s.get("timing_warning"):
         lines += [f"**{s['timing_warning']}**", ""]
     if exp == "exp1":
-        lines += ["| input | rice (g) | passed | settling (s) | steady-state error (N/s) | max error during input (N/s)"
+        lines += ["| input | rice (g) | passed | settling (s) | steady-state error (N/s) | max error, input to end (N/s)"
                   " | true shear: settling (s) | true shear: max error (N/s) | shear read / true"
                   " | max Fz true (N) | crush force (N) | dropped | crushed |",
                   "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for c in s["conditions"]:
             lines.append(f"| {c['input']} | {c['mass_g']:g} | {c['passed']}/{c['trials']} | {_fmt(c['settling_time_s'])}"
-                         f" | {_fmt(c['steady_state_error_n_per_s'], 4)} | {_fmt(c['max_error_during_input_n_per_s'], 3)}"
+                         f" | {_fmt(c['steady_state_error_n_per_s'], 4)} | {_fmt(c['max_error_to_end_n_per_s'], 3)}"
                          f" | {_fmt(c.get('settling_time_true_s'))}"
                          f" | {_fmt(c.get('max_error_during_input_true_n_per_s'), 3)}"
                          f" | {_fmt(c.get('shear_read_over_true'))}"
@@ -123,10 +131,11 @@ def to_markdown(s: dict) -> str:
         p = s["paper"]
         lines += ["", f"Paper: step settling within {p['settling_limit_s']} s (mean {p['settling_mean_s']} s) into"
                   f" +-{p['settling_band_n_per_s']} N/s, steady-state error {p['steady_state_error_n_per_s']} N/s;"
-                  f" ramp error under {p['ramp_limit_n_per_s']} N/s; never above the {p['crush_force_full_n']} N"
+                  f" ramp error under {p['ramp_limit_n_per_s']} N/s from the input's start to the trial's end; never above the {p['crush_force_full_n']} N"
                   " crush force, never dropped. The criteria are on the error the fingertips read, as the"
                   " paper's; the true-shear columns are the same criteria on the world's summed shear"
                   " (simulated rigs), and read / true is how much of its change the fingertips read."]
+        lines += ["", *per_trial_lines(s.get("per_trial") or [], p["steady_state_error_n_per_s"])]
     elif exp == "exp2":
         lines += [f"Dropped {s['dropped']}, crushed {s['crushed']} of {s['trials']} (paper: 0 of 20).",
                   f"Normal force before the rotation {_fmt(s['fz_before_rotation_n'])} N, highest during it"
@@ -140,12 +149,46 @@ def to_markdown(s: dict) -> str:
                       f" y {r['force_mae_vs_ft_n']['y']:.3f} N."]
     if s["baselines"]:
         lines += ["", "Baselines (no force feedback / no gravity scaling / constant gain):", ""]
+        if any(b.get("crush_force_n") is not None for b in s["baselines"]):
+            lines += ["The simulated cup's crush force is calibrated to the paper's reports (about 2 N empty,"
+                      " 9 N full; docs/world.md): a baseline that crushes it shows that calibration, not a"
+                      " finding. Each baseline's highest Fz is given against that crush force.", ""]
         for b in s["baselines"]:
             keys = {k: v for k, v in b.items() if k in ("grasp_force_true_n", "dropped", "crushed", "passed",
                                                          "waypoints_reached", "drift_while_stationary_mm",
                                                          "drift_after_release_mm", "max_grasp_force_true_n")}
-            lines.append(f"- {b['trial']}: " + ", ".join(f"{k} {_short(v)}" for k, v in keys.items()))
+            crush = _against_calibration(b)
+            lines.append(f"- {b['trial']}: " + ", ".join([*(f"{k} {_short(v)}" for k, v in keys.items()),
+                                                           *([crush] if crush else [])]))
     return "\n".join(lines) + "\n"
+
+
+def per_trial_lines(rows: list[dict], paper_sse_n_per_s: float) -> list[str]:
+    """Each trial's criteria, and its steady-state error against the paper's (a step's; a ramp has none)."""
+    if not rows:
+        return []
+    out = [f"Per trial (steady-state error against the paper's {paper_sse_n_per_s} N/s):", "",
+           "| trial | passed | settling (s) | max error, input to end (N/s) | steady-state error (N/s)"
+           " | vs paper |", "|---|---|---|---|---|---|"]
+    for r in rows:
+        sse, within = r.get("steady_state_error_n_per_s"), r.get("steady_state_error_within_paper")
+        ratio = (f"{'within' if within else 'above'} ({sse / paper_sse_n_per_s:.1f}x)"
+                 if within is not None else "-")
+        out.append(f"| {r['trial']} | {r.get('passed')} | {_num(r.get('settling_time_s'), 2)}"
+                   f" | {_num(r.get('max_error_to_end_n_per_s'), 3)} | {_num(sse, 4)} | {ratio} |")
+    return out
+
+
+def _num(v, digits: int) -> str:
+    return f"{v:.{digits}f}" if isinstance(v, (int, float)) and np.isfinite(v) else "-"
+
+
+def _against_calibration(b: dict) -> Optional[str]:
+    fz, crush = b.get("grasp_force_true_n", b.get("max_grasp_force_true_n")), b.get("crush_force_n")
+    if not isinstance(fz, (int, float)) or not isinstance(crush, (int, float)):
+        return None
+    return (f"highest Fz {fz:.2f} N against the {crush:.2f} N crush force the world is calibrated to"
+            f" ({'crushed, as calibrated' if b.get('crushed') else 'not crushed'})")
 
 
 def _short(v):
