@@ -209,3 +209,23 @@ def test_lockstep_oracle_noise_is_white_noise_of_the_given_sd_on_the_true_forces
         LockstepFingertips(api, oracle=False, configs={}, render=False, oracle_noise_n=0.001)
     with pytest.raises(ValueError, match="oracle_noise_n"):
         LockstepFingertips(api, oracle=True, render=False, oracle_noise_n=-0.001)
+
+
+def test_lockstep_shear_scale_scales_the_reported_shear_only():
+    api = WorldAPI(World(load_world_params()))
+    api.world.command_hand(7500.0)
+    api.world.advance(1.0)
+    api.world.remove_support()  # the cup's weight loads the fingertips' shear
+    api.world.advance(1.0)
+    exact = LockstepFingertips(api, oracle=True, render=False)
+    scaled = LockstepFingertips(api, oracle=True, render=False, shear_scale=0.7)
+    exact.capture(api.world.time_s)
+    scaled.capture(api.world.time_s)
+    truth, reading = exact.latest("thumb").predictions, scaled.latest("thumb").predictions
+    assert abs(truth["fy_n"]) > 0.005
+    assert reading["fx_n"] == pytest.approx(0.7 * truth["fx_n"])
+    assert reading["fy_n"] == pytest.approx(0.7 * truth["fy_n"])
+    assert reading["fz_n"] == truth["fz_n"] and reading["z_mm"] == truth["z_mm"]
+    for bad in (0.0, -0.5, 2.5, float("nan")):
+        with pytest.raises(ValueError, match="shear_scale"):
+            LockstepFingertips(api, oracle=True, render=False, shear_scale=bad)

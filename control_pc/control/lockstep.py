@@ -80,14 +80,18 @@ class LockstepFingertips:
 
     def __init__(self, api: WorldAPI, configs: Optional[dict] = None, oracle: bool = False,
                  render: bool = True, seed: int = 0, processing: Optional[ProcessingConfig] = None,
-                 latency_ticks: int = 0, oracle_noise_n: float = 0.0):
+                 latency_ticks: int = 0, oracle_noise_n: float = 0.0, shear_scale: float = 1.0):
         """``latency_ticks``: a reading reaches the loop that many ticks after its frame was taken
         (0: at once, the ideal; 1: one camera frame, as a node's capture, processing and reply take
         on a loaded machine, about 16 ms at p50 in the embedded default).
 
         ``oracle_noise_n`` (with ``oracle``): white noise of this sd (N) on each true force of each
         fingertip, independent from frame to frame: a sensor as accurate as the world but this noisy,
-        to ask how quiet a fingertip must be for the controller (the models' is 0.5-1.2 mN in Fy)."""
+        to ask how quiet a fingertip must be for the controller (the models' is 0.5-1.2 mN in Fy).
+
+        ``shear_scale``: every reading's shear (``fx_n``, ``fy_n``, the model's or the oracle's) times
+        this, a fingertip that reads that share of the shear it reports (the shipped models read
+        0.75-0.8 of a light grasp's true shear; with the oracle the scale is the read / true)."""
         if not oracle and configs is None:
             configs = sensor_configs()
         if int(latency_ticks) != latency_ticks or latency_ticks < 0:
@@ -96,6 +100,9 @@ class LockstepFingertips:
             raise ValueError(f"oracle_noise_n must be >= 0 N, got {oracle_noise_n!r}")
         if oracle_noise_n > 0 and not oracle:
             raise ValueError("oracle_noise_n is noise on the true forces: it needs oracle=True")
+        if not (np.isfinite(shear_scale) and 0.0 < shear_scale <= 2.0):
+            raise ValueError(f"shear_scale must be in (0, 2], got {shear_scale!r}")
+        self.shear_scale = float(shear_scale)
         self.oracle_noise_n = float(oracle_noise_n)
         self._noise_rng = np.random.default_rng([int(seed), 11])
         self.latency_ticks = int(latency_ticks)
@@ -127,6 +134,9 @@ class LockstepFingertips:
                         pred[key] += float(noise)
             else:
                 pred = tip.sensor.predict(processed)
+            if pred is not None and self.shear_scale != 1.0:
+                k = self.shear_scale
+                pred = {**pred, "fx_n": pred["fx_n"] * k, "fy_n": pred["fy_n"] * k}
             tip.index += 1
             tip.pending.append(Reading(f, tip.index, time_s, time_s, 0.0, ssim,
                                        None if pred is None else {k: float(v) for k, v in pred.items()}))
