@@ -177,6 +177,7 @@ def build_parser(full: bool = True) -> argparse.ArgumentParser:
     # the twin's and the data collection's commands live beside their code
     from control_pc import bench as bench_commands
     from control_pc.experiments import runner as experiment_commands
+    from control_pc.experiments import sweep as sweep_commands
     from control_pc.replay import replay as replay_commands
     from control_pc.world import commands as world_commands
     from microtac_farm.collection import commands as collection_commands
@@ -184,7 +185,7 @@ def build_parser(full: bool = True) -> argparse.ArgumentParser:
     from microtac_farm.twin import commands as twin_commands
 
     for module in (collection_commands, twin_commands, learning_commands, world_commands,
-                   experiment_commands, replay_commands, bench_commands):
+                   experiment_commands, sweep_commands, replay_commands, bench_commands):
         module.register(sub)
     from control_pc.hardware import commands as hand_commands
 
