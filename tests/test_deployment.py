@@ -71,7 +71,7 @@ def test_rig_file_uses_host_networking_cameras_by_id_and_real_hardware():
         assert cfg.model is not None and cfg.node.host != "0.0.0.0"
     controller = parser.parse_args(rig["controller"]["command"][1:])
     assert controller.hand.startswith("softhand:") and controller.arm.startswith("ur5:")
-    assert rig["controller"]["volumes"] == simulated["controller"]["volumes"]  # results in ./outputs
+    assert set(simulated["controller"]["volumes"]) <= set(rig["controller"]["volumes"])  # ./outputs
 
 
 @pytest.mark.parametrize("path", [COMPOSE, RIG], ids=["simulation", "rig"])
@@ -142,7 +142,7 @@ def _compose_v1() -> list:
 def test_compose_files_validate(compose, path):
     command = compose()
     done = subprocess.run([*command, "-f", str(path), "config", "-q"], capture_output=True, text=True,
-                          cwd=REPO, timeout=120)
+                          cwd=REPO, timeout=120, env=dict(os.environ, MICROTAC_CONTROL_TOKEN="compose-check"))
     assert done.returncode == 0, f"{' '.join(command)} -f {path} config: {done.stderr.strip()}"
 
 
@@ -156,13 +156,13 @@ def _loopback(command: list, out_dir) -> list:
 @pytest.mark.skipif(not (REPO / "weights" / "index" / "model.pt").is_file(), reason="no shipped models")
 def test_compose_topology_runs_as_processes_on_distinct_loopback_addresses(tmp_path):
     import json
-    import os
     import sys
 
     from control_pc.launcher import wait_port
 
     services = load(COMPOSE)["services"]
-    env = dict(os.environ, PYTHONUNBUFFERED="1", MICROTAC_CACHE=str(tmp_path / "cache"))
+    env = dict(os.environ, PYTHONUNBUFFERED="1", MICROTAC_CACHE=str(tmp_path / "cache"),
+               MICROTAC_CONTROL_TOKEN="compose-token")  # the compose file's environment asks for one
     procs, logs = [], []
 
     def start(name):

@@ -29,6 +29,8 @@ def test_the_exp1_criteria_fail_on_each_of_their_conditions():
     assert not m.exp1_passed("step", True, 0.1, 0.0, True, False)  # dropped
     assert not m.exp1_passed("ramp", True, 0.0, 0.1, False, True)  # crushed
     assert not m.exp1_passed("step", False, 0.1, 0.0, False, False)  # no grasp
+    assert m.exp1_passed("step", True, 0.1, 0.0, None, False) is None  # an outcome not known: not judged
+    assert m.exp1_passed("step", True, 0.9, 0.0, None, False) is False  # ... unless a criterion failed
     with pytest.raises(ValueError, match="'pulse'"):
         m.exp1_passed("pulse", True, 0.1, 0.0, False, False)
 
@@ -62,8 +64,8 @@ def test_the_summary_shows_each_trials_steady_state_error_and_the_baselines_agai
     assert [r["steady_state_error_within_paper"] for r in s["per_trial"]] == [True, False]
     assert s["conditions"][0]["steady_state_error_within_paper"] == 1
     md = to_markdown(s)
-    assert "| step-100g-1 | True | 0.10 | 1.200 | 0.0011 | within (0.5x) |" in md
-    assert "| step-100g-2 | True | 0.10 | 1.100 | 0.0069 | above (3.0x) |" in md
+    assert "| step-100g-1 | passed | 0.10 | 1.200 | 0.0011 | within (0.5x) |" in md
+    assert "| step-100g-2 | passed | 0.10 | 1.100 | 0.0069 | above (3.0x) |" in md
     assert "shows that calibration, not a finding" in md
     assert ("highest Fz 1.83 N against the 1.80 N crush force the world is calibrated to"
             " (crushed, as calibrated)") in md

@@ -12,11 +12,12 @@ Both offer the same calls, so a procedure is written once.
 
 from __future__ import annotations
 
+import contextlib
 import logging
+import os
+import sys
 import time
-from typing import Callable, Optional
-
-import Pyro5.api
+from typing import Callable, Optional, TextIO
 
 from control_pc.control.loop import Command, ControlLoop, LoopConfig, TickInputs, TickRecord
 from control_pc.hardware.base import Arm, Hand
@@ -33,13 +34,110 @@ class Idle:
 
 
 class ConsoleExperimenter:
-    """The real rig's experimenter: a person, asked on the console. No ground truth."""
+    """The real rig's experimenter: a person, asked on the console. No ground truth: after each
+    trial the person says what became of the object (``judge``), one key each answer.
+
+    On a terminal one keypress answers; from a pipe or a file (a script, the tests) one line does.
+    At the end of the input (no one at the console, or ``</dev/null``) nothing blocks: every later
+    prompt is skipped and every trial is not judged (``judge`` answers None).
+
+    Example (scripted)::
+
+        ConsoleExperimenter(io.StringIO("n\\n")).judge("step-100g-1", "cup")
+    """
 
     has_truth = False
 
-    def _ask(self, what: str) -> None:
-        input(f"\n>>> {what}, then press Enter ")
+    #: the keys that answer "what became of the cup?" -> (dropped, crushed)
+    CUP_KEYS = {"d": (True, False), "c": (False, True), "b": (True, True), "n": (False, False)}
 
+    def __init__(self, stdin: Optional[TextIO] = None, stdout: Optional[TextIO] = None, max_tries: int = 5):
+        self.stdin = stdin if stdin is not None else sys.stdin
+        self.stdout = stdout if stdout is not None else sys.stdout
+        self.max_tries = int(max_tries)
+        self.at_end = False  # the input has ended: no one answers
+
+    # -- the console -----------------------------------------------------------------------------
+    def _say(self, text: str) -> None:
+        self.stdout.write(text)
+        self.stdout.flush()
+
+    def _is_terminal(self) -> bool:
+        try:
+            return self.stdin.isatty()
+        except (AttributeError, ValueError):
+            return False
+
+    def _read(self) -> Optional[str]:
+        """One answer: a key on a terminal, else a line; None at the end of the input."""
+        if self.at_end:
+            return None
+        if self._is_terminal():
+            text = _read_key(self.stdin)
+        else:
+            try:
+                text = self.stdin.readline()
+            except (OSError, ValueError):  # closed or unreadable: no one is there
+                text = ""
+        if text == "" or text == "\x04":  # end of the input (Ctrl-D on a terminal)
+            self.at_end = True
+            log.warning("console experimenter: the input ended; the remaining prompts are skipped"
+                        " and the trials are not judged")
+            return None
+        return text.strip().lower()
+
+    def _ask(self, what: str) -> None:
+        if self.at_end:
+            return
+        self._say(f"\n>>> {what}, then press Enter ")
+        if self._is_terminal():
+            try:
+                self.stdin.readline()
+                return
+            except (OSError, ValueError):
+                self.at_end = True
+                return
+        self._read()
+
+    def _choose(self, question: str, keys: dict) -> Optional[object]:
+        """``keys[answer]``, asked until one of ``keys`` is pressed (``max_tries`` times); None when
+        there is no answer."""
+        if self.at_end:
+            return None
+        choices = "/".join(keys)
+        with self._keypress_mode():
+            for _ in range(self.max_tries):
+                self._say(f"\n??? {question} [{choices}] ")
+                answer = self._read()
+                if answer is None:
+                    return None
+                if answer in keys:
+                    self._say(f"{answer}\n" if self._is_terminal() else "")
+                    return keys[answer]
+                self._say(f"\n    {answer!r} is not one of {choices}")
+        log.warning("console experimenter: no valid answer to %r in %d tries: not judged", question,
+                    self.max_tries)
+        return None
+
+    @contextlib.contextmanager
+    def _keypress_mode(self):
+        """On a terminal, each key reaches ``_read`` as it is pressed (cbreak mode, set before the
+        question is shown, so no key typed after it waits in a line buffer), restored after."""
+        if not self._is_terminal():
+            yield
+            return
+        import termios
+        import tty
+
+        fd = self.stdin.fileno()
+        saved = termios.tcgetattr(fd)
+        try:
+            tty.setcbreak(fd)
+            yield
+        finally:
+            termios.tcsetattr(fd, termios.TCSADRAIN, saved)
+
+    # -- the experimenter's calls -----------------------------------------------------------------
     def add_rice(self, mass_kg: float, duration_s: float) -> None:
         how = "in one go" if duration_s < 1.5 else f"steadily over {duration_s:.0f} s"
         self._ask(f"pour {mass_kg * 1000:.0f} g of rice into the cup {how}")
@@ -48,13 +146,37 @@ class ConsoleExperimenter:
         self._ask("take the cup's stand away (the hand holds it alone)")
 
     def start_leader(self, waypoints_mm: Optional[list] = None) -> None:
-        self._ask("take hold of the bar and guide it origin -> x -> origin -> y -> origin -> z -> origin")
+        self._ask("take hold of the bar and guide it origin -> x -> origin -> y -> origin -> z -> origin"
+                  " (rest under 3 s at each point), then let go")
 
     def reset(self, seed: int, obj: str) -> None:
         self._ask(f"place a fresh {'cup' if obj == 'cup' else 'bar'} in the hand's reach")
 
+    def judge(self, trial: str, obj: str) -> dict:
+        """What became of the object, as the person saw it; None for what was not answered.
+
+        cup: ``{"dropped", "crushed"}`` (d dropped, c crushed, b both, n neither);
+        bar: ``{"dropped", "followed_path"}`` (d dropped, n held; y / n the arm followed to every
+        waypoint)."""
+        if obj == "cup":
+            got = self._choose(f"{trial}: the cup - d dropped, c crushed, b both, n neither?", self.CUP_KEYS)
+            dropped, crushed = got if got is not None else (None, None)
+            return {"dropped": dropped, "crushed": crushed}
+        dropped = self._choose(f"{trial}: the bar - d dropped, n held?", {"d": True, "n": False})
+        followed = self._choose(f"{trial}: did the arm follow the bar to every waypoint - y yes, n no?",
+                                {"y": True, "n": False})
+        return {"dropped": dropped, "followed_path": followed}
+
     def truth(self) -> dict:
         return {}
+
+
+def _read_key(stream: TextIO) -> str:
+    """One keypress from a terminal in cbreak mode (``_keypress_mode``): no Enter needed."""
+    try:
+        return os.read(stream.fileno(), 1).decode(errors="replace")
+    except OSError:
+        return ""
 
 
 class WorldExperimenter:
@@ -96,6 +218,9 @@ class ExperimentRig:
     def capture_references(self) -> None:
         raise NotImplementedError
 
+    def begin_pregrasp(self) -> None:
+        """The hand is about to open to the pre-grasp pose: the fingertips may take a reference."""
+
     def close(self) -> None:
         pass
 
@@ -131,7 +256,8 @@ class LiveExperimentRig(ExperimentRig):
 
     def __init__(self, farm, hand: Hand, arm: Arm, experimenter, loop_config: LoopConfig,
                  on_tick: Optional[Callable[[TickRecord], None]] = None,
-                 node_uris: Optional[dict] = None, time_scale: float = 1.0):
+                 node_uris: Optional[dict] = None, time_scale: float = 1.0,
+                 control_token: Optional[str] = None):
         if not 0 < time_scale <= 1:
             raise ValueError(f"time_scale must be in (0, 1], got {time_scale!r}")
         self.farm = farm
@@ -140,6 +266,7 @@ class LiveExperimentRig(ExperimentRig):
         self.time_scale = float(time_scale)
         self.loop = ControlLoop(farm, hand, arm, Idle(), loop_config, on_tick, clock=self.now)
         self.node_uris = node_uris or {}
+        self.control_token = control_token  # None: the environment's, or the controller's certificate
         # called with {finger: reference image payload} after each capture (``--record`` keeps them)
         self.on_references: Optional[Callable[[dict], None]] = None
         self.loop.start()
@@ -157,31 +284,39 @@ class LiveExperimentRig(ExperimentRig):
             time.sleep(0.005)
         return until is None or until()
 
-    def capture_references(self) -> None:
-        """Every node takes its next frame as the no-contact reference (the hand is open)."""
-        from microtac_farm.node.daemon import name_server_proxy
+    def _node_uris(self) -> dict:
+        uris = dict(self.node_uris) or dict(getattr(self.farm, "pinned_uris", {}))
+        if not all(f in uris for f in FINGERS):
+            from microtac_farm.node.daemon import name_server_proxy
 
-        uris = dict(self.node_uris)
-        if not uris:
             with name_server_proxy(self.farm.ns_host, self.farm.ns_port) as ns:
                 for f in FINGERS:
-                    uris[f] = str(ns.lookup(f"microtac.sensor.{f}"))
-        references = {}
-        for finger, uri in uris.items():
-            with Pyro5.api.Proxy(uri) as node:
-                node._pyroTimeout = 2.0
-                references[finger] = node.capture_reference()
+                    uris.setdefault(f, str(ns.lookup(f"microtac.sensor.{f}")))
+        return uris
+
+    def _each_node(self, call) -> dict:
+        """``{finger: call(node)}`` for every node, each through a controller's proxy."""
+        from microtac_farm.node.security import controller_proxy
+
+        out = {}
+        for finger, uri in self._node_uris().items():
+            with controller_proxy(uri, self.control_token, timeout_s=2.0) as node:
+                out[finger] = call(node)
+        return out
+
+    def begin_pregrasp(self) -> None:
+        self._each_node(lambda node: node.set_phase("pregrasp"))
+
+    def capture_references(self) -> None:
+        """Every node takes its next frame as the no-contact reference (the hand is open); that
+        ends each node's pregrasp phase."""
+        references = self._each_node(lambda node: node.capture_reference())
         if self.on_references is not None:
             self.on_references(references)
 
     def sensor_uris(self) -> dict:
-        """Each finger's node URI: as given, or as the name server has it."""
-        from microtac_farm.node.daemon import name_server_proxy
-
-        if self.node_uris:
-            return dict(self.node_uris)
-        with name_server_proxy(self.farm.ns_host, self.farm.ns_port) as ns:
-            return {f: str(ns.lookup(f"microtac.sensor.{f}")) for f in FINGERS}
+        """Each finger's node URI: as given, as pinned, or as the name server has it."""
+        return self._node_uris()
 
     def close(self) -> None:
         self.loop.stop()

@@ -15,6 +15,10 @@ Configs, gains and the shipped models come from the data root (``microtac_farm.r
 run writes ``outputs/<exp>/<timestamp>/`` under the working folder: ``config.json``, ``log.txt``,
 ``ticks.csv`` (every control tick, flushed as written), ``trials.jsonl`` (each trial's metrics as it
 ends), and at the end ``summary.json``, ``summary.md`` and the plots.
+
+A trial passes, fails, or is not judged (``passed``: true, false, null) when what became of the
+object is not known (the real rig, no answer at the console): it never counts as passed. The exit
+status is 0 when every trial passed, 1 when one failed, 3 when none failed but one was not judged.
 """
 
 from __future__ import annotations
@@ -78,11 +82,13 @@ class _Embedded:
             config = resources.data_path("configs", "sensors", "live", f"{f}.yaml")
             self.local.start_node(str(config), port=port, finger=f, wait=False, overrides=overrides)
             self.node_uris[f] = f"PYRO:microtac.sensor.{f}@127.0.0.1:{port}"
-        self.farm = SensorFarm("127.0.0.1", self.local.ns_port, stale_after_s=0.1 / speed).start()
+        self.control_token = self.local.control_token
+        self.farm = SensorFarm("127.0.0.1", self.local.ns_port, stale_after_s=0.1 / speed,
+                               pinned_uris=self.node_uris).start()
         if not self.farm.wait_for(FINGERS, timeout_s=90):
             raise FarmError("the five sensor nodes did not all start: " + "; ".join(
                 f"{s.finger}: {s.reason}" for s in self.farm.status()))
-        self.world = WorldClient(find_world("127.0.0.1", self.local.ns_port))
+        self.world = WorldClient(find_world("127.0.0.1", self.local.ns_port), token=self.control_token)
         # one state call serves a tick's hand and arm queries (3 world calls a tick, not 5)
         self.hand, self.arm = mock_rig(self.world, state_max_age_s=0.005)
 
@@ -124,13 +130,22 @@ def build_rig(args, folder: Path, ticklog: TickLog, recording=None):
                                        max_reading_age_s=loop_cfg.max_reading_age_s / speed)
         hand, arm = recording.wrap(emb.hand, emb.arm) if recording else (emb.hand, emb.arm)
         rig = LiveExperimentRig(emb.farm, hand, arm, experimenter, wall_cfg, ticklog, emb.node_uris,
-                                time_scale=speed)
+                                time_scale=speed, control_token=emb.control_token)
         return rig, emb
     # an existing farm
     from control_pc.farm.client import SensorFarm
 
     host, _, port = args.farm.rpartition(":")
-    farm = SensorFarm(host, int(port), stale_after_s=0.1).start()
+    if args.tls:
+        from microtac_farm.node.security import enable_tls
+
+        enable_tls(args.tls, "controller")
+    pinned = None
+    if args.pin:
+        from control_pc.farm.client import uris_from_configs
+
+        pinned = uris_from_configs(args.pin)
+    farm = SensorFarm(host, int(port), stale_after_s=0.1, pinned_uris=pinned).start()
     if not farm.wait_for(FINGERS, timeout_s=30):
         raise FarmError(f"the farm at {args.farm} did not deliver all five fingers within 30 s")
     hand, arm, experimenter = _hardware(args, host, int(port))
@@ -317,7 +332,21 @@ def run_experiment(args) -> int:
         print(f"  plot {png}")
     print((folder / "summary.md").read_text())
     print(f"wrote {folder}/ (config.json, log.txt, ticks.csv, trials.jsonl, summary.json, summary.md, plots)")
-    return 0 if summary.get("passed") else 1
+    return exit_status(summary)
+
+
+#: ``farm run``'s exit status: every trial passed / one failed / none failed but one was not judged
+EXIT_PASSED, EXIT_FAILED, EXIT_NOT_JUDGED = 0, 1, 3
+
+
+def exit_status(summary: dict) -> int:
+    """0 when every trial passed, 1 when one failed, 3 when none failed but one was not judged (its
+    outcome not known): a run with an unjudged trial never exits 0."""
+    if summary.get("passed"):
+        return EXIT_PASSED
+    if summary.get("failed_trials", 0) or not summary.get("not_judged_trials", 0):
+        return EXIT_FAILED
+    return EXIT_NOT_JUDGED
 
 
 def _plain(v):
@@ -329,11 +358,17 @@ def _plain(v):
 def _one_line(r: dict) -> str:
     keys = [k for k in ("settling_time_s", "max_error_during_input_n_per_s", "settling_time_true_s",
                         "max_error_during_input_true_n_per_s", "max_grasp_force_true_n",
-                        "crush_force_n", "dropped", "crushed", "waypoints_reached", "passed") if k in r]
+                        "crush_force_n", "dropped", "crushed", "waypoints_reached", "followed_path",
+                        "release_sensed_s") if k in r]
     parts = []
     for k in keys:
         v = r[k]
-        parts.append(f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}")
+        if v is None and k in ("dropped", "crushed", "followed_path"):
+            parts.append(f"{k}=not known")
+        else:
+            parts.append(f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}")
+    if "passed" in r:
+        parts.append(proc.verdict_text(r["passed"]))
     return f"  {r['trial']}: " + ", ".join(parts)
 
 
@@ -407,6 +442,11 @@ def register(subparsers) -> None:
                         " cameras and the loop together (1: real time). Default: 1 with 4 cores or"
                         " more, else 0.5 (two cores cannot keep five 60 Hz cameras, their models, the"
                         " world and the loop in real time)")
+    r.add_argument("--tls", default=None, metavar="DIR",
+                   help="with --farm: mutual TLS as the controller, certificates from `farm certs DIR`")
+    r.add_argument("--pin", default=None, metavar="DIR",
+                   help="with --farm: each node's URI from its sensor config in DIR (e.g."
+                        " configs/sensors/rig); a name-server entry that differs is refused")
     r.add_argument("--record", action="store_true",
                    help="keep every frame each node processed and every hand and arm command in the run"
                         " folder's record/ (for `farm replay`); live rigs only")
