@@ -4,8 +4,8 @@ rates, and a tiny sweep run end to end in worker processes."""
 from __future__ import annotations
 
 import csv
-import importlib.util
 import json
+import os
 
 import pytest
 
@@ -77,10 +77,22 @@ def test_pass_rates_per_axis_bin_by_hand():
     assert "- case 1: mass_g 120, input ramp," in md and "- case 4: mass_g 350, input step," in md
 
 
-@pytest.mark.skipif(importlib.util.find_spec("dask") is not None, reason="dask is installed")
-def test_the_dask_backend_says_what_it_needs(tmp_path):
-    with pytest.raises(ConfigError, match="dask"):
-        list(sweep._dask(sweep._Job(True, "onnx", None, None), [{}], None))
+def _double_mass(case: dict) -> dict:
+    return {**case, "mass_g": 2 * case["mass_g"], "pid": os.getpid()}
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_the_dask_backend_runs_every_case_on_an_existing_cluster():
+    distributed = pytest.importorskip("dask.distributed")
+    cases = sweep.sample_cases("exp1", 5, seed=2)
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=True,
+                                  dashboard_address=None) as cluster:
+        done = list(sweep._dask(_double_mass, cases, cluster.scheduler_address))
+    assert sorted(r["case"] for r in done) == [0, 1, 2, 3, 4]
+    by_case = {r["case"]: r for r in done}
+    assert all(by_case[c["case"]]["mass_g"] == 2 * c["mass_g"] for c in cases)
+    assert {r["pid"] for r in done} != {os.getpid()}  # in the cluster's worker, not here
 
 
 def test_an_address_needs_a_cluster_backend(tmp_path, caplog):

@@ -177,11 +177,15 @@ def _ray(job: Callable, cases: list[dict], address: Optional[str]) -> Iterable[d
     except ImportError as exc:
         raise ConfigError("--backend ray needs ray (pip install ray)") from exc
     ray.init(address=address or None, ignore_reinit_error=True)
-    remote = ray.remote(job)
-    pending = [remote.remote(c) for c in cases]
+    remote = ray.remote(_call)  # ray wraps functions and classes, not a callable object
+    pending = [remote.remote(job, c) for c in cases]
     while pending:
         done, pending = ray.wait(pending, num_returns=1)
         yield ray.get(done[0])
+
+
+def _call(job: Callable, case: dict) -> dict:
+    return job(case)
 
 
 class _Job:
