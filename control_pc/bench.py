@@ -32,7 +32,7 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from microtac_farm.errors import FarmError
+from microtac_farm.common.errors import FarmError
 
 REPO = Path(__file__).resolve().parents[1]
 CLK_TCK = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
@@ -86,12 +86,12 @@ def _cpu_per_call_ms(fn: Callable[[], object], n: int) -> float:
 
 def bench_stages(n: int = 200) -> dict:
     """CPU ms per frame of each node stage, for the shipped ``index`` configs (replay and live)."""
-    from microtac_farm.config import load_sensor_config
-    from microtac_farm.model.predictor import load_predictor
-    from microtac_farm.processing import SSIMReference, process_frame
-    from microtac_farm.recordings import load_frame, read_recording
-    from microtac_farm.sources.replay import ReplaySource
-    from microtac_farm.twin.live import make_renderer
+    from microtac_farm.common.recordings import load_frame, read_recording
+    from microtac_farm.node.config import load_sensor_config
+    from microtac_farm.node.model.predictor import load_predictor
+    from microtac_farm.node.processing import SSIMReference, process_frame
+    from microtac_farm.node.sources.replay import ReplaySource
+    from microtac_farm.sim.twin.live import make_renderer
 
     replay_cfg = load_sensor_config(REPO / "configs" / "sensors" / f"{FINGER}.yaml")
     live_cfg = load_sensor_config(REPO / "configs" / "sensors" / "live" / f"{FINGER}.yaml")
@@ -381,7 +381,7 @@ def format_report(res: dict) -> str:
 def run_bench(out_root: str = "outputs", duration_s: float = 10.0, speed: float = 1.0,
               stage_frames: int = 200, shared_state: bool = True) -> int:
     from control_pc.launcher import LocalFarm, free_port
-    from microtac_farm.runs import run_folder
+    from microtac_farm.common.runs import run_folder
 
     folder = run_folder(Path(out_root), "bench")
     res = {"cores": os.cpu_count(), "load_avg": os.getloadavg()[0], "frame_period_ms": 1e3 / 60.0}
@@ -395,7 +395,7 @@ def run_bench(out_root: str = "outputs", duration_s: float = 10.0, speed: float 
         local.start_world(free_port())
         res["nodes"]["live twin (shipped)"] = bench_node(
             local, REPO / "configs" / "sensors" / "live" / f"{FINGER}.yaml",
-            {"source.renderer_args.provider_args.ns_port": local.ns_port}, settle_s=3.0)
+            {"source.world.ns_port": local.ns_port}, settle_s=3.0)
     print("farm and loop ...", file=sys.stderr, flush=True)
     res["farm"] = bench_farm_and_loop(folder, duration_s, speed, shared_state)
     print("rpc ...", file=sys.stderr, flush=True)

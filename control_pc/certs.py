@@ -31,7 +31,7 @@ from typing import Optional
 import yaml
 
 from microtac_farm import FINGERS
-from microtac_farm.errors import ConfigError
+from microtac_farm.common.errors import ConfigError
 from microtac_farm.node.security import CONTROLLER_CN
 
 log = logging.getLogger(__name__)

@@ -1,7 +1,7 @@
 import pytest
 
-from microtac_farm.config import load_sensor_config
-from microtac_farm.errors import ConfigError
+from microtac_farm.common.errors import ConfigError
+from microtac_farm.node.config import load_sensor_config
 
 
 def _write(tmp_path, text):
@@ -36,8 +36,19 @@ def test_malformed_yaml_names_file_and_line(tmp_path):
     ("finger: pinky\nsource: {type: replay, path: x, rate_hz: 60}\n", "finger 'pinky'"),
     ("finger: index\nsource: {type: replay, path: x, rate_hz: fast}\n", "key 'rate_hz'"),
     ("finger: index\nsource: {type: replay, path: x, colour: red}\n", "unknown key(s) ['colour']"),
-    ("finger: index\nsource: {type: webcam}\n", "type 'webcam'"),
-    ("finger: index\nsource: {type: camera}\n", "needs device"),
+    ("finger: index\nsource: {type: webcam}\n",
+     "key 'type' is 'webcam', not one of ['camera', 'replay', 'simulated']"),
+    ("finger: index\nsource: {type: camera}\n", "key 'source' (camera): missing required key 'device'"),
+    # each source type takes its own keys only
+    ("finger: index\nsource: {type: replay, path: x, device: 0, fps: 30, renderer: 'a:b'}\n",
+     "key 'source' (replay): unknown key(s) ['device', 'fps', 'renderer']"),
+    ("finger: index\nsource: {type: camera, device: 0, path: x}\n", "(camera): unknown key(s) ['path']"),
+    ("finger: index\nsource: {type: simulated, script: {}, loop: true}\n",
+     "(simulated): unknown key(s) ['loop']"),
+    ("finger: index\nsource: {type: simulated, rate_hz: 60}\n", "exactly one of world"),
+    ("finger: index\nsource: {type: simulated, world: {}, script: {}}\n", "exactly one of world"),
+    ("finger: index\nsource: {type: simulated, world: {ns_port: x}}\n", "key 'world': key 'ns_port'"),
+    ("finger: index\nsource: [replay]\n", "key 'source': expected a mapping"),
     ("finger: index\nsource: {type: replay, path: x}\nprocessing: {bbox: [10, 10, 5, 20]}\n", "bbox"),
     ("finger: index\nsource: {type: replay, path: x}\nprocessing: {size: [240]}\n", "key 'size'"),
     ("finger: index\nsource: {type: replay, path: x}\nnode: {host: 0.0.0.0}\n", "never 0.0.0.0"),

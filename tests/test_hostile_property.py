@@ -16,10 +16,10 @@ pytest.importorskip("hypothesis")
 from hypothesis import HealthCheck, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
-from control_pc.world.service import WorldService  # noqa: E402
-from microtac_farm.errors import FarmError  # noqa: E402
+from microtac_farm.common.errors import FarmError  # noqa: E402
 from microtac_farm.node.daemon import SensorService  # noqa: E402
 from microtac_farm.node.security import controller_proxy  # noqa: E402
+from microtac_farm.sim.world.service import WorldService  # noqa: E402
 from tests.test_security import REPLAY_HZ, _node_rate_hz, guarded  # noqa: E402, F401
 
 SCALARS = st.one_of(st.none(), st.booleans(), st.integers(min_value=-(2 ** 70), max_value=2 ** 70),

@@ -14,9 +14,9 @@ import pytest
 from control_pc.launcher import LocalFarm, free_port, wait_port
 from control_pc.replay.record import CommandLog, FrameRecorder, RecordingArm, RecordingHand
 from control_pc.replay.replay import ReplayArm, ReplayHand
-from microtac_farm.config import load_sensor_config
-from microtac_farm.processing import process_frame
-from microtac_farm.recordings import load_frame, read_recording
+from microtac_farm.common.recordings import load_frame, read_recording
+from microtac_farm.node.config import load_sensor_config
+from microtac_farm.node.processing import process_frame
 from tests.helpers import write_sensor_config
 
 

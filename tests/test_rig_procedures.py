@@ -14,8 +14,9 @@ import pytest
 
 from control_pc.experiments import metrics as m
 from control_pc.experiments import runner
-from control_pc.experiments.rig import ConsoleExperimenter, WorldExperimenter
+from control_pc.experiments.rig import ConsoleExperimenter
 from control_pc.experiments.summary import summarise_run, to_markdown
+from microtac_farm.sim.world.experimenter import WorldExperimenter
 
 
 # -- the console ----------------------------------------------------------------------------------

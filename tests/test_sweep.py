@@ -11,8 +11,8 @@ import pytest
 
 from control_pc.cli import main
 from control_pc.experiments import sweep
-from control_pc.world.params import WorldParams, load_world_params
-from microtac_farm.errors import ConfigError
+from microtac_farm.common.errors import ConfigError
+from microtac_farm.sim.world.params import WorldParams, load_world_params
 
 
 def test_the_sample_is_seeded_and_within_its_ranges():

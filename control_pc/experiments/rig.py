@@ -5,7 +5,8 @@ experimenter's hands (who adds the rice, takes the stand away, leads the bar).
   clock (tests, quick studies).
 - ``LiveExperimentRig``: a running farm (the embedded default starts it: name server, world service,
   five sensor nodes on the twin) and the control loop in its thread at the camera rate; the world
-  (or, on the real rig, a person prompted on the console) is the experimenter.
+  (``microtac_farm.sim.world.experimenter``, or on the real rig a person prompted on the console)
+  is the experimenter.
 
 Both offer the same calls, so a procedure is written once.
 """
@@ -17,11 +18,17 @@ import logging
 import os
 import sys
 import time
-from typing import Callable, Optional, TextIO
+from typing import TYPE_CHECKING, Callable, Optional, TextIO
+
+import Pyro5.errors
 
 from control_pc.control.loop import Command, ControlLoop, LoopConfig, TickInputs, TickRecord
 from control_pc.hardware.base import Arm, Hand
 from microtac_farm import FINGERS
+from microtac_farm.common.errors import NodeUnreachableError
+
+if TYPE_CHECKING:
+    from microtac_farm.sim.world.experimenter import WorldExperimenter
 
 log = logging.getLogger(__name__)
 
@@ -179,30 +186,6 @@ def _read_key(stream: TextIO) -> str:
         return ""
 
 
-class WorldExperimenter:
-    """The simulated world does what the person would (through ``WorldAPI``, local or a proxy)."""
-
-    has_truth = True
-
-    def __init__(self, api):
-        self.api = api
-
-    def add_rice(self, mass_kg: float, duration_s: float) -> None:
-        self.api.add_rice(float(mass_kg), float(duration_s))
-
-    def remove_support(self) -> None:
-        self.api.remove_support()
-
-    def start_leader(self, waypoints_mm: Optional[list] = None) -> None:
-        self.api.start_leader(waypoints_mm)
-
-    def reset(self, seed: int, obj: str) -> None:
-        self.api.reset_world(int(seed), obj)
-
-    def truth(self) -> dict:
-        return self.api.truth()
-
-
 class ExperimentRig:
     hand: Hand
     arm: Arm
@@ -217,6 +200,9 @@ class ExperimentRig:
 
     def capture_references(self) -> None:
         raise NotImplementedError
+
+    def resume(self) -> None:
+        """Go on after a service the rig depends on died and came back (the live rig)."""
 
     def begin_pregrasp(self) -> None:
         """The hand is about to open to the pre-grasp pose: the fingertips may take a reference."""
@@ -300,8 +286,12 @@ class LiveExperimentRig(ExperimentRig):
 
         out = {}
         for finger, uri in self._node_uris().items():
-            with controller_proxy(uri, self.control_token, timeout_s=2.0) as node:
-                out[finger] = call(node)
+            try:
+                with controller_proxy(uri, self.control_token, timeout_s=2.0) as node:
+                    out[finger] = call(node)
+            except Pyro5.errors.CommunicationError as exc:  # dead, or restarting: a typed error
+                raise NodeUnreachableError(f"sensor '{finger}' at {uri} did not answer:"
+                                           f" {type(exc).__name__}: {exc}") from exc
         return out
 
     def begin_pregrasp(self) -> None:
@@ -317,6 +307,11 @@ class LiveExperimentRig(ExperimentRig):
     def sensor_uris(self) -> dict:
         """Each finger's node URI: as given, as pinned, or as the name server has it."""
         return self._node_uris()
+
+    def resume(self) -> None:
+        """After a service the loop commands died and came back: the loop runs again (on Idle)."""
+        self.loop.set_controller(Idle())
+        self.loop.resume()
 
     def close(self) -> None:
         self.loop.stop()

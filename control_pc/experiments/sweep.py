@@ -38,7 +38,7 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from microtac_farm.errors import ConfigError
+from microtac_farm.common.errors import ConfigError
 
 log = logging.getLogger(__name__)
 
@@ -96,7 +96,7 @@ def sample_cases(exp: str, n: int, seed: int, spread: float = 0.25,
 
 def world_overrides(case: dict) -> dict:
     """The world config's overrides for a case: each world axis's parameters times its factor."""
-    from control_pc.world.params import WorldParams
+    from microtac_farm.sim.world.params import WorldParams
 
     defaults = WorldParams()
     out: dict = {}
@@ -115,12 +115,13 @@ def run_case(case: dict, oracle: bool = True, runtime: str = "onnx", ticks_path:
     from control_pc.experiments import procedures as proc
     from control_pc.experiments.config import load_experiment_config
     from control_pc.experiments.recording import TickLog
-    from control_pc.experiments.rig import Idle, LockstepExperimentRig, WorldExperimenter
+    from control_pc.experiments.rig import Idle, LockstepExperimentRig
     from control_pc.experiments.runner import with_shipped_models
-    from control_pc.world.api import WorldAPI
-    from control_pc.world.params import load_world_params
-    from control_pc.world.world import World
     from microtac_farm import resources
+    from microtac_farm.sim.world.api import WorldAPI
+    from microtac_farm.sim.world.experimenter import WorldExperimenter
+    from microtac_farm.sim.world.params import load_world_params
+    from microtac_farm.sim.world.world import World
 
     t0 = time.monotonic()
     exp = case["exp"]
@@ -311,7 +312,7 @@ def run_sweep(args) -> int:
     from tqdm import tqdm
 
     from microtac_farm import resources
-    from microtac_farm.runs import run_folder
+    from microtac_farm.common.runs import run_folder
 
     workers = args.workers or (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
                                else (os.cpu_count() or 1))

@@ -33,7 +33,7 @@ import Pyro5.errors
 from control_pc.farm.cache import NodeStatus, ReadingCache
 from control_pc.farm.reading import Reading
 from microtac_farm import FINGERS
-from microtac_farm.errors import FarmError, NodeUnreachableError, StaleReadingError
+from microtac_farm.common.errors import FarmError, NodeUnreachableError, StaleReadingError
 from microtac_farm.node import wire
 from microtac_farm.node.daemon import SENSOR_KIND, name_server_proxy
 
@@ -60,7 +60,7 @@ def uris_from_configs(folder: str) -> dict[str, str]:
     object id): the URIs the farm pins before it asks the name server."""
     from pathlib import Path
 
-    from microtac_farm.config import load_sensor_config
+    from microtac_farm.node.config import load_sensor_config
 
     out = {}
     for finger in FINGERS:
@@ -129,12 +129,15 @@ class NodePoller(threading.Thread):
 
 
 class SensorFarm:
-    """All sensor nodes of one name server. Thread-safe reads; start/close from one thread."""
+    """All sensor nodes of one name server. Thread-safe reads; start/close from one thread.
+
+    A poller that lost its node tries again after 20 ms, doubling up to 0.25 s: a restarted node
+    is read again within a quarter of a second of listening."""
 
     def __init__(self, ns_host: str = "127.0.0.1", ns_port: int = 9090,
                  serializer: str = wire.DEFAULT_SERIALIZER, stale_after_s: float = 0.1,
                  poll_timeout_s: float = 0.5, call_timeout_s: float = 1.0,
-                 backoff_s: tuple[float, float] = (0.02, 1.0), discovery_period_s: float = 0.5,
+                 backoff_s: tuple[float, float] = (0.02, 0.25), discovery_period_s: float = 0.5,
                  pinned_uris: Optional[dict[str, str]] = None):
         if serializer not in wire.SERIALIZERS:
             raise ValueError(f"serializer {serializer!r} is not one of {wire.SERIALIZERS}")

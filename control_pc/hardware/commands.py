@@ -11,7 +11,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from microtac_farm.errors import ConfigError
+from microtac_farm.common.errors import ConfigError
 
 
 def register(sub) -> None:
