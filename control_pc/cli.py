@@ -242,6 +242,7 @@ def build_parser(full: bool = True) -> argparse.ArgumentParser:
     from control_pc import certs as certs_commands
     from control_pc import rig_check
     from control_pc.experiments import runner as experiment_commands
+    from control_pc.experiments import sweep as sweep_commands
     from control_pc.replay import replay as replay_commands
     from microtac_farm.learning import commands as learning_commands
     from microtac_farm.sim.collection import commands as collection_commands
@@ -249,7 +250,8 @@ def build_parser(full: bool = True) -> argparse.ArgumentParser:
     from microtac_farm.sim.world import commands as world_commands
 
     for module in (collection_commands, twin_commands, learning_commands, world_commands,
-                   experiment_commands, replay_commands, bench_commands, certs_commands, rig_check):
+                   experiment_commands, sweep_commands, replay_commands, bench_commands, certs_commands,
+                   rig_check):
         module.register(sub)
     from control_pc.hardware import commands as hand_commands
 

@@ -200,6 +200,9 @@ def exp1_trial(rig: ExperimentRig, ticklog: TickLog, cfg: Exp1Config, gains: Con
         "trial": trial, "mass_g": mass_g, "input": kind, "duration_s": duration, "grasp_established": grasped,
         "settling_time_s": settle, "steady_state_error_n_per_s": sse,
         "max_error_during_input_n_per_s": m.max_abs_between(t, dfy, t_start, t_end),
+        # the ramp's criterion: from the input's start to the trial's end
+        "max_error_to_end_n_per_s": m.max_abs_between(t, dfy, t_start, t[-1]),
+        "steady_state_error_within_paper": m.within_paper_steady_state(sse),
         "max_grasp_force_pred_n": float(np.nanmax(fz_pred)) if np.any(np.isfinite(fz_pred)) else None,
         "max_grasp_force_true_n": float(np.nanmax(fz_true)) if np.any(np.isfinite(fz_true)) else None,
         "crush_force_n": _max(rows, "true_crush_force_n"),
@@ -210,13 +213,10 @@ def exp1_trial(rig: ExperimentRig, ticklog: TickLog, cfg: Exp1Config, gains: Con
     }
     ff = gains.force_feedback
     out.update(_true_shear_metrics(rows, t, t_start, t_end, ff.window_s, ff.rate))
-    if kind == "step":
-        met = bool(settle <= 0.5)
-    else:
-        met = bool(out["max_error_during_input_n_per_s"] <= 0.25)
-    out["passed"] = m.verdict(bool(grasped), met, m.not_any(out["dropped"], out["crushed"]))
+    out["passed"] = m.exp1_passed(kind, bool(grasped), settle, out["max_error_to_end_n_per_s"],
+                                  out["dropped"], out["crushed"])
     log.info("%s: settle %.2f s, max error %.3f N/s, max Fz %.2f N (crush %.1f), dropped %s, crushed %s: %s",
-             trial, settle, out["max_error_during_input_n_per_s"], out["max_grasp_force_true_n"] or np.nan,
+             trial, settle, out["max_error_to_end_n_per_s"], out["max_grasp_force_true_n"] or np.nan,
              out["crush_force_n"] or np.nan, out["dropped"], out["crushed"], verdict_text(out["passed"]))
     return out
 
@@ -229,10 +229,11 @@ def _true_shear_metrics(rows: list, t: np.ndarray, t_start: float, t_end: float,
     true_fy = _f(rows, "true_fy_sum_n")
     if not np.any(np.isfinite(true_fy)):
         return {"settling_time_true_s": None, "max_error_during_input_true_n_per_s": None,
-                "shear_read_over_true": None}
+                "max_error_to_end_true_n_per_s": None, "shear_read_over_true": None}
     rate = m.backward_rate(t, true_fy, method=rate_method, window_s=window_s)
     return {"settling_time_true_s": m.settling_time_s(t, rate, t_end, 0.05),
             "max_error_during_input_true_n_per_s": m.max_abs_between(t, rate, t_start, t_end),
+            "max_error_to_end_true_n_per_s": m.max_abs_between(t, rate, t_start, t[-1]),
             # from just before the rice to the end of the trial, the grasp at rest at both ends
             "shear_read_over_true": m.read_over_true(t, true_fy, _f(rows, "fy_sum_n"), t_start, t[-1])}
 
@@ -257,7 +258,9 @@ def exp1_baseline_constant(rig: ExperimentRig, ticklog: TickLog, cfg: Exp1Config
     rows = ticklog.snapshot()
     return {"trial": name, "hand_ticks": hand_ticks, "mass_g": mass_g,
             "grasp_force_true_n": float(np.nanmax(_f(rows, "true_fz_sum_n"))),
-            "grasp_force_pred_n": float(np.nanmax(_f(rows, "fz_sum_n"))), **outcome(rig, rows, name, "cup")}
+            "grasp_force_pred_n": float(np.nanmax(_f(rows, "fz_sum_n"))),
+            "crush_force_n": m.crush_force_at(_f(rows, "true_crush_force_n"), _f(rows, "true_crushed")),
+            **outcome(rig, rows, name, "cup")}
 
 
 # ---- experiment 2 ------------------------------------------------------------------------------
@@ -302,6 +305,7 @@ def exp2_trial(rig: ExperimentRig, ticklog: TickLog, cfg: Exp2Config, gains: Con
     out = {"trial": trial, "gravity_scaling": scaling, "grasp_established": grasped, "fill_s": fill_s,
            **outcome(rig, rows, trial, "cup"), "normal_force_from": fz_key,
            "max_grasp_force_true_n": _max(rows, "true_fz_sum_n"),
+           "crush_force_n": m.crush_force_at(_f(rows, "true_crush_force_n"), _f(rows, "true_crushed")),
            "fz_start_n": _finite(fill[0]) if fill.size else None,
            "fz_before_rotation_n": _finite(fill[-1]) if fill.size else None,
            "fz_max_during_rotation_n": _max(rot, fz_key),
