@@ -60,7 +60,8 @@ class Recording:
         return None
 
 
-def _image_number(name: str) -> int:
+def image_number(name: str) -> int:
+    """N of ``image_N.png`` (the last number in the name); -1 when the name holds none."""
     match = _NUMBER.findall(name)
     return int(match[-1]) if match else -1
 
@@ -89,7 +90,7 @@ def read_recording(root: Union[str, os.PathLike], check_files: bool = True) -> R
     if has_time:
         rows.sort(key=lambda r: float(r["time_s"]))
     else:
-        rows.sort(key=lambda r: _image_number(r[image_col]))
+        rows.sort(key=lambda r: image_number(r[image_col]))
     images = [image_dir / r[image_col] for r in rows]
     if check_files:
         missing = [p for p in images if not p.exists()]

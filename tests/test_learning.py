@@ -49,6 +49,79 @@ def test_seeded_splits_are_disjoint_and_reproducible(tiny):
     assert len(concat([a, b])) == 64
 
 
+def write_lab_folder(root, numbers, times_s=None):
+    """A lab-layout folder whose frames are image_<n>.png for ``numbers``, each frame's brightness
+    its number (so a frame can be told from its pixels), z = n / 25 mm."""
+    import csv
+
+    import cv2
+
+    (root / "processed_images").mkdir(parents=True)
+    with open(root / "targets.csv", "w", newline="") as fh:
+        w = csv.writer(fh)
+        cols = ["pose_z", "pose_Rx", "pose_Ry", "fx_n", "fy_n", "fz_n"]
+        w.writerow(["sensor_image"] + (["time_s"] if times_s is not None else []) + cols)
+        for i, n in enumerate(numbers):
+            cv2.imwrite(str(root / "processed_images" / f"image_{n}.png"), np.full((36, 64), n, np.uint8))
+            w.writerow([f"image_{n}.png"] + ([times_s[i]] if times_s is not None else [])
+                       + [n / 25, 0, 0, 0, 0, 0])
+    return root
+
+
+def test_collection_split_holds_out_the_last_frames_collected_and_is_disjoint(tmp_path):
+    from microtac_farm.learning.datasets import collection_split
+
+    numbers = np.random.default_rng(4).permutation(np.arange(1, 101))  # one collection of 100
+    train = load_dataset(write_lab_folder(tmp_path / "train", numbers[:80]), image_params=SMALL)
+    val = load_dataset(write_lab_folder(tmp_path / "val", numbers[80:]), image_params=SMALL)
+    sp = collection_split(train, val, 0.2)
+    assert sp.one_numbering and len(sp.train) == 64  # 80 % of the 80 training frames
+    late_train = sorted(numbers[:80])[64:]  # the 16 training frames collected last
+    assert sp.cut == late_train[0]
+    assert sp.train.collected.max() < sp.cut <= sp.late.collected.min()
+    assert sp.random.collected.max() < sp.cut
+    parts = [set(sp.train.names), set(sp.random.names), set(sp.late.names)]
+    assert not (parts[0] & parts[1] or parts[0] & parts[2] or parts[1] & parts[2])
+    assert set.union(*parts) == {f"image_{n}.png" for n in numbers}  # every frame used once
+    assert set(sp.late.names) == {f"image_{n}.png" for n in numbers if n >= sp.cut}
+    for part in (sp.train, sp.random, sp.late):  # images and targets travel with their names
+        assert np.array_equal(part.images[:, 0, 0], part.collected.astype(np.uint8))
+        assert np.allclose(part.targets[:, 0], part.collected / 25)
+
+
+def test_collection_split_orders_by_capture_time_and_keeps_separately_numbered_val(tmp_path):
+    from microtac_farm.learning.datasets import collection_split
+
+    numbers = np.arange(1, 41)
+    times = list(np.linspace(10.0, 0.0, 40))  # numbered against the clock: time_s decides
+    train = load_dataset(write_lab_folder(tmp_path / "train", numbers, times), image_params=SMALL)
+    val = load_dataset(write_lab_folder(tmp_path / "val", numbers[:10]), image_params=SMALL)
+    sp = collection_split(train, val, 0.25)
+    assert not sp.one_numbering  # val/ reuses train/'s names: numbered apart, all of it is random
+    assert sp.random.names == val.names
+    assert set(sp.late.names) == {f"image_{n}.png" for n in range(1, 11)}  # the latest 10 in time
+    assert len(sp.train) == 30 and not set(sp.train.names) & set(sp.late.names)
+
+
+def test_collection_split_names_what_is_wrong(tiny, tmp_path):
+    from dataclasses import replace
+
+    from microtac_farm.learning.datasets import collection_split
+
+    ds = load_dataset(tiny, image_params=SMALL)
+    for bad in (0.0, 1.0, float("nan")):
+        with pytest.raises(ValueError, match="late_fraction"):
+            collection_split(ds, ds, bad)
+    with pytest.raises(ValueError, match="no late split"):
+        collection_split(ds.subset([0]), ds, 0.2)
+    with pytest.raises(ValueError, match="collection order"):
+        collection_split(replace(ds, collected=None), ds, 0.2)
+    train = load_dataset(write_lab_folder(tmp_path / "t", [1, 2, 3, 4, 5]), image_params=SMALL)
+    val = load_dataset(write_lab_folder(tmp_path / "v", [9]), image_params=SMALL)
+    with pytest.raises(ValueError, match="none is left for the random split"):
+        collection_split(train, val, 0.2)
+
+
 def test_missing_target_column_is_named(tmp_path):
     write_recording(tmp_path, [np.zeros((36, 64), np.uint8)], labels={"pose_z": [1.0]})
     with pytest.raises(Exception, match="fx_n"):
@@ -213,12 +286,27 @@ def test_farm_train_then_eval_end_to_end(two_sensors, tmp_path):
     assert out.returncode == 0, out.stderr
     weights = tmp_path / "w" / "individual" / "index" / "model.pt"
     assert weights.exists() and (tmp_path / "w" / "individual" / "index" / "model.pt.json").exists()
+    # the default split: the last 20 % of train/ in collection order is the late validation set
+    assert "51 training frames; validation: random 64, late 13" in out.stdout
+    assert "images/s" in out.stdout
+    import json
+
+    training = json.loads((weights.parent / "model.pt.json").read_text())["metadata"]["training"]
+    assert training["validation"]["selected_on"] == "late"
+    assert set(training["validation"]["mae"]) == {"random", "late"}
+    assert {"random_loss", "train_images_per_s"} <= set(training["history"][0])
     ev = subprocess.run([PYTHON, "-m", "control_pc.cli", "eval", "--weights", str(weights), "--data",
                          str(two_sensors / "index" / "val"), "--out", str(tmp_path / "o")],
                         capture_output=True, text=True, timeout=120, cwd=REPO)
     assert ev.returncode == 0, ev.stderr
     assert "z_mm" in ev.stdout and "fz_n" in ev.stdout
     assert list((tmp_path / "o" / "eval").glob("*/scatter.png"))
+    ev = subprocess.run([PYTHON, "-m", "control_pc.cli", "eval", "--weights", str(weights), "--data",
+                         str(two_sensors / "index"), "--out", str(tmp_path / "o")],
+                        capture_output=True, text=True, timeout=120, cwd=REPO)
+    assert ev.returncode == 0, ev.stderr  # a sensor folder: the same two validation sets as training
+    summary = json.loads(sorted((tmp_path / "o" / "eval").glob("*/summary.json"))[-1].read_text())
+    assert {k: v["n"] for k, v in summary["sets"].items()} == {"val": 64, "random": 64, "late": 13}
 
 
 @pytest.mark.slow

@@ -31,6 +31,27 @@ def _ints(text: str) -> tuple[int, ...]:
     return tuple(int(v) for v in text.split(",") if v)
 
 
+def _fraction(text: str) -> float:
+    import argparse
+    import math
+
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not (math.isfinite(value) and 0 <= value < 1):
+        raise argparse.ArgumentTypeError(f"a fraction in [0, 1) is needed, got {text}")
+    return value
+
+
+def _mae_table(rows: dict[str, dict[str, float]], sizes: dict[str, int]) -> str:
+    keys = list(next(iter(rows.values())))
+    lines = [f"  {'set':<10} {'frames':>6} " + " ".join(f"{k:>11}" for k in keys)]
+    for name, mae in rows.items():
+        lines.append(f"  {name:<10} {sizes[name]:>6} " + " ".join(f"{mae[k]:>11.4f}" for k in keys))
+    return "\n".join(lines)
+
+
 def _image_params(size: str):
     from microtac_farm.config import ProcessingConfig
 
@@ -60,6 +81,12 @@ def register(subparsers) -> None:
     t.add_argument("--preset-ranges", action="store_true",
                    help="scale labels by the preset's ranges, not each dataset's (for sensors "
                         "collected over different ranges, e.g. the two real TacTips)")
+    t.add_argument("--late-fraction", type=_fraction, default=0.2,
+                   help="hold out this last fraction of the training frames in collection order as "
+                        "the 'late' validation set, which stands in for another collection run "
+                        "(0: train on all of train/, validate on val/ alone)")
+    t.add_argument("--select-on", choices=["late", "random"], default="late",
+                   help="the validation set that picks the best epoch and stops training")
     t.set_defaults(func=run_train)
 
     e = subparsers.add_parser("eval", help="MAE per target and scatter plots of a model on data")
@@ -67,6 +94,10 @@ def register(subparsers) -> None:
     e.add_argument("--data", required=True, help="a labelled lab-layout folder")
     e.add_argument("--preset", default=None, help="label preset (default: from the weights)")
     e.add_argument("--out", default="outputs")
+    e.add_argument("--late-fraction", type=_fraction, default=0.2,
+                   help="also score the late and random validation sets `farm train` holds out "
+                        "(when --data has train/ and val/), or the last fraction of --data's frames "
+                        "in collection order beside the rest; 0: --data's frames only")
     e.set_defaults(func=run_eval)
 
     c = subparsers.add_parser("compare", help="the paper's comparison of the four strategies")
@@ -189,9 +220,9 @@ def run_export(args) -> int:
 
 
 def run_train(args) -> int:
-    from microtac_farm.learning.datasets import load_dataset
+    from microtac_farm.learning.datasets import collection_split, load_dataset
     from microtac_farm.learning.strategies import run_strategy
-    from microtac_farm.learning.training import TrainConfig
+    from microtac_farm.learning.training import TrainConfig, model_scores
     from microtac_farm.model.cnn import CNNArchitecture
     from microtac_farm.model.onnx_runtime import export_onnx
     from microtac_farm.model.weights import WeightsMetadata, load_weights, save_weights
@@ -199,14 +230,27 @@ def run_train(args) -> int:
     root = Path(args.data)
     sensors = [s for s in args.sensors.split(",") if s]
     params = _image_params(args.size)
-    data = {}
+    data, monitor, splits = {}, {}, {}
     for s in sensors:
         folder = root / s
         if not (folder / "train").is_dir() or not (folder / "val").is_dir():
             raise FarmError(f"{folder} needs train/ and val/ folders (run `farm datasets --out {root}`)")
         own = not args.preset_ranges
-        data[s] = (load_dataset(folder / "train", args.preset, params, progress=True, collection_ranges=own),
-                   load_dataset(folder / "val", args.preset, params, progress=True, collection_ranges=own))
+        train_ds = load_dataset(folder / "train", args.preset, params, progress=True, collection_ranges=own)
+        val_ds = load_dataset(folder / "val", args.preset, params, progress=True, collection_ranges=own)
+        if args.late_fraction > 0:
+            try:
+                sp = collection_split(train_ds, val_ds, args.late_fraction)
+            except ValueError as exc:
+                raise FarmError(f"--late-fraction {args.late_fraction}: {exc}") from exc
+            splits[s] = sp
+            chosen, other = ("late", "random") if args.select_on == "late" else ("random", "late")
+            data[s] = (sp.train, getattr(sp, chosen))
+            monitor[s] = {other: getattr(sp, other)}
+            print(f"{s}: {len(sp.train)} training frames; validation: random {len(sp.random)}, late "
+                  f"{len(sp.late)} (collected from {sp.cut:g} on); the best epoch is chosen on {chosen}")
+        else:
+            data[s] = (train_ds, val_ds)
     labels = data[sensors[0]][0].labels
     arch = CNNArchitecture(conv_filters=args.filters, dense_units=args.dense,
                            input_shape=(params.size[1], params.size[0]), n_outputs=len(labels))
@@ -218,37 +262,79 @@ def run_train(args) -> int:
     pretrained = load_weights(args.pretrained)[1] if args.pretrained else None
     t0 = time.perf_counter()
     models = run_strategy(args.strategy, data, arch, cfg, progress=True, pretrained=pretrained,
-                          finetune_cfg=finetune)
+                          finetune_cfg=finetune, monitor=monitor)
     for s, m in models.items():
         finger = s if s in FINGERS and m.finger is not None else None
+        training = {"strategy": args.strategy, "stages": m.stages, "seconds": m.seconds,
+                    "config": cfg.to_dict(), "data": str(root), "history": m.history}
+        rates = [h["train_images_per_s"] for h in m.history if "train_images_per_s" in h]
+        if s in splits:
+            from microtac_farm.model.cnn import PoseForceCNN
+
+            net = PoseForceCNN(arch)
+            net.load_state_dict(m.state)
+            sp = splits[s]
+            maes = {"random": model_scores(net, sp.random, args.device).mae,
+                    "late": model_scores(net, sp.late, args.device).mae}
+            training["validation"] = {"split": sp.describe(), "late_fraction": args.late_fraction,
+                                      "selected_on": args.select_on, "mae": maes}
+            print(f"{s}: MAE per target on the two validation sets (late: the last "
+                  f"{args.late_fraction:.0%} collected, as another run)")
+            print(_mae_table(maes, {"random": len(sp.random), "late": len(sp.late)}))
         meta = WeightsMetadata(architecture=arch, image=params, labels=labels, finger=finger,
-                               sensor=s, training={"strategy": args.strategy, "stages": m.stages,
-                                                   "seconds": m.seconds, "config": cfg.to_dict(),
-                                                   "data": str(root), "history": m.history})
+                               sensor=s, training=training)
         path = save_weights(Path(args.out) / args.strategy / s / "model.pt", m.state, meta)
         export_onnx(path)  # what a node without torch runs
         best = min((h["val_loss"] for h in m.history), default=float("nan"))
-        print(f"{s}: {path} (+ .onnx; best validation loss {best:.5f}, {m.seconds / 60:.1f} min)")
+        rate = f", {sum(rates) / len(rates):.0f} images/s" if rates else ""
+        print(f"{s}: {path} (+ .onnx; best validation loss {best:.5f}, {m.seconds / 60:.1f} min{rate})")
     print(f"strategy {args.strategy}: {time.perf_counter() - t0:.0f} s in all")
     return 0
 
 
 def run_eval(args) -> int:
+    import numpy as np
+
     from microtac_farm import resources
-    from microtac_farm.learning.datasets import load_dataset
+    from microtac_farm.learning.datasets import collection_split, load_dataset
     from microtac_farm.learning.evaluate import evaluate, plot_scatter
     from microtac_farm.model.predictor import TorchPredictor
 
     pred = TorchPredictor(resources.user_path(args.weights))  # weights/index/model.pt: the shipped one
     preset = args.preset or ("microtac" if pred.output_keys[-1] == "fz_n" else "tactip_real")
-    ds = load_dataset(args.data, preset, pred.metadata.processing(), progress=True)
+    data = Path(args.data)
+    sets: dict = {}
+    if (data / "train").is_dir() and (data / "val").is_dir():  # a sensor folder: farm train's split
+        train_ds = load_dataset(data / "train", preset, pred.metadata.processing(), progress=True)
+        ds = load_dataset(data / "val", preset, pred.metadata.processing(), progress=True)
+        sets["val"] = ds
+        if args.late_fraction > 0:
+            try:
+                sp = collection_split(train_ds, ds, args.late_fraction)
+            except ValueError as exc:
+                raise FarmError(f"--late-fraction {args.late_fraction}: {exc}") from exc
+            sets["random"], sets["late"] = sp.random, sp.late
+    else:
+        ds = load_dataset(data, preset, pred.metadata.processing(), progress=True)
+        sets["all"] = ds
+        if args.late_fraction > 0 and ds.collected is not None and len(ds) >= 2:
+            rank = np.argsort(ds.collected, kind="stable")
+            n_late = max(1, int(round(args.late_fraction * len(ds))))
+            sets["early"], sets["late"] = ds.subset(rank[:-n_late]), ds.subset(rank[-n_late:])
     scores = evaluate(pred, ds)
+    maes = {name: (scores if part is ds else evaluate(pred, part)).mae for name, part in sets.items()}
     folder = run_folder(args.out, "eval")
-    png = plot_scatter(scores, folder / "scatter.png", title=f"{args.weights} on {args.data}")
-    (folder / "summary.json").write_text(json.dumps({"weights": args.weights, "data": args.data,
-                                                      "n": len(ds), "mae": scores.mae}, indent=2))
-    print(f"{len(ds)} frames of {args.data}; MAE per target:")
+    png = plot_scatter(scores, folder / "scatter.png", title=f"{args.weights} on {ds.root}")
+    (folder / "summary.json").write_text(json.dumps({
+        "weights": args.weights, "data": args.data, "n": len(ds), "mae": scores.mae,
+        "late_fraction": args.late_fraction,
+        "sets": {k: {"n": len(v), "mae": maes[k]} for k, v in sets.items()},
+    }, indent=2))
+    print(f"{len(ds)} frames of {ds.root}; MAE per target:")
     for key, value in scores.mae.items():
         print(f"  {key:<12} {value:.4f}")
+    if len(sets) > 1:
+        print(f"by collection order (late: the last {args.late_fraction:.0%} collected):")
+        print(_mae_table(maes, {k: len(v) for k, v in sets.items()}))
     print(f"wrote {png} and {folder / 'summary.json'}")
     return 0

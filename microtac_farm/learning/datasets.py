@@ -21,6 +21,7 @@ Example::
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -32,7 +33,7 @@ from microtac_farm.config import ProcessingConfig
 from microtac_farm.errors import FrameError
 from microtac_farm.model.labels import MICROTAC_LABELS, LabelSpec, to_unit_range
 from microtac_farm.processing import process_frame
-from microtac_farm.recordings import load_frame, read_recording
+from microtac_farm.recordings import image_number, load_frame, read_recording
 
 
 @dataclass(frozen=True)
@@ -68,6 +69,9 @@ class TactileDataset:
     image_params: ProcessingConfig
     names: list[str]
     sensor: str = ""
+    # each frame's place in its collection: the CSV's ``time_s`` when it has one, else the N of
+    # image_N.png (the lab's tools number frames in the order they take them); None: unknown
+    collected: Optional[np.ndarray] = None
 
     def __len__(self) -> int:
         return len(self.images)
@@ -78,7 +82,8 @@ class TactileDataset:
     def subset(self, indices: Sequence[int]) -> TactileDataset:
         idx = np.asarray(indices)
         return replace(self, images=self.images[idx], targets=self.targets[idx],
-                       names=[self.names[i] for i in idx])
+                       names=[self.names[i] for i in idx],
+                       collected=None if self.collected is None else self.collected[idx])
 
     def torch(self, augment_shift_px: int = 0, seed: int = 0, augment_noise_std: float = 0.0):
         from microtac_farm.learning.torch_data import TorchTactileDataset
@@ -97,7 +102,9 @@ def concat(datasets: Sequence[TactileDataset]) -> TactileDataset:
                    images=np.concatenate([d.images for d in datasets]),
                    targets=np.concatenate([d.targets for d in datasets]),
                    names=[n for d in datasets for n in d.names],
-                   sensor="+".join(d.sensor for d in datasets))
+                   sensor="+".join(d.sensor for d in datasets),
+                   collected=None if any(d.collected is None for d in datasets)
+                   else np.concatenate([d.collected for d in datasets]))
 
 
 def split(ds: TactileDataset, fraction: float, seed: int) -> tuple[TactileDataset, TactileDataset]:
@@ -105,6 +112,67 @@ def split(ds: TactileDataset, fraction: float, seed: int) -> tuple[TactileDatase
     order = np.random.default_rng(seed).permutation(len(ds))
     cut = int(round(fraction * len(ds)))
     return ds.subset(order[:cut]), ds.subset(order[cut:])
+
+
+@dataclass
+class CollectionSplit:
+    """Training frames and two validation sets: ``random`` (frames drawn at random from the same
+    stretch of collection as ``train``) and ``late`` (the last frames collected, after every
+    training frame), which stands in for a second collection run of the sensor."""
+
+    train: TactileDataset
+    random: TactileDataset
+    late: TactileDataset
+    cut: float  # the collection key (image number or time_s) where ``late`` begins
+    one_numbering: bool  # train and val folders numbered as one collection (no shared names)
+
+    def describe(self) -> dict:
+        return {"train": len(self.train), "random": len(self.random), "late": len(self.late),
+                "late_from": self.cut, "one_numbering": self.one_numbering}
+
+
+def _with_order(ds: TactileDataset, what: str) -> np.ndarray:
+    if ds.collected is None or len(ds.collected) != len(ds):
+        raise ValueError(f"{ds.root}: the {what} frames carry no collection order (no time_s column"
+                         " and no image_N numbers), so no split by collection order can be made")
+    return np.asarray(ds.collected, dtype=float)
+
+
+def collection_split(train: TactileDataset, val: TactileDataset, late_fraction: float = 0.2
+                     ) -> CollectionSplit:
+    """Hold out the last ``late_fraction`` of the training frames in collection order as ``late``.
+
+    When ``train`` and ``val`` share no frame names they are one collection split at random (the
+    lab's layout): the validation frames collected at or after the cut join ``late`` and the rest
+    form ``random``, so no validation frame shares a stretch of time with the other set. Folders
+    numbered separately (each from image_1) keep all of ``val`` as ``random``."""
+    if not (math.isfinite(late_fraction) and 0 < late_fraction < 1):
+        raise ValueError(f"late_fraction must be in (0, 1), got {late_fraction!r}")
+    order = _with_order(train, "training")
+    n_late = int(round(late_fraction * len(train)))
+    if not 1 <= n_late < len(train):
+        raise ValueError(f"{train.root}: {len(train)} training frames leave no late split of "
+                         f"{late_fraction:.0%} (it would hold {n_late})")
+    rank = np.argsort(order, kind="stable")
+    early_idx, late_idx = rank[: len(train) - n_late], rank[len(train) - n_late:]
+    cut = float(order[late_idx[0]])
+    if float(order[early_idx[-1]]) == cut:
+        raise ValueError(f"{train.root}: frames on both sides of the late split share collection key "
+                         f"{cut:g}; the collection order cannot separate them")
+    one_numbering = not set(train.names) & set(val.names)
+    late_parts = [train.subset(late_idx)]
+    random = val
+    if one_numbering:
+        val_order = _with_order(val, "validation")
+        random = val.subset(np.flatnonzero(val_order < cut))
+        late_parts.append(val.subset(np.flatnonzero(val_order >= cut)))
+        if len(random) == 0:
+            raise ValueError(f"{val.root}: every validation frame was collected at or after the late "
+                             f"split's start ({cut:g}); none is left for the random split")
+    late = concat(late_parts) if len(late_parts) > 1 else late_parts[0]
+    late = replace(late, root=train.root, sensor=train.sensor)
+    return CollectionSplit(train=train.subset(early_idx), random=random, late=late, cut=cut,
+                           one_numbering=one_numbering)
 
 
 def _ranges_from_collection(root: Path, targets: Sequence[Target]) -> list[LabelSpec]:
@@ -154,6 +222,11 @@ def load_dataset(root, preset: str = "microtac", image_params: Optional[Processi
         iterator = tqdm(paths, desc=f"loading {root}", unit="img", leave=False)
     images = np.stack([process_frame(load_frame(p), params) for p in iterator])
     values = np.stack([rec.column(t.column) for t in targets], axis=1)[: len(paths)]
+    if rec.times_s is not None:
+        collected = np.asarray(rec.times_s[: len(paths)], dtype=float)
+    else:
+        numbers = [image_number(p.name) for p in paths]
+        collected = None if min(numbers) < 0 else np.asarray(numbers, dtype=float)
     sensor = ""
     if (root / "collect_params.json").exists():
         try:
@@ -162,4 +235,4 @@ def load_dataset(root, preset: str = "microtac", image_params: Optional[Processi
             sensor = ""
     return TactileDataset(root=root, images=images, targets=values, labels=labels,
                           image_params=params, names=[p.name for p in paths],
-                          sensor=sensor or root.parent.name)
+                          sensor=sensor or root.parent.name, collected=collected)

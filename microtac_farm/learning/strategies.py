@@ -41,31 +41,41 @@ class TrainedModel:
     stages: list = field(default_factory=list)  # what it was trained on, in order
 
 
+Monitor = dict[str, dict[str, TactileDataset]]  # finger -> {name: a set scored each epoch}
+
+
 def _fit(arch: CNNArchitecture, train_ds, val_ds, cfg: TrainConfig, init: Optional[dict],
-         label: str, progress: bool) -> TrainResult:
+         label: str, progress: bool, monitor: Optional[dict[str, TactileDataset]] = None) -> TrainResult:
     model = PoseForceCNN(arch)
     if init is not None:
         model.load_state_dict(init)
-    return train(model, train_ds, val_ds, cfg, progress=progress, label=label)
+    return train(model, train_ds, val_ds, cfg, progress=progress, label=label, monitor=monitor)
 
 
 def run_strategy(strategy: str, data: Data, arch: CNNArchitecture, cfg: TrainConfig,
                  progress: bool = True, pretrained: Optional[dict] = None,
-                 finetune_cfg: Optional[TrainConfig] = None) -> dict[str, TrainedModel]:
-    """Train by ``strategy``; ``pretrained`` (a state dict) skips the aggregate stage of transfer."""
+                 finetune_cfg: Optional[TrainConfig] = None,
+                 monitor: Optional[Monitor] = None) -> dict[str, TrainedModel]:
+    """Train by ``strategy``; ``pretrained`` (a state dict) skips the aggregate stage of transfer.
+
+    ``monitor``: per sensor, sets scored every epoch besides the validation set (``train``'s)."""
     if strategy not in STRATEGIES:
         raise ValueError(f"strategy {strategy!r} is not one of {STRATEGIES}")
     fingers = list(data)
+    monitor = monitor or {}
+
+    def watch(f: str) -> Optional[dict[str, TactileDataset]]:
+        return monitor.get(f)
     if strategy == "individual":
         out = {}
         for f in fingers:
-            r = _fit(arch, *data[f], cfg, None, f"individual {f}", progress)
+            r = _fit(arch, *data[f], cfg, None, f"individual {f}", progress, watch(f))
             out[f] = TrainedModel(r.best_state, r.seconds, f, r.history, [f])
         return out
     if strategy == "progressive":
         state, seconds, history = None, 0.0, []
         for f in fingers:
-            r = _fit(arch, *data[f], cfg, state, f"progressive {f}", progress)
+            r = _fit(arch, *data[f], cfg, state, f"progressive {f}", progress, watch(f))
             state, seconds = r.best_state, seconds + r.seconds
             history += [{**h, "stage": f} for h in r.history]
         return {f: TrainedModel(state, seconds, None, history, fingers) for f in fingers}
@@ -73,7 +83,9 @@ def run_strategy(strategy: str, data: Data, arch: CNNArchitecture, cfg: TrainCon
     if pretrained is None:
         agg_train = concat([data[f][0] for f in fingers])
         agg_val = concat([data[f][1] for f in fingers])
-        r = _fit(arch, agg_train, agg_val, cfg, None, "aggregate", progress)
+        names = set.intersection(*(set(monitor.get(f, {})) for f in fingers))
+        agg_watch = {n: concat([monitor[f][n] for f in fingers]) for n in sorted(names)}
+        r = _fit(arch, agg_train, agg_val, cfg, None, "aggregate", progress, agg_watch or None)
         agg = TrainedModel(r.best_state, r.seconds, None, r.history, ["+".join(fingers)])
     else:
         agg = TrainedModel(pretrained, 0.0, None, [], ["pretrained"])
@@ -81,7 +93,8 @@ def run_strategy(strategy: str, data: Data, arch: CNNArchitecture, cfg: TrainCon
         return {f: agg for f in fingers}
     out = {}
     for f in fingers:
-        r = _fit(arch, *data[f], finetune_cfg or cfg, copy.deepcopy(agg.state), f"transfer {f}", progress)
+        r = _fit(arch, *data[f], finetune_cfg or cfg, copy.deepcopy(agg.state), f"transfer {f}", progress,
+                 watch(f))
         out[f] = TrainedModel(r.best_state, agg.seconds + r.seconds, f,
                               [{**h, "stage": "aggregate"} for h in agg.history]
                               + [{**h, "stage": f} for h in r.history], agg.stages + [f])

@@ -102,9 +102,29 @@ def evaluate_loss(model: nn.Module, ds: TactileDataset, device: torch.device, ba
     return total / max(n, 1)
 
 
+def model_scores(model: nn.Module, ds: TactileDataset, device: str = "cpu", batch_size: int = 64):
+    """``Scores`` (MAE per target in physical units) of an in-memory model on ``ds``."""
+    from microtac_farm.learning.evaluate import Scores
+    from microtac_farm.model.labels import from_unit_range, output_keys
+
+    dev = resolve_device(device)
+    model.to(dev).eval()
+    outs = []
+    with torch.inference_mode():
+        for i in range(0, len(ds), batch_size):
+            x = torch.from_numpy(np.ascontiguousarray(ds.images[i: i + batch_size])).to(dev)
+            outs.append(model(x.unsqueeze(1).float().div_(255.0)).to("cpu", torch.float64).numpy())
+    preds = from_unit_range(np.concatenate(outs), ds.labels)
+    return Scores(keys=output_keys(ds.labels), predictions=preds, targets=ds.targets, labels=ds.labels)
+
+
 def train(model: nn.Module, train_ds: TactileDataset, val_ds: TactileDataset, cfg: TrainConfig,
-          progress: bool = True, label: str = "") -> TrainResult:
-    """Train ``model`` in place from its current weights; returns the best epoch's state."""
+          progress: bool = True, label: str = "",
+          monitor: Optional[dict[str, TactileDataset]] = None) -> TrainResult:
+    """Train ``model`` in place from its current weights; returns the best epoch's state.
+
+    ``val_ds`` chooses the best epoch and drives the plateau and early stop; each of ``monitor``'s
+    sets is scored every epoch too (``<name>_loss`` in the history), chosen by nothing."""
     torch.manual_seed(cfg.seed)
     np.random.seed(cfg.seed)
     if cfg.threads:
@@ -148,10 +168,14 @@ def train(model: nn.Module, train_ds: TactileDataset, val_ds: TactileDataset, cf
             decay.step()
             total += float(supervised.detach()) * len(y)  # the val loss's measure, to compare with it
             n += len(y)
+        train_s = time.perf_counter() - t0
         val = evaluate_loss(model, val_ds, device)
         lr_now = opt.param_groups[0]["lr"]
         best.history.append({"epoch": epoch, "train_loss": total / max(n, 1), "val_loss": val,
-                             "lr": lr_now, "seconds": time.perf_counter() - t0})
+                             "lr": lr_now, "seconds": time.perf_counter() - t0,
+                             "train_images_per_s": n / max(train_s, 1e-9)})
+        for name, ds in (monitor or {}).items():
+            best.history[-1][f"{name}_loss"] = evaluate_loss(model, ds, device)
         if cfg.consistency_weight > 0:  # the unweighted mean squared disagreement of the two draws
             best.history[-1]["train_consistency"] = total_consistency / max(n, 1)
         if val < best.best_val_loss - 1e-7:
@@ -167,7 +191,8 @@ def train(model: nn.Module, train_ds: TactileDataset, val_ds: TactileDataset, cf
             log.info("%s: validation loss flat for %d epochs, learning rate x%.2f", label,
                      cfg.plateau_patience, cfg.plateau_factor)
         if bar is not None:
-            bar.set_postfix(train=f"{total / max(n, 1):.4f}", val=f"{val:.4f}", best=best.best_epoch)
+            bar.set_postfix(train=f"{total / max(n, 1):.4f}", val=f"{val:.4f}", best=best.best_epoch,
+                            img_s=f"{n / max(train_s, 1e-9):.0f}")
             bar.update(1)
         if since_best >= cfg.early_stop_patience:
             best.stopped_early = True
