@@ -166,6 +166,56 @@ def test_training_reduces_the_loss_and_keeps_the_best_epoch(tiny):
     assert result.history[result.best_epoch]["val_loss"] == result.best_val_loss
 
 
+def test_channels_last_training_computes_the_same_gradients_and_saves_standard_weights(tiny):
+    ds = load_dataset(tiny, image_params=SMALL)
+    tr, va = split(ds, 0.75, seed=0)
+    for layout in (False, True):
+        cfg = TrainConfig(epochs=2, lr=3e-3, augment_shift_px=2, channels_last=layout)
+        result = train(PoseForceCNN(ARCH), tr, va, cfg, progress=False)
+        assert all(v.is_contiguous() for v in result.best_state.values())  # what save_weights expects
+        assert all(h["train_images_per_s"] > 0 for h in result.history)
+    # textured frames: the tiny set's are uniform, whose first-layer gradients batch norm cancels
+    x = torch.rand(16, 1, 36, 64, generator=torch.Generator().manual_seed(0))
+    y = torch.from_numpy(tr.scaled_targets()[:16])
+    grads = {}
+    for layout in (torch.contiguous_format, torch.channels_last):  # Adam's later steps amplify
+        torch.manual_seed(0)  # rounding, so the layouts are compared on one step's arithmetic
+        model = PoseForceCNN(ARCH).to(memory_format=layout)
+        torch.nn.functional.mse_loss(model(x.contiguous(memory_format=layout)), y).backward()
+        grads[layout] = {k: p.grad.clone() for k, p in model.named_parameters()}
+    for key, g in grads[torch.contiguous_format].items():
+        assert torch.allclose(g, grads[torch.channels_last][key], rtol=1e-3, atol=1e-6), key
+
+
+def test_device_cuda_without_a_gpu_says_what_to_do():
+    from microtac_farm.learning.training import resolve_device
+
+    if torch.cuda.is_available():
+        assert resolve_device("cuda").type == "cuda"
+    else:
+        with pytest.raises(RuntimeError, match="torch sees no CUDA GPU"):
+            resolve_device("cuda")
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(),
+                    reason="torch sees no CUDA GPU here (a CPU build of torch, or no GPU/driver)")
+def test_training_on_cuda_learns_and_returns_cpu_weights(tiny):
+    from microtac_farm.learning.training import model_scores
+
+    ds = load_dataset(tiny, image_params=SMALL)
+    tr, va = split(ds, 0.75, seed=0)
+    torch.manual_seed(0)
+    model = PoseForceCNN(ARCH)
+    result = train(model, tr, va, TrainConfig(epochs=8, lr=3e-3, augment_shift_px=0, device="cuda"),
+                   progress=False)
+    losses = [h["val_loss"] for h in result.history]
+    assert min(losses) < losses[0]
+    assert all(v.device.type == "cpu" for v in result.best_state.values())
+    model.load_state_dict(result.best_state)
+    untrained = model_scores(PoseForceCNN(ARCH), va, "cuda").mae["z_mm"]
+    assert model_scores(model, va, "cuda").mae["z_mm"] < untrained
+
+
 def test_consistency_training_makes_the_outputs_less_sensitive_to_camera_noise(tiny):
     ds = load_dataset(tiny, image_params=SMALL)
     tr, va = split(ds, 0.75, seed=0)

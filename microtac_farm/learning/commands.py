@@ -87,6 +87,10 @@ def register(subparsers) -> None:
                         "(0: train on all of train/, validate on val/ alone)")
     t.add_argument("--select-on", choices=["late", "random"], default="late",
                    help="the validation set that picks the best epoch and stops training")
+    t.add_argument("--limit", type=int, default=None,
+                   help="read only the first N frames of each set in collection order (a reduced run)")
+    t.add_argument("--no-channels-last", dest="channels_last", action="store_false",
+                   help="train in the standard NCHW memory layout (channels-last is faster on a CPU)")
     t.set_defaults(func=run_train)
 
     e = subparsers.add_parser("eval", help="MAE per target and scatter plots of a model on data")
@@ -236,8 +240,12 @@ def run_train(args) -> int:
         if not (folder / "train").is_dir() or not (folder / "val").is_dir():
             raise FarmError(f"{folder} needs train/ and val/ folders (run `farm datasets --out {root}`)")
         own = not args.preset_ranges
-        train_ds = load_dataset(folder / "train", args.preset, params, progress=True, collection_ranges=own)
-        val_ds = load_dataset(folder / "val", args.preset, params, progress=True, collection_ranges=own)
+        if args.limit is not None and args.limit < 2:
+            raise FarmError(f"--limit must be at least 2 frames, got {args.limit}")
+        train_ds = load_dataset(folder / "train", args.preset, params, limit=args.limit, progress=True,
+                                collection_ranges=own)
+        val_ds = load_dataset(folder / "val", args.preset, params, limit=args.limit, progress=True,
+                              collection_ranges=own)
         if args.late_fraction > 0:
             try:
                 sp = collection_split(train_ds, val_ds, args.late_fraction)
@@ -255,7 +263,7 @@ def run_train(args) -> int:
     arch = CNNArchitecture(conv_filters=args.filters, dense_units=args.dense,
                            input_shape=(params.size[1], params.size[0]), n_outputs=len(labels))
     cfg = TrainConfig(epochs=args.epochs, lr=args.lr, augment_shift_px=args.shift, seed=args.seed,
-                      device=args.device, threads=args.threads)
+                      device=args.device, threads=args.threads, channels_last=args.channels_last)
     finetune = None
     if args.finetune_epochs:
         finetune = dataclasses.replace(cfg, epochs=args.finetune_epochs)

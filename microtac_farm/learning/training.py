@@ -13,7 +13,6 @@ Example::
 
 from __future__ import annotations
 
-import copy
 import logging
 import math
 import time
@@ -49,6 +48,9 @@ class TrainConfig:
     seed: int = 0
     device: str = "cpu"
     threads: Optional[int] = None  # torch CPU threads (None: torch's default)
+    # the model's activations in channels-last (NHWC) memory order: oneDNN's own layout on a CPU,
+    # which spares it a reorder around every convolution and pooling; the weights saved are the same
+    channels_last: bool = True
 
     def __post_init__(self) -> None:
         problems = []
@@ -102,6 +104,11 @@ def evaluate_loss(model: nn.Module, ds: TactileDataset, device: torch.device, ba
     return total / max(n, 1)
 
 
+def _saved_state(model: nn.Module) -> dict:
+    """A copy of the weights on the CPU in the standard (contiguous) layout, whatever the training's."""
+    return {k: v.detach().cpu().contiguous().clone() for k, v in model.state_dict().items()}
+
+
 def model_scores(model: nn.Module, ds: TactileDataset, device: str = "cpu", batch_size: int = 64):
     """``Scores`` (MAE per target in physical units) of an in-memory model on ``ds``."""
     from microtac_farm.learning.evaluate import Scores
@@ -130,15 +137,15 @@ def train(model: nn.Module, train_ds: TactileDataset, val_ds: TactileDataset, cf
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     device = resolve_device(cfg.device)
-    model.to(device)
+    layout = torch.channels_last if cfg.channels_last else torch.contiguous_format
+    model.to(device, memory_format=layout)
     generator = torch.Generator().manual_seed(cfg.seed)
     loader = DataLoader(train_ds.torch(cfg.augment_shift_px, cfg.seed, cfg.augment_noise_std),
                         batch_size=cfg.batch_size, shuffle=True, generator=generator, drop_last=False)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, betas=cfg.betas)
     plateau = [1.0]  # reduced on plateau; multiplies the time-decayed rate
     decay = torch.optim.lr_scheduler.LambdaLR(opt, lambda t: plateau[0] / (1.0 + cfg.decay * t))
-    best = TrainResult(best_state=copy.deepcopy(model.state_dict()), best_epoch=-1,
-                       best_val_loss=float("inf"))
+    best = TrainResult(best_state=_saved_state(model), best_epoch=-1, best_val_loss=float("inf"))
     since_best, since_reduce = 0, 0
     t_start = time.perf_counter()
     bar = None
@@ -151,7 +158,7 @@ def train(model: nn.Module, train_ds: TactileDataset, val_ds: TactileDataset, cf
         t0 = time.perf_counter()
         total, total_consistency, n = 0.0, 0.0, 0
         for x, y in loader:
-            x, y = x.to(device), y.to(device)
+            x, y = x.to(device, memory_format=layout), y.to(device)
             opt.zero_grad(set_to_none=True)
             if cfg.consistency_weight > 0:
                 sd = cfg.consistency_noise_std / 255.0
@@ -180,7 +187,7 @@ def train(model: nn.Module, train_ds: TactileDataset, val_ds: TactileDataset, cf
             best.history[-1]["train_consistency"] = total_consistency / max(n, 1)
         if val < best.best_val_loss - 1e-7:
             best.best_val_loss, best.best_epoch = val, epoch
-            best.best_state = copy.deepcopy({k: v.detach().cpu() for k, v in model.state_dict().items()})
+            best.best_state = _saved_state(model)
             since_best = since_reduce = 0
         else:
             since_best += 1
