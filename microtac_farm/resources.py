@@ -26,7 +26,7 @@ import os
 from pathlib import Path
 from typing import Union
 
-from microtac_farm.errors import ConfigError
+from microtac_farm.common.errors import ConfigError
 
 log = logging.getLogger(__name__)
 

@@ -10,10 +10,10 @@ import pytest
 from control_pc.control.loop import Command, ControlLoop, LoopConfig
 from control_pc.farm.reading import Reading
 from control_pc.hardware.mock import MockArm, MockHand, WorldState, mock_rig
-from control_pc.world.api import WorldAPI
-from control_pc.world.params import load_world_params
-from control_pc.world.world import World
 from microtac_farm import FINGERS
+from microtac_farm.sim.world.api import WorldAPI
+from microtac_farm.sim.world.params import load_world_params
+from microtac_farm.sim.world.world import World
 
 
 class CountingWorld:

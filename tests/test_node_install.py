@@ -83,7 +83,7 @@ def test_a_node_with_the_shipped_model_never_imports_torch(tmp_path, node_instal
     env, log = node_install_env
     ns_port, node_port = free_port(), free_port()
     live = "/live/" in config
-    overrides = {"source.renderer_args.provider_args.ns_port": ns_port} if live else None
+    overrides = {"source.world.ns_port": ns_port} if live else None
     with LocalFarm(ns_port=ns_port, log_dir=tmp_path / "logs") as local:
         local.start_name_server()
         if live:  # the world service is the control PC's: it runs without the blocker
@@ -109,8 +109,8 @@ def test_a_stale_onnx_export_is_refused_without_torch_by_name(tmp_path, node_ins
     with open(folder / "model.pt", "ab") as fh:
         fh.write(b"\0")  # other bytes than the export was made from
     weights = str(folder / "model.pt")
-    code = ("from microtac_farm.model.onnx_runtime import onnx_for\n"
-            "from microtac_farm.errors import WeightsError\n"
+    code = ("from microtac_farm.node.model.onnx_runtime import onnx_for\n"
+            "from microtac_farm.common.errors import WeightsError\n"
             f"try:\n    onnx_for({weights!r})\nexcept WeightsError as exc:\n    print(exc)\n")
     done = subprocess.run([PYTHON, "-c", code], env={**os.environ, **env, "MICROTAC_CACHE": str(tmp_path)},
                           capture_output=True, text=True, timeout=60)

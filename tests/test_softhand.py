@@ -443,7 +443,7 @@ def test_farm_hand_repairs_broken_stored_limits(emulator, capsys):
 
 def test_describe_on_the_mock_hand():
     from control_pc.hardware.mock import MockHand
-    from control_pc.world.api import WorldAPI
+    from microtac_farm.sim.world.api import WorldAPI
 
     info = MockHand(WorldAPI()).describe()
     assert set(info) >= {"name", "limits_ticks", "position_ticks", "current_ma"}

@@ -4,7 +4,10 @@ Rigs:
 
 - ``embedded`` (default): everything started here as separate processes, as on the rig: a name
   server, the world service, five sensor nodes rendering the world live with the twin and running
-  the shipped models, the farm client, the control loop at 60 Hz on the mock hand and arm.
+  the shipped models, the farm client, the control loop at 60 Hz on the mock hand and arm. A
+  process that dies is restarted (a node by its loaded standby, at once); a trial a death stopped
+  is abandoned, and a death past ``--max-restarts`` ends the run in one line with the summary of
+  the trials that finished (docs/reliability.md).
 - ``lockstep``: the same world, fingertips (the nodes' pipeline and models, in-process) and loop
   on the simulated clock.
 - ``--farm HOST:PORT``: an existing farm; with ``--hand`` / ``--arm`` real hardware
@@ -15,6 +18,10 @@ Configs, gains and the shipped models come from the data root (``microtac_farm.r
 run writes ``outputs/<exp>/<timestamp>/`` under the working folder: ``config.json``, ``log.txt``,
 ``ticks.csv`` (every control tick, flushed as written), ``trials.jsonl`` (each trial's metrics as it
 ends), and at the end ``summary.json``, ``summary.md`` and the plots.
+
+A trial passes, fails, or is not judged (``passed``: true, false, null) when what became of the
+object is not known (the real rig, no answer at the console): it never counts as passed. The exit
+status is 0 when every trial passed, 1 when one failed, 3 when none failed but one was not judged.
 """
 
 from __future__ import annotations
@@ -38,12 +45,12 @@ from control_pc.experiments.rig import (
     ConsoleExperimenter,
     LiveExperimentRig,
     LockstepExperimentRig,
-    WorldExperimenter,
 )
 from control_pc.experiments.summary import summarise_run, timing_warning, write_summary
 from microtac_farm import FINGERS, resources
-from microtac_farm.errors import ConfigError, FarmError
-from microtac_farm.runs import run_folder
+from microtac_farm.common.errors import ConfigError, FarmError
+from microtac_farm.common.runs import run_folder
+from microtac_farm.sim.world.experimenter import WorldExperimenter
 
 log = logging.getLogger(__name__)
 
@@ -53,16 +60,29 @@ def _weights_overrides(runtime: str) -> dict:
 
 
 class _Embedded:
-    """Name server + world + five live nodes + farm, all local; closes them all."""
+    """Name server + world + five live nodes + farm, all local and supervised (a child that dies
+    is started again, ``RestartPolicy``; each node has a loaded standby that takes over at once);
+    closes them all, also when the start-up fails or is interrupted."""
 
     def __init__(self, folder: Path, runtime: str, oracle: bool = False, speed: float = 1.0,
-                 rate_hz: float = 60.0):
+                 rate_hz: float = 60.0, max_restarts: int = 5):
+        from control_pc.launcher import LocalFarm, RestartPolicy, free_port
+
+        self.farm = None
+        self.local = LocalFarm(ns_port=free_port(), log_dir=folder / "processes",
+                               supervise=RestartPolicy(max_restarts=max_restarts, standby_nodes=True))
+        try:
+            self._start(runtime, oracle, speed, rate_hz, free_port)
+        except BaseException:
+            self.close()
+            raise
+
+    def _start(self, runtime: str, oracle: bool, speed: float, rate_hz: float, free_port) -> None:
         from control_pc.farm.client import SensorFarm
         from control_pc.hardware.mock import mock_rig
-        from control_pc.launcher import LocalFarm, free_port
-        from control_pc.world.service import WorldClient, find_world
+        from control_pc.launcher import free_port
+        from microtac_farm.sim.world.service import WorldClient, find_world
 
-        self.local = LocalFarm(ns_port=free_port(), log_dir=folder / "processes")
         self.local.start_name_server()
         # on a slowed clock the world advances `speed` simulated seconds a second and the cameras
         # take rate_hz frames per simulated second: rate_hz * speed per wall-clock second
@@ -71,33 +91,65 @@ class _Embedded:
         self.node_uris = {}
         for f in FINGERS:
             port = free_port()
-            overrides = {"source.renderer_args.provider_args.ns_port": self.local.ns_port,
+            overrides = {"source.world.ns_port": self.local.ns_port,
                          "source.rate_hz": float(rate_hz) * float(speed)}
             if f in models:
                 overrides["model"] = models[f]["model"]
             config = resources.data_path("configs", "sensors", "live", f"{f}.yaml")
             self.local.start_node(str(config), port=port, finger=f, wait=False, overrides=overrides)
             self.node_uris[f] = f"PYRO:microtac.sensor.{f}@127.0.0.1:{port}"
-        self.farm = SensorFarm("127.0.0.1", self.local.ns_port, stale_after_s=0.1 / speed).start()
+        self.control_token = self.local.control_token
+        self.farm = SensorFarm("127.0.0.1", self.local.ns_port, stale_after_s=0.1 / speed,
+                               pinned_uris=self.node_uris).start()
         if not self.farm.wait_for(FINGERS, timeout_s=90):
             raise FarmError("the five sensor nodes did not all start: " + "; ".join(
                 f"{s.finger}: {s.reason}" for s in self.farm.status()))
-        self.world = WorldClient(find_world("127.0.0.1", self.local.ns_port))
+        self.local.start_standbys()  # they load while the first trial begins, at a lower priority
+        self.world = WorldClient(find_world("127.0.0.1", self.local.ns_port), token=self.control_token)
         # one state call serves a tick's hand and arm queries (3 world calls a tick, not 5)
         self.hand, self.arm = mock_rig(self.world, state_max_age_s=0.005)
 
+    @property
+    def events(self) -> list:
+        return self.local.events
+
+    def recovered(self, timeout_s: float = 60.0) -> bool:
+        """Wait until every service that died is back (True) or one's restarts are spent (False)."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if self.local.failed:
+                return False
+            if all(e.up_at_s is not None for e in self.local.events):
+                return True
+            time.sleep(0.05)
+        return False
+
     def close(self) -> None:
-        self.farm.close()
-        self.local.close()
+        if self.farm is not None:
+            _quietly("the farm client", self.farm.close)
+        self.local.close()  # never raises
+
+
+def _quietly(what: str, close) -> None:
+    """Close ``what`` in a ``finally``: whatever it raises is one line in the log, never an error
+    that hides the one being handled or leaves the rest unclosed."""
+    try:
+        close()
+    except Exception as exc:  # noqa: BLE001 - cleanup must go on whatever this part raises
+        log.error("closing %s: %s: %s", what, type(exc).__name__, exc)
+
+
+class RunEnded(FarmError):
+    """A trial failed and the run cannot go on (a service died for good, or another error)."""
 
 
 def build_rig(args, folder: Path, ticklog: TickLog, recording=None):
     loop_cfg = LoopConfig(rate_hz=args.rate_hz, max_reading_age_s=args.max_age_ms / 1000.0)
     if args.rig == "lockstep":
         from control_pc.control.lockstep import LockstepFingertips, LockstepRig, sensor_configs
-        from control_pc.world.api import WorldAPI
-        from control_pc.world.params import load_world_params
-        from control_pc.world.world import World
+        from microtac_farm.sim.world.api import WorldAPI
+        from microtac_farm.sim.world.params import load_world_params
+        from microtac_farm.sim.world.world import World
 
         api = WorldAPI(World(load_world_params(args.world_config)))
         live = sensor_configs(resources.data_path("configs", "sensors", "live"))
@@ -114,7 +166,8 @@ def build_rig(args, folder: Path, ticklog: TickLog, recording=None):
         return LockstepExperimentRig(inner, experimenter), None
     if args.farm is None:
         speed = args.speed
-        emb = _Embedded(folder, args.runtime, oracle=args.oracle, speed=speed, rate_hz=args.rate_hz)
+        emb = _Embedded(folder, args.runtime, oracle=args.oracle, speed=speed, rate_hz=args.rate_hz,
+                        max_restarts=args.max_restarts)
         experimenter = WorldExperimenter(emb.world)
         ticklog.experimenter = experimenter
         ticklog.time_scale = speed
@@ -124,13 +177,22 @@ def build_rig(args, folder: Path, ticklog: TickLog, recording=None):
                                        max_reading_age_s=loop_cfg.max_reading_age_s / speed)
         hand, arm = recording.wrap(emb.hand, emb.arm) if recording else (emb.hand, emb.arm)
         rig = LiveExperimentRig(emb.farm, hand, arm, experimenter, wall_cfg, ticklog, emb.node_uris,
-                                time_scale=speed)
+                                time_scale=speed, control_token=emb.control_token)
         return rig, emb
     # an existing farm
     from control_pc.farm.client import SensorFarm
 
     host, _, port = args.farm.rpartition(":")
-    farm = SensorFarm(host, int(port), stale_after_s=0.1).start()
+    if args.tls:
+        from microtac_farm.node.security import enable_tls
+
+        enable_tls(args.tls, "controller")
+    pinned = None
+    if args.pin:
+        from control_pc.farm.client import uris_from_configs
+
+        pinned = uris_from_configs(args.pin)
+    farm = SensorFarm(host, int(port), stale_after_s=0.1, pinned_uris=pinned).start()
     if not farm.wait_for(FINGERS, timeout_s=30):
         raise FarmError(f"the farm at {args.farm} did not deliver all five fingers within 30 s")
     hand, arm, experimenter = _hardware(args, host, int(port))
@@ -187,7 +249,7 @@ def with_shipped_models(configs: dict, runtime: str) -> dict:
 
 
 def _model_config(finger: str, runtime: str):
-    from microtac_farm.config import ModelConfig
+    from microtac_farm.node.config import ModelConfig
 
     weights = resources.data_path("weights", finger, "model.pt")
     if not weights.is_file():
@@ -199,7 +261,7 @@ def _model_config(finger: str, runtime: str):
 def _hardware(args, ns_host: str, ns_port: int):
     if args.hand is None and args.arm is None:
         from control_pc.hardware.mock import MockArm, MockHand
-        from control_pc.world.service import WorldClient, find_world
+        from microtac_farm.sim.world.service import WorldClient, find_world
 
         world = WorldClient(find_world(ns_host, ns_port))
         return MockHand(world), MockArm(world), WorldExperimenter(world)
@@ -240,6 +302,8 @@ def run_experiment(args) -> int:
     if args.oracle_noise_mn < 0:
         raise ConfigError(f"--oracle-noise-mn must be >= 0, got {args.oracle_noise_mn}")
     args.speed = _speed(args)
+    if args.max_restarts < 0:
+        raise ConfigError(f"--max-restarts must be >= 0, got {args.max_restarts}")
     if args.record and args.rig == "lockstep" and not args.farm:
         raise ConfigError("--record keeps the frames the sensor nodes processed; the lock-step rig runs no"
                           " nodes: record on the embedded default or a farm (--farm)")
@@ -269,6 +333,9 @@ def run_experiment(args) -> int:
     ticklog = TickLog(folder / "ticks.csv")
     rig = owner = recording = None
     results: list[dict] = []
+    abandoned: list[dict] = []
+    trial_starts: list[tuple[float, str]] = []
+    ended: Optional[str] = None
     t0 = time.monotonic()
     try:
         if args.record:
@@ -286,38 +353,104 @@ def run_experiment(args) -> int:
         with open(folder / "trials.jsonl", "a") as trials_out:
             for name, run in bar:
                 bar.set_postfix_str(name)
-                result = run(rig, ticklog, cfg, gains)
+                trial_starts.append((time.monotonic(), name))
+                try:
+                    result = run(rig, ticklog, cfg, gains)
+                except FarmError as exc:
+                    # abandoned if a death stopped it and all is back; RunEnded if it cannot go on
+                    why = _after_failure(owner, rig, name, exc, t0, trial_starts[-1][0])
+                    abandoned.append({"trial": name, "abandoned": why})
+                    trials_out.write(json.dumps(abandoned[-1]) + "\n")
+                    tqdm.write(f"  {name}: abandoned ({why})")
+                    continue
                 results.append(result)
                 trials_out.write(json.dumps(result, default=_plain) + "\n")
                 trials_out.flush()
                 tqdm.write(_one_line(result))
                 if not warned:  # said after the first trial that shows it, not only at the end
-                    warned = timing_warning(rig.loop.timer.stats(), ticklog.timing())
+                    warned = timing_warning(rig.loop.timer.stats(), ticklog.timing(),
+                                            _deaths(owner, t0, trial_starts))
                     if warned:
                         log.warning("%s", warned)
+    except RunEnded as exc:
+        ended = str(exc)
     finally:
         if rig is not None:
-            rig.close()
+            _quietly("the experiment rig", rig.close)
         if recording is not None:
-            kept = recording.close()
-            print(f"recorded {sum(k['frames'] for k in kept['frames'].values())} frames and"
-                  f" {kept['commands']} commands in {recording.folder}/")
+            def close_recording() -> None:
+                kept = recording.close()
+                print(f"recorded {sum(k['frames'] for k in kept['frames'].values())} frames and"
+                      f" {kept['commands']} commands in {recording.folder}/")
+
+            _quietly("the recording", close_recording)
         if owner is not None:
-            owner.close()
-        ticklog.close()
+            _quietly("the farm", owner.close)
+        _quietly("the tick log", ticklog.close)
         logging.getLogger().removeHandler(handler)
         handler.close()
     summary = summarise_run(args.exp, cfg, results, wall_s=time.monotonic() - t0,
                             loop_stats=rig.loop.timer.stats() if rig is not None else {},
-                            readings=ticklog.timing())
+                            readings=ticklog.timing(), services=_deaths(owner, t0, trial_starts),
+                            abandoned=abandoned, ended=ended)
     write_summary(folder, summary)
     from control_pc.experiments.plots import plot_run
 
-    for png in plot_run(args.exp, folder / "ticks.csv", folder):
-        print(f"  plot {png}")
+    if results:
+        for png in plot_run(args.exp, folder / "ticks.csv", folder):
+            print(f"  plot {png}")
     print((folder / "summary.md").read_text())
     print(f"wrote {folder}/ (config.json, log.txt, ticks.csv, trials.jsonl, summary.json, summary.md, plots)")
-    return 0 if summary.get("passed") else 1
+    if ended:
+        print(f"farm run {args.exp}: run ended after {len(results)} of {len(_plan(args.exp, cfg))} trials:"
+              f" {ended}")
+        return EXIT_ENDED
+    return exit_status(summary)
+
+
+#: ``farm run``'s exit status: every trial passed / one failed / none failed but one was not judged
+EXIT_PASSED, EXIT_FAILED, EXIT_NOT_JUDGED = 0, 1, 3
+#: ... and the run ended before its plan's end (a service died past its restarts, or another error)
+EXIT_ENDED = 4
+
+
+def exit_status(summary: dict) -> int:
+    """0 when every trial passed, 1 when one failed, 3 when none failed but one was not judged (its
+    outcome not known): a run with an unjudged trial never exits 0."""
+    if summary.get("passed"):
+        return EXIT_PASSED
+    if summary.get("failed_trials", 0) or not summary.get("not_judged_trials", 0):
+        return EXIT_FAILED
+    return EXIT_NOT_JUDGED
+
+
+def _deaths(owner, t0_s: float, trial_starts: list) -> list[str]:
+    """Each supervised service's death as a sentence, with the trial it happened in."""
+    out = []
+    for event in getattr(owner, "events", None) or []:
+        during = [name for start, name in trial_starts if start <= event.died_at_s]
+        out.append(event.describe(t0_s) + (f" during trial {during[-1]}" if during else " before the trials"))
+    return out
+
+
+def _after_failure(owner, rig, trial: str, exc: FarmError, t0_s: float, trial_start_s: float) -> str:
+    """A trial stopped on ``exc``. If a supervised service died during it and all are back, the
+    trial is abandoned and the run goes on (returns why); otherwise ``RunEnded`` with one line."""
+    def deaths() -> list:
+        return [e for e in getattr(owner, "events", None) or [] if e.died_at_s >= trial_start_s - 1.0]
+
+    events = deaths()
+    deadline = time.monotonic() + 2.0  # the supervisor looks every 20 ms; the error may come first
+    while not events and hasattr(owner, "events") and time.monotonic() < deadline:
+        time.sleep(0.05)
+        events = deaths()
+    if not events:
+        raise RunEnded(f"trial {trial}: {exc}") from exc
+    if not owner.recovered():
+        spent = [e.describe(t0_s) for e in owner.events if e.attempt == 0 or e.up_at_s is None]
+        raise RunEnded(f"trial {trial} stopped: " + "; ".join(spent or [str(exc)])) from exc
+    rig.resume()
+    return events[-1].describe(t0_s)
 
 
 def _plain(v):
@@ -329,11 +462,17 @@ def _plain(v):
 def _one_line(r: dict) -> str:
     keys = [k for k in ("settling_time_s", "max_error_during_input_n_per_s", "settling_time_true_s",
                         "max_error_during_input_true_n_per_s", "max_grasp_force_true_n",
-                        "crush_force_n", "dropped", "crushed", "waypoints_reached", "passed") if k in r]
+                        "crush_force_n", "dropped", "crushed", "waypoints_reached", "followed_path",
+                        "release_sensed_s") if k in r]
     parts = []
     for k in keys:
         v = r[k]
-        parts.append(f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}")
+        if v is None and k in ("dropped", "crushed", "followed_path"):
+            parts.append(f"{k}=not known")
+        else:
+            parts.append(f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}")
+    if "passed" in r:
+        parts.append(proc.verdict_text(r["passed"]))
     return f"  {r['trial']}: " + ", ".join(parts)
 
 
@@ -407,6 +546,14 @@ def register(subparsers) -> None:
                         " cameras and the loop together (1: real time). Default: 1 with 4 cores or"
                         " more, else 0.5 (two cores cannot keep five 60 Hz cameras, their models, the"
                         " world and the loop in real time)")
+    r.add_argument("--max-restarts", type=int, default=5,
+                   help="embedded default: how often each of its services (name server, world, a node)"
+                        " is restarted when it dies before the run ends (default 5)")
+    r.add_argument("--tls", default=None, metavar="DIR",
+                   help="with --farm: mutual TLS as the controller, certificates from `farm certs DIR`")
+    r.add_argument("--pin", default=None, metavar="DIR",
+                   help="with --farm: each node's URI from its sensor config in DIR (e.g."
+                        " configs/sensors/rig); a name-server entry that differs is refused")
     r.add_argument("--record", action="store_true",
                    help="keep every frame each node processed and every hand and arm command in the run"
                         " folder's record/ (for `farm replay`); live rigs only")

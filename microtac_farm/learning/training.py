@@ -112,7 +112,7 @@ def _saved_state(model: nn.Module) -> dict:
 def model_scores(model: nn.Module, ds: TactileDataset, device: str = "cpu", batch_size: int = 64):
     """``Scores`` (MAE per target in physical units) of an in-memory model on ``ds``."""
     from microtac_farm.learning.evaluate import Scores
-    from microtac_farm.model.labels import from_unit_range, output_keys
+    from microtac_farm.node.model.labels import from_unit_range, output_keys
 
     dev = resolve_device(device)
     model.to(dev).eval()

@@ -4,7 +4,10 @@ The daemon listens on a fixed address and port and registers the sensor under a 
 so its URI (``PYRO:microtac.sensor.index@10.0.0.12:9101``) survives restarts and a client's
 reconnect finds it again. A registrar thread keeps the name-server entry alive: it registers as soon
 as the name server is reachable (a node may start first), re-registers after a name-server restart,
-and unregisters on shutdown.
+and unregisters on shutdown. A node whose frame source has given up (a camera gone, a world
+that stopped answering, too many bad frames in a row) says so in every reading's ``problem`` and in
+``info()``, then unregisters and exits with code 3, so that its supervisor (the embedded default's,
+systemd's, docker's) starts it again.
 
 Run a node::
 
@@ -24,16 +27,17 @@ import Pyro5.api
 import Pyro5.errors
 import Pyro5.server
 
-from microtac_farm.config import SensorConfig
-from microtac_farm.errors import FarmError, ImageFormatError, NodeUnreachableError
-from microtac_farm.node import wire  # noqa: F401  (our errors cross the wire typed)
+from microtac_farm.common.errors import AccessDeniedError, FarmError, ImageFormatError, NodeUnreachableError
+from microtac_farm.node import checks, security, wire  # noqa: F401  (wire: our errors cross it typed)
+from microtac_farm.node.config import SensorConfig
 from microtac_farm.node.images import decode_image
-from microtac_farm.sensor import VirtualSensor, image_payload
+from microtac_farm.node.sensor import IMAGE_STAGES, VirtualSensor, image_payload
 
 log = logging.getLogger(__name__)
 
 SENSOR_KIND = "microtac.sensor"  # the name-server metadata every sensor node carries
 NS_OBJECT = "Pyro.NameServer"
+SOURCE_FAILED_EXIT = 3  # `farm sensor` exits with this when its frame source gave up
 
 
 def finger_tag(finger: str) -> str:
@@ -45,6 +49,10 @@ def name_server_proxy(host: str, port: int, timeout_s: float = 1.0) -> Pyro5.api
     proxy = Pyro5.api.Proxy(f"PYRO:{NS_OBJECT}@{host}:{port}")
     proxy._pyroTimeout = timeout_s
     return proxy
+
+
+PHASES = ("pregrasp", "grasp")  # what the controller tells a node; a reference only in pregrasp
+MAX_FRAME_INDEX = 2 ** 62
 
 
 def _plain_errors(method):
@@ -65,11 +73,19 @@ def _plain_errors(method):
 @Pyro5.api.expose
 @Pyro5.api.behavior(instance_mode="single")
 class SensorService:
-    """The remote face of one ``VirtualSensor``. Every method returns plain types."""
+    """The remote face of one ``VirtualSensor``. Every method returns plain types and checks each
+    argument (``BadArgumentError`` names it); ``capture_reference`` and ``set_phase`` are the
+    controller's alone (``AccessDeniedError`` for anyone else), and a reference is taken only in
+    the pregrasp phase, once: taking it ends the phase until the controller opens the next."""
 
     def __init__(self, sensor: VirtualSensor):
         self._sensor = sensor
+        self._phase = "pregrasp"  # a node starts with no grasp of its own to spoil
+        self._phase_lock = threading.Lock()
         self._stage_lock = threading.Lock()
+
+    def _who(self) -> str:
+        return f"sensor '{self._sensor.finger}'"
 
     def ping(self) -> str:
         return self._sensor.finger
@@ -80,15 +96,39 @@ class SensorService:
 
     def read_next(self, after_index: int = -1, timeout_s: float = 0.5) -> Optional[dict]:
         """Long-poll: the first reading newer than ``after_index``, or None after ``timeout_s``."""
-        return self._sensor.read_next(int(after_index), min(float(timeout_s), 5.0))
+        after_index = checks.as_int("read_next", "after_index", after_index, -1, MAX_FRAME_INDEX)
+        timeout_s = checks.as_float("read_next", "timeout_s", timeout_s, 0.0, MAX_WAIT_S)
+        return self._sensor.read_next(after_index, timeout_s)
 
     def image(self, stage: str = "processed") -> dict:
         """An image as bytes with its shape (stage: raw, processed or reference)."""
-        return self._sensor.image(stage)
+        return self._sensor.image(checks.as_choice("image", "stage", stage, IMAGE_STAGES))
+
+    def phase(self) -> str:
+        """The grasp phase the controller last set: pregrasp or grasp."""
+        return self._phase
+
+    def set_phase(self, phase: str) -> str:
+        """The controller says where the grasp is: ``pregrasp`` (the hand open, out of contact: a
+        reference may be taken) or ``grasp``. Returns the phase."""
+        security.require_controller("set_phase", self._who())
+        with self._phase_lock:
+            self._phase = checks.as_choice("set_phase", "phase", phase, PHASES)
+            return self._phase
 
     def capture_reference(self) -> dict:
-        """Take the current frame as the no-contact reference; returns it."""
-        return image_payload(self._sensor.capture_reference())
+        """Take the current frame as the no-contact reference; returns it. The controller's alone,
+        in the pregrasp phase only, and once: the phase becomes ``grasp``."""
+        security.require_controller("capture_reference", self._who())
+        with self._phase_lock:
+            if self._phase != "pregrasp":
+                raise AccessDeniedError(
+                    f"{self._who()}: capture_reference is refused in the {self._phase!r} phase: a"
+                    " reference is taken with the hand open, once per pregrasp (set_phase('pregrasp')"
+                    " opens it)")
+            image = self._sensor.capture_reference()
+            self._phase = "grasp"
+        return image_payload(image)
 
     def info(self) -> dict:
         return self._sensor.info()
@@ -235,9 +275,13 @@ class SensorNode:
         self.config = config
         self.sensor = sensor or VirtualSensor(config)
         node = config.node
+        security.harden()
+        if node.tls_dir:
+            security.enable_tls(node.tls_dir, config.finger)
         try:
-            self.daemon = Pyro5.server.Daemon(host=node.host, port=node.port,
-                                              nathost=node.nat_host, natport=node.nat_port)
+            self.daemon = security.GuardedDaemon(host=node.host, port=node.port, nathost=node.nat_host,
+                                                 natport=node.nat_port,
+                                                 control_token=security.control_token_from_env())
         except OSError as exc:
             raise NodeUnreachableError(
                 f"sensor '{config.finger}': cannot listen on {node.host}:{node.port} ({exc.strerror});"
@@ -248,15 +292,22 @@ class SensorNode:
                                    retry_s=node.register_retry_s)
         self._stop = threading.Event()
 
-    def serve(self) -> None:
-        """Run until ``stop()`` (or SIGINT/SIGTERM when called from the main thread)."""
+    def serve(self) -> Optional[str]:
+        """Run until ``stop()`` (or SIGINT/SIGTERM when called from the main thread), or until the
+        frame source gives up; returns why it gave up, or None."""
         self.sensor.start()
         self.registrar.start()
         log.info("sensor '%s' serving at %s", self.config.finger, self.uri)
         try:
-            self.daemon.requestLoop(loopCondition=lambda: not self._stop.is_set())
+            self.daemon.requestLoop(
+                loopCondition=lambda: not self._stop.is_set() and self.sensor.source_failed is None)
         finally:
+            failed = self.sensor.source_failed
             self.shutdown()
+        if failed:
+            log.error("sensor '%s': its frame source gave up (%s); unregistered, exiting with code %d"
+                      " for its supervisor to start it again", self.config.finger, failed, SOURCE_FAILED_EXIT)
+        return failed
 
     def stop(self) -> None:
         self._stop.set()
@@ -267,10 +318,23 @@ class SensorNode:
         self.daemon.close()
 
 
-def run_node(config: SensorConfig) -> int:
-    """Entry point of ``farm sensor``: serve until SIGINT or SIGTERM; returns an exit code."""
+def run_node(config: SensorConfig, standby: bool = False) -> int:
+    """Entry point of ``farm sensor``: serve until SIGINT or SIGTERM; returns an exit code.
+
+    ``standby``: load everything (the model, the source, the imports) but bind nothing, and wait
+    for a line ``go`` on stdin before serving: a supervisor keeps one ready per node and a dead
+    node's replacement then serves within a fraction of a second of being told (EOF: exit 0)."""
+    import sys
+
     try:
-        node = SensorNode(config)
+        sensor = None
+        if standby:
+            sensor = VirtualSensor(config)
+            log.info("sensor '%s' on standby: waiting for 'go' on stdin", config.finger)
+            if sys.stdin.readline().strip() != "go":
+                return 0
+            _undo_nice(config.finger)
+        node = SensorNode(config, sensor=sensor)
     except FarmError as exc:
         log.error("%s", exc)
         return 2
@@ -281,5 +345,16 @@ def run_node(config: SensorConfig) -> int:
 
     signal.signal(signal.SIGTERM, _on_signal)
     signal.signal(signal.SIGINT, _on_signal)
-    node.serve()
-    return 0
+    return SOURCE_FAILED_EXIT if node.serve() else 0
+
+
+def _undo_nice(finger: str) -> None:
+    """A standby may wait at a lower priority (not to slow the running nodes while it loads);
+    serving, it takes the normal one back where it is allowed to."""
+    import os
+
+    try:
+        if os.getpriority(os.PRIO_PROCESS, 0) > 0:
+            os.setpriority(os.PRIO_PROCESS, 0, 0)
+    except (PermissionError, AttributeError) as exc:
+        log.warning("sensor '%s' keeps its lower priority (%s)", finger, exc)
