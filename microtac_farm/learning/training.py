@@ -13,7 +13,6 @@ Example::
 
 from __future__ import annotations
 
-import copy
 import logging
 import math
 import time
@@ -49,6 +48,9 @@ class TrainConfig:
     seed: int = 0
     device: str = "cpu"
     threads: Optional[int] = None  # torch CPU threads (None: torch's default)
+    # the model's activations in channels-last (NHWC) memory order: oneDNN's own layout on a CPU,
+    # which spares it a reorder around every convolution and pooling; the weights saved are the same
+    channels_last: bool = True
 
     def __post_init__(self) -> None:
         problems = []
@@ -102,23 +104,48 @@ def evaluate_loss(model: nn.Module, ds: TactileDataset, device: torch.device, ba
     return total / max(n, 1)
 
 
+def _saved_state(model: nn.Module) -> dict:
+    """A copy of the weights on the CPU in the standard (contiguous) layout, whatever the training's."""
+    return {k: v.detach().cpu().contiguous().clone() for k, v in model.state_dict().items()}
+
+
+def model_scores(model: nn.Module, ds: TactileDataset, device: str = "cpu", batch_size: int = 64):
+    """``Scores`` (MAE per target in physical units) of an in-memory model on ``ds``."""
+    from microtac_farm.learning.evaluate import Scores
+    from microtac_farm.node.model.labels import from_unit_range, output_keys
+
+    dev = resolve_device(device)
+    model.to(dev).eval()
+    outs = []
+    with torch.inference_mode():
+        for i in range(0, len(ds), batch_size):
+            x = torch.from_numpy(np.ascontiguousarray(ds.images[i: i + batch_size])).to(dev)
+            outs.append(model(x.unsqueeze(1).float().div_(255.0)).to("cpu", torch.float64).numpy())
+    preds = from_unit_range(np.concatenate(outs), ds.labels)
+    return Scores(keys=output_keys(ds.labels), predictions=preds, targets=ds.targets, labels=ds.labels)
+
+
 def train(model: nn.Module, train_ds: TactileDataset, val_ds: TactileDataset, cfg: TrainConfig,
-          progress: bool = True, label: str = "") -> TrainResult:
-    """Train ``model`` in place from its current weights; returns the best epoch's state."""
+          progress: bool = True, label: str = "",
+          monitor: Optional[dict[str, TactileDataset]] = None) -> TrainResult:
+    """Train ``model`` in place from its current weights; returns the best epoch's state.
+
+    ``val_ds`` chooses the best epoch and drives the plateau and early stop; each of ``monitor``'s
+    sets is scored every epoch too (``<name>_loss`` in the history), chosen by nothing."""
     torch.manual_seed(cfg.seed)
     np.random.seed(cfg.seed)
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     device = resolve_device(cfg.device)
-    model.to(device)
+    layout = torch.channels_last if cfg.channels_last else torch.contiguous_format
+    model.to(device, memory_format=layout)
     generator = torch.Generator().manual_seed(cfg.seed)
     loader = DataLoader(train_ds.torch(cfg.augment_shift_px, cfg.seed, cfg.augment_noise_std),
                         batch_size=cfg.batch_size, shuffle=True, generator=generator, drop_last=False)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, betas=cfg.betas)
     plateau = [1.0]  # reduced on plateau; multiplies the time-decayed rate
     decay = torch.optim.lr_scheduler.LambdaLR(opt, lambda t: plateau[0] / (1.0 + cfg.decay * t))
-    best = TrainResult(best_state=copy.deepcopy(model.state_dict()), best_epoch=-1,
-                       best_val_loss=float("inf"))
+    best = TrainResult(best_state=_saved_state(model), best_epoch=-1, best_val_loss=float("inf"))
     since_best, since_reduce = 0, 0
     t_start = time.perf_counter()
     bar = None
@@ -131,7 +158,7 @@ def train(model: nn.Module, train_ds: TactileDataset, val_ds: TactileDataset, cf
         t0 = time.perf_counter()
         total, total_consistency, n = 0.0, 0.0, 0
         for x, y in loader:
-            x, y = x.to(device), y.to(device)
+            x, y = x.to(device, memory_format=layout), y.to(device)
             opt.zero_grad(set_to_none=True)
             if cfg.consistency_weight > 0:
                 sd = cfg.consistency_noise_std / 255.0
@@ -148,15 +175,19 @@ def train(model: nn.Module, train_ds: TactileDataset, val_ds: TactileDataset, cf
             decay.step()
             total += float(supervised.detach()) * len(y)  # the val loss's measure, to compare with it
             n += len(y)
+        train_s = time.perf_counter() - t0
         val = evaluate_loss(model, val_ds, device)
         lr_now = opt.param_groups[0]["lr"]
         best.history.append({"epoch": epoch, "train_loss": total / max(n, 1), "val_loss": val,
-                             "lr": lr_now, "seconds": time.perf_counter() - t0})
+                             "lr": lr_now, "seconds": time.perf_counter() - t0,
+                             "train_images_per_s": n / max(train_s, 1e-9)})
+        for name, ds in (monitor or {}).items():
+            best.history[-1][f"{name}_loss"] = evaluate_loss(model, ds, device)
         if cfg.consistency_weight > 0:  # the unweighted mean squared disagreement of the two draws
             best.history[-1]["train_consistency"] = total_consistency / max(n, 1)
         if val < best.best_val_loss - 1e-7:
             best.best_val_loss, best.best_epoch = val, epoch
-            best.best_state = copy.deepcopy({k: v.detach().cpu() for k, v in model.state_dict().items()})
+            best.best_state = _saved_state(model)
             since_best = since_reduce = 0
         else:
             since_best += 1
@@ -167,7 +198,8 @@ def train(model: nn.Module, train_ds: TactileDataset, val_ds: TactileDataset, cf
             log.info("%s: validation loss flat for %d epochs, learning rate x%.2f", label,
                      cfg.plateau_patience, cfg.plateau_factor)
         if bar is not None:
-            bar.set_postfix(train=f"{total / max(n, 1):.4f}", val=f"{val:.4f}", best=best.best_epoch)
+            bar.set_postfix(train=f"{total / max(n, 1):.4f}", val=f"{val:.4f}", best=best.best_epoch,
+                            img_s=f"{n / max(train_s, 1e-9):.0f}")
             bar.update(1)
         if since_best >= cfg.early_stop_patience:
             best.stopped_early = True
