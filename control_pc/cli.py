@@ -62,9 +62,14 @@ def cmd_ns(args) -> int:
 def cmd_sensor(args) -> int:
     import Pyro5
 
-    from microtac_farm.config import load_sensor_config
+    from microtac_farm.config import SensorConfig, check_override_key, load_sensor_config
     from microtac_farm.node.daemon import run_node
 
+    for key, value in args.set or []:
+        try:
+            check_override_key(SensorConfig, key)
+        except FarmError as exc:
+            raise FarmError(f"--set {key}={value}: {exc}") from exc
     overrides = _nested(args.set or [])
     node = overrides.setdefault("node", {})
     if args.host:

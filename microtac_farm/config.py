@@ -13,6 +13,7 @@ works from any working directory.
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import os
 import typing
 from dataclasses import dataclass, field
@@ -175,10 +176,56 @@ def load_sensor_config(path: Union[str, os.PathLike], overrides: Optional[dict] 
     path = Path(path)
     raw = read_yaml_mapping(path, "sensor config")
     _resolve_paths(raw, path.parent)
+    where = f"sensor config {path}"
     if overrides:
-        raw = merge(raw, overrides)
-    raw["config_path"] = str(path)
-    return build(SensorConfig, raw, f"sensor config {path}")
+        try:
+            return build(SensorConfig, {**merge(raw, overrides), "config_path": str(path)},
+                         f"{where} with its overrides")
+        except ConfigError:
+            pass  # the file's own error, if it has one, is the one to tell; else the overrides'
+    try:
+        config = build(SensorConfig, {**raw, "config_path": str(path)}, where)
+    except ConfigError as exc:
+        raise ConfigError(_with_line(str(exc), path)) from exc
+    if overrides:  # the file alone is good: the overrides are what is wrong
+        return build(SensorConfig, {**merge(raw, overrides), "config_path": str(path)},
+                     f"{where} with its overrides")
+    return config
+
+
+def check_override_key(cls: type, dotted: str) -> None:
+    """``ConfigError`` unless ``dotted`` (``source.rate_hz``) names a field of ``cls``, nested through
+    its dataclass fields; the message suggests the closest known key."""
+    holder, parts = cls, dotted.split(".")
+    for depth, part in enumerate(parts):
+        if not dataclasses.is_dataclass(holder):
+            return  # below a plain mapping (renderer_args): the component checks its own keys
+        fields = {f.name: f for f in dataclasses.fields(holder)}
+        if part not in fields:
+            at = ".".join(parts[:depth]) or "the top level"
+            close = difflib.get_close_matches(part, sorted(fields), n=1)
+            hint = f"; did you mean '{'.'.join([*parts[:depth], close[0]])}'?" if close else ""
+            raise ConfigError(f"unknown key '{part}' in {at}{hint} (known: {', '.join(sorted(fields))})")
+        hint_type = typing.get_type_hints(holder)[part]
+        args = [a for a in typing.get_args(hint_type) if a is not type(None)]
+        holder = args[0] if args and dataclasses.is_dataclass(args[0]) else hint_type
+
+
+def _with_line(message: str, path: Path) -> str:
+    """The message with the line of the first unknown key it names in ``path``, where found."""
+    import re
+
+    found = re.search(r"unknown key\(s\) \['([^']+)'", message)
+    if not found:
+        return message
+    try:
+        lines = path.read_text().splitlines()
+    except OSError:
+        return message
+    for number, line in enumerate(lines, 1):
+        if re.match(rf"\s*{re.escape(found.group(1))}\s*:", line):
+            return message.replace(f"{path}:", f"{path}, line {number}:", 1)
+    return message
 
 
 def read_yaml_mapping(path: Union[str, os.PathLike], what: str, empty_ok: bool = False) -> dict:
@@ -235,7 +282,9 @@ def build(cls: type, raw: Any, where: str) -> Any:
     known = {f.name for f in dataclasses.fields(cls)}
     unknown = sorted(set(raw) - known)
     if unknown:
-        raise ConfigError(f"{where}: unknown key(s) {unknown}; known keys are {sorted(known)}")
+        hints = "".join(f"; did you mean '{close}' for '{key}'?" for key in unknown
+                        for close in difflib.get_close_matches(key, sorted(known), n=1))
+        raise ConfigError(f"{where}: unknown key(s) {unknown}{hints} (known keys are {sorted(known)})")
     kwargs = {}
     for f in dataclasses.fields(cls):
         if f.name not in raw:

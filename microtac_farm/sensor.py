@@ -112,8 +112,9 @@ class VirtualSensor:
 
     def _load_reference(self, config: SensorConfig) -> Optional[np.ndarray]:
         if config.reference is None:
-            log.warning("sensor '%s' has no reference frame: SSIM is unavailable until one is "
-                        "captured (capture_reference())", self.finger)
+            # the usual start (the experiments capture one with the hand open): said, not warned
+            log.info("sensor '%s' has no reference frame yet: SSIM is unavailable until one is "
+                     "captured (capture_reference())", self.finger)
             return None
         try:
             image = load_frame(config.reference)

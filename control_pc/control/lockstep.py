@@ -61,6 +61,7 @@ class _Fingertip:
         self.latest: Optional[Reading] = None
         self.pending: deque = deque()  # readings captured but not yet delivered (latency_ticks)
         self.index = 0
+        self.processed: Optional[np.ndarray] = None  # the newest processed frame (the live view's)
 
 
 class _NoSource:
@@ -117,6 +118,7 @@ class LockstepFingertips:
                 frame = tip.twin.render_contact(contact, add_noise=True)
                 processed = process_frame(frame, tip.processing)
                 ssim = float(tip.ssim.score(processed))
+                tip.processed = processed
             if self.oracle or tip.sensor is None:
                 pred = {"z_mm": contact.pose.z_mm, "alpha_deg": contact.pose.alpha_deg,
                         "beta_deg": contact.pose.beta_deg, "fx_n": contact.fx_n, "fy_n": contact.fy_n,
@@ -139,6 +141,12 @@ class LockstepFingertips:
             if tip.twin is not None:
                 frame = tip.twin.reference_frame(add_noise=True)
                 tip.ssim = SSIMReference(process_frame(frame, tip.processing))
+
+    def image(self, finger: str) -> Optional[tuple]:
+        """``(frame_index, processed frame)`` of the fingertip's newest rendered frame, or None."""
+        tip = self.tips[finger]
+        processed = tip.processed
+        return None if processed is None else (tip.index, processed)
 
     def kill(self, finger: str) -> None:
         """Fault injection: the fingertip stops delivering (its node died, and the frames it had taken

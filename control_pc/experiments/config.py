@@ -96,11 +96,31 @@ EXPERIMENTS = {"exp1": Exp1Config, "exp2": Exp2Config, "exp3": Exp3Config}
 
 
 def load_experiment_config(exp: str, path: Optional[Union[str, os.PathLike]] = None,
-                           overrides: Optional[dict] = None):
+                           overrides: Optional[dict] = None, sources: Optional[dict] = None):
+    """``overrides`` (the command line's values) go over the file's. An error names its real
+    source: the file for what the file says, and for an override the flag ``sources[key]`` that set
+    it (or the key, where none is given)."""
     if exp not in EXPERIMENTS:
         raise ConfigError(f"unknown experiment {exp!r}; choose one of {sorted(EXPERIMENTS)}")
     path = Path(path) if path else CONFIGS / f"{exp}.yaml"
     raw = read_yaml_mapping(path, "experiment config", empty_ok=True) if path.is_file() else {}
     raw.pop("description", None)
-    raw.update({k: v for k, v in (overrides or {}).items() if v is not None})
-    return build(EXPERIMENTS[exp], raw, str(path))
+    cls = EXPERIMENTS[exp]
+    base = build(cls, raw, str(path))
+    given = {k: v for k, v in (overrides or {}).items() if v is not None}
+    for key, value in given.items():
+        flag = (sources or {}).get(key, f"override {key}")
+        try:
+            build(cls, {**raw, key: value}, flag)
+        except ConfigError as exc:
+            text = str(exc)
+            if text.startswith(flag + ": "):
+                text = text[len(flag) + 2:]
+            raise ConfigError(f"{flag} {_shown(value)}: {text}") from exc
+    return build(cls, {**raw, **given}, f"{path} with the command line's values") if given else base
+
+
+def _shown(value) -> str:
+    if isinstance(value, (list, tuple)):
+        return " ".join(f"{v:g}" if isinstance(v, float) else str(v) for v in value)
+    return f"{value:g}" if isinstance(value, float) else str(value)

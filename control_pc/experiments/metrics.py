@@ -43,9 +43,10 @@ def settling_time_s(t: Sequence[float], error: Sequence[float], end_of_input_s: 
 
 def steady_state_error(t: Sequence[float], error: Sequence[float], from_s: float,
                        window_s: float = 2.0) -> float:
-    """Mean |error| over ``window_s`` after ``from_s`` (the paper: averaged over 2 s after settling)."""
+    """Mean |error| over ``window_s`` after ``from_s`` (the paper: averaged over 2 s after settling);
+    ticks without a value (a held tick, the window refilling) are left out, not averaged in as NaN."""
     t, e = np.asarray(t, float), np.asarray(error, float)
-    sel = (t >= from_s) & (t <= from_s + window_s)
+    sel = (t >= from_s) & (t <= from_s + window_s) & np.isfinite(e)
     return float(np.mean(np.abs(e[sel]))) if np.any(sel) else float("nan")
 
 

@@ -22,25 +22,31 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from control_pc.experiments.metrics import backward_rate  # noqa: E402
-from control_pc.experiments.recording import read_ticks  # noqa: E402
+from control_pc.experiments.recording import Ticks, read_ticks  # noqa: E402
 
 COLORS = {100: "tab:blue", 200: "tab:orange", 300: "tab:red"}
 
 
 def _save(fig, path: Path) -> Path:
-    fig.tight_layout()
+    if _FAILED:
+        names = sorted(_FAILED)
+        fig.text(0.01, 0.005, f"missed the paper's criteria: {', '.join(names[:8])}"
+                 + (", ..." if len(names) > 8 else ""), color="tab:red", fontsize=8, va="bottom")
+    fig.tight_layout(rect=(0, 0.02, 1, 1) if _FAILED else None)
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
 
 
 def _first_trials(df, prefix: str) -> dict:
-    """The first trial of each mass for an input kind: {mass: rows}."""
+    """The first trial of each mass for an input kind: {mass: rows} (``rows.name``: its trial)."""
     out = {}
     for trial in df.trials():
         if trial.startswith(prefix + "-"):
             mass = int(float(trial.split("-")[1].rstrip("g")))
-            out.setdefault(mass, df.where(trial=trial))
+            if mass not in out:
+                out[mass] = df.where(trial=trial)
+                out[mass].name = trial
     return out
 
 
@@ -58,7 +64,8 @@ def plot_exp1(df, out: Path, window: Optional[int] = None, rate: str = "differen
                 continue
             t = rows["time_s"] - np.nanmin(inputs["time_s"])
             c = COLORS.get(mass, None)
-            axes[0, col].plot(t, rows["fz_sum_n"], color=c, label=f"{mass} g, predicted")
+            m = _mark(rows.name)
+            axes[0, col].plot(t, rows["fz_sum_n"], color=c, label=f"{mass} g, predicted{m}")
             if np.any(np.isfinite(rows["true_fz_sum_n"])):
                 axes[0, col].plot(t, rows["true_fz_sum_n"], color=c, ls=":", lw=1, label=f"{mass} g, true")
             axes[1, col].plot(t, rows["hand_position_ticks"], color=c, label=f"{mass} g")
@@ -66,7 +73,8 @@ def plot_exp1(df, out: Path, window: Optional[int] = None, rate: str = "differen
             if shown.size:
                 lo, hi = axes[1, col].get_ylim() if mass != min(trials) else (np.inf, -np.inf)
                 axes[1, col].set_ylim(min(lo, shown.min() - 20), max(hi, shown.max() + 20))
-            axes[2, col].plot(t, rows["delta_fy_n_per_s"], color=c, label=f"{mass} g")
+            axes[2, col].plot(t, rows["delta_fy_n_per_s"], color=c, label=f"{mass} g{m}",
+                              ls="--" if m else "-")
             if window and np.any(np.isfinite(rows["true_fy_sum_n"])):
                 true_rate = backward_rate(rows["time_s"], rows["true_fy_sum_n"], window, rate, window_s)
                 axes[2, col].plot(t, true_rate, color=c, ls=":", lw=1, label=f"{mass} g, true shear")
@@ -122,7 +130,7 @@ def plot_exp2(df, out: Path) -> list[Path]:
     for a in axes:
         a.grid(alpha=0.3)
         a.legend(loc="upper left", fontsize=8)
-    fig.suptitle(f"Experiment 2: pouring ({trial}); shaded: rotation, pour, return")
+    fig.suptitle(f"Experiment 2: pouring ({trial}{_mark(trial)}); shaded: rotation, pour, return")
     return [_save(fig, out / "exp2_results.png")]
 
 
@@ -148,17 +156,35 @@ def plot_exp3(df, out: Path) -> list[Path]:
         axes[0, i].legend(fontsize=8)
     for a in axes.ravel():
         a.grid(alpha=0.3)
-    fig.suptitle(f"Experiment 3: leader-follower ({trial})")
+    fig.suptitle(f"Experiment 3: leader-follower ({trial}{_mark(trial)})")
     return [_save(fig, out / "exp3_results.png")]
 
 
-def plot_run(exp: str, ticks_csv: Path, out: Path) -> list[Path]:
+def plot_run(exp: str, ticks_csv: Path, out: Path, trials: Optional[set] = None,
+             failed: Optional[set] = None) -> list[Path]:
+    """The run's figure. ``trials``: draw only these (the finished ones of an interrupted run);
+    ``failed``: trials that missed the paper's criteria, marked in the legend and under the figure."""
     df = read_ticks(ticks_csv)
+    if trials is not None:
+        df = Ticks([r for r in df.rows if r.get("trial") in trials])
     if not len(df):
         return []
-    if exp == "exp1":
-        return plot_exp1(df, Path(out), *_shear_rate(Path(ticks_csv).parent / "config.json"))
-    return {"exp2": plot_exp2, "exp3": plot_exp3}[exp](df, Path(out))
+    global _FAILED
+    _FAILED = set(failed or ())
+    try:
+        if exp == "exp1":
+            return plot_exp1(df, Path(out), *_shear_rate(Path(ticks_csv).parent / "config.json"))
+        return {"exp2": plot_exp2, "exp3": plot_exp3}[exp](df, Path(out))
+    finally:
+        _FAILED = set()
+
+
+#: the trials plot_run was told missed the criteria (read by _save and the legends)
+_FAILED: set = set()
+
+
+def _mark(trial: str) -> str:
+    return " [MISSED]" if trial in _FAILED else ""
 
 
 def _shear_rate(config_json: Path) -> tuple[Optional[int], str, Optional[float]]:

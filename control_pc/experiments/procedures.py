@@ -332,6 +332,7 @@ def exp3_trial(rig: ExperimentRig, ticklog: TickLog, cfg: Exp3Config, gains: Con
     out["passed"] = bool(out["waypoints_reached"] == out["waypoints"] and out["leader_released"]
                          and not out["dropped"]
                          and (out["drift_while_stationary_mm"].get("max", 0.0) or 0.0) < 2.0)
+    drift, stop = out["drift_while_stationary_mm"].get("max"), out["stop_time_after_release_s"]
     log.info("%s: %d/%d waypoints, drift %s mm, stop %s s", trial, out["waypoints_reached"], out["waypoints"],
-             out["drift_while_stationary_mm"].get("max"), out["stop_time_after_release_s"])
+             "-" if drift is None else f"{drift:.2f}", "-" if stop is None else f"{stop:.2f}")
     return out

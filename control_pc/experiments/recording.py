@@ -61,6 +61,9 @@ class TickLog:
         self.time_scale = 1.0
         self._ticks = 0
         self._held_ticks = 0
+        # called with each tick's row after it is written, on the loop's thread (the live view's
+        # ``RunView.tick``, which only appends it): keep them to microseconds
+        self.listeners: list = []
 
     def set_context(self, trial: str, phase: str) -> None:
         with self._lock:
@@ -128,6 +131,8 @@ class TickLog:
             self._ticks += 1
             self._held_ticks += bool(record.stale)
             self._ages_ms.extend(ages)
+        for listener in self.listeners:
+            listener(row)
 
     def timing(self) -> dict:
         """The run's readings as the loop saw them: their ages (ms of the rig's time, every

@@ -22,16 +22,20 @@ import dataclasses
 import json
 import logging
 import os
+import signal
+import threading
 import time
 from pathlib import Path
 from typing import Optional
 
 from tqdm import tqdm
+from tqdm.contrib.logging import logging_redirect_tqdm
 
 from control_pc.control.loop import LoopConfig
 from control_pc.controllers import load_gains
 from control_pc.experiments import procedures as proc
 from control_pc.experiments.config import load_experiment_config
+from control_pc.experiments.progress import StaleDigest, exit_status, start_line, verdict_line
 from control_pc.experiments.recording import TickLog
 from control_pc.experiments.rig import (
     ConsoleExperimenter,
@@ -39,7 +43,7 @@ from control_pc.experiments.rig import (
     LockstepExperimentRig,
     WorldExperimenter,
 )
-from control_pc.experiments.summary import summarise_run, timing_warning, write_summary
+from control_pc.experiments.summary import finite, summarise_run, timing_warning, write_summary
 from microtac_farm import FINGERS
 from microtac_farm.errors import ConfigError, FarmError
 from microtac_farm.runs import run_folder
@@ -57,12 +61,22 @@ class _Embedded:
 
     def __init__(self, folder: Path, runtime: str, oracle: bool = False, speed: float = 1.0,
                  rate_hz: float = 60.0):
-        from control_pc.farm.client import SensorFarm
-        from control_pc.hardware.mock import MockArm, MockHand
         from control_pc.launcher import LocalFarm, free_port
-        from control_pc.world.service import WorldClient, find_world
 
         self.local = LocalFarm(ns_port=free_port(), log_dir=folder / "processes")
+        self.farm = None
+        try:
+            self._start(runtime, oracle, speed, rate_hz)
+        except BaseException:  # an interrupted or failed start leaves no process behind
+            self.close()
+            raise
+
+    def _start(self, runtime: str, oracle: bool, speed: float, rate_hz: float) -> None:
+        from control_pc.farm.client import SensorFarm
+        from control_pc.hardware.mock import MockArm, MockHand
+        from control_pc.launcher import free_port
+        from control_pc.world.service import WorldClient, find_world
+
         self.local.start_name_server()
         # on a slowed clock the world advances `speed` simulated seconds a second and the cameras
         # take rate_hz frames per simulated second: rate_hz * speed per wall-clock second
@@ -86,7 +100,8 @@ class _Embedded:
         self.hand, self.arm = MockHand(self.world), MockArm(self.world)
 
     def close(self) -> None:
-        self.farm.close()
+        if self.farm is not None:
+            self.farm.close()
         self.local.close()
 
 
@@ -239,7 +254,7 @@ def run_experiment(args) -> int:
     if args.latency_ms and (args.rig != "lockstep" or args.farm):
         raise ConfigError("--latency-ms delays the lock-step rig's readings; a live farm has its own latency"
                           " (each reading's age is in the tick log)")
-    cfg = load_experiment_config(args.exp, args.config, _exp_overrides(args))
+    cfg = load_experiment_config(args.exp, args.config, _exp_overrides(args), sources=_OVERRIDE_FLAGS)
     gains = load_gains(args.gains) if args.gains else load_gains()
     folder = run_folder(args.out, args.exp)
     handler = logging.FileHandler(folder / "log.txt")
@@ -254,47 +269,135 @@ def run_experiment(args) -> int:
          "speed": args.speed,
          "lockstep_latency_ticks": (latency_ticks(args.latency_ms, args.rate_hz)
                                     if args.rig == "lockstep" else None)}, indent=2, default=str))
+    plan = _plan(args.exp, cfg)
+    rig_name = args.rig if args.farm is None else f"farm {args.farm}"
+    print(start_line(args.exp, plan, cfg, rig_name, args.speed))
     print(f"{args.exp}: writing {folder}/")
     ticklog = TickLog(folder / "ticks.csv")
-    rig = owner = None
+    rig = owner = view = None
     results: list[dict] = []
     t0 = time.monotonic()
+    trial_start = {"t": 0.0}
+    digest = StaleDigest(lambda: (ticklog.trial, _since(rig, trial_start["t"])),
+                         note=_clock_note(args.speed, args.max_age_ms))
+    loop_log = logging.getLogger("control_pc.control.loop")
+    loop_log.addFilter(digest)
+    interrupted = False
+    restore = _interrupts_raise()
     try:
         rig, owner = build_rig(args, folder, ticklog)
-        plan = _plan(args.exp, cfg)
-        bar = tqdm(plan, desc=args.exp, unit="trial")
+        if args.view:
+            from control_pc.view import attach_run_view
+
+            ns = None
+            if args.farm is not None:
+                host, _, port = args.farm.rpartition(":")
+                ns = (host, int(port))
+            view = attach_run_view(args.view, folder, args.exp, ticklog, rig, owner,
+                                   image_hz=args.view_image_hz, ns=ns)
         warned = None
-        with open(folder / "trials.jsonl", "a") as trials_out:
+        with open(folder / "trials.jsonl", "a") as trials_out, logging_redirect_tqdm():
+            bar = tqdm(plan, desc=args.exp, unit="trial", dynamic_ncols=True)
             for name, run in bar:
                 bar.set_postfix_str(name)
+                trial_start["t"] = rig.now()
                 result = run(rig, ticklog, cfg, gains)
+                digest.flush()
                 results.append(result)
-                trials_out.write(json.dumps(result, default=_plain) + "\n")
+                trials_out.write(strict_json(result) + "\n")
                 trials_out.flush()
                 tqdm.write(_one_line(result))
                 if not warned:  # said after the first trial that shows it, not only at the end
                     warned = timing_warning(rig.loop.timer.stats(), ticklog.timing())
                     if warned:
                         log.warning("%s", warned)
+    except KeyboardInterrupt:
+        interrupted = True
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C must not cut the clean-up short
+        print(f"\ninterrupted: stopping the rig; the summary covers the {len(results)} finished trials",
+              flush=True)
     finally:
+        digest.flush()
+        loop_log.removeFilter(digest)
         if rig is not None:
             rig.close()
         if owner is not None:
             owner.close()
+        if view is not None:
+            view.close()
         ticklog.close()
         logging.getLogger().removeHandler(handler)
         handler.close()
+        restore()
     summary = summarise_run(args.exp, cfg, results, wall_s=time.monotonic() - t0,
                             loop_stats=rig.loop.timer.stats() if rig is not None else {},
                             readings=ticklog.timing())
+    last = verdict_line(results, len(plan), interrupted)
+    summary["interrupted"] = interrupted
+    summary["planned_trials"] = len(plan)
+    summary["verdict"] = last
     write_summary(folder, summary)
     from control_pc.experiments.plots import plot_run
 
-    for png in plot_run(args.exp, folder / "ticks.csv", folder):
-        print(f"  plot {png}")
+    if results:
+        finished = {r["trial"] for r in results}
+        failed = {r["trial"] for r in results if r.get("passed") is False}
+        for png in plot_run(args.exp, folder / "ticks.csv", folder, trials=finished, failed=failed):
+            print(f"  plot {png}")
     print((folder / "summary.md").read_text())
-    print(f"wrote {folder}/ (config.json, log.txt, ticks.csv, trials.jsonl, summary.json, summary.md, plots)")
-    return 0 if summary.get("passed") else 1
+    extra = ", view.rrd" if view is not None else ""
+    print(f"wrote {folder}/ (config.json, log.txt, ticks.csv, trials.jsonl, summary.json, summary.md,"
+          f" plots{extra})")
+    if view is not None:
+        print(f"  farm view {folder}   # the live view's recording")
+    print(last)
+    return exit_status(results, interrupted)
+
+
+#: the experiment config's keys the command line sets, and the flag that sets each
+_OVERRIDE_FLAGS = {"trials": "--trials", "seed": "--seed", "masses_g": "--masses", "mass_g": "--masses",
+                   "inputs": "--inputs", "step_duration_s": "--step-duration",
+                   "ramp_duration_s": "--ramp-duration", "gamma_deg": "--rotation", "path_mm": "--path",
+                   "baselines": "--no-baselines"}
+
+
+def _clock_note(speed: float, max_age_ms: float) -> str:
+    if speed == 1:
+        return ""
+    return (f" (ages on the wall clock: at {speed:g}x the {max_age_ms:g} ms limit is"
+            f" {max_age_ms / speed:g} ms)")
+
+
+def _since(rig, start_s: float) -> float:
+    try:
+        return rig.now() - start_s if rig is not None else float("nan")
+    except Exception:  # noqa: BLE001 - a clock read for a log line must never stop the run
+        return float("nan")
+
+
+def _interrupts_raise():
+    """SIGTERM to the run ends it as Ctrl-C does (KeyboardInterrupt in the main thread: the finished
+    trials are summarised, every child stopped). Returns what restores the previous handlers."""
+    if threading.current_thread() is not threading.main_thread():
+        return lambda: None
+
+    def _raise(signum, _frame):
+        raise KeyboardInterrupt(signal.Signals(signum).name)
+
+    before = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    signal.signal(signal.SIGTERM, _raise)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+
+    def restore():
+        for s, h in before.items():
+            signal.signal(s, h)
+
+    return restore
+
+
+def strict_json(value) -> str:
+    """JSON that strict parsers accept: NaN and infinities become null."""
+    return json.dumps(finite(value), allow_nan=False, default=_plain)
 
 
 def _plain(v):
@@ -323,7 +426,7 @@ def _plan(exp: str, cfg) -> list:
                     def trial(rig, tl, c, g, k=kind, ms=mass, i=i):
                         return proc.exp1_trial(rig, tl, c, g, ms, k, i)
 
-                    plan.append((f"{kind}-{mass}g-{i + 1}", trial))
+                    plan.append((f"{kind}-{mass:g}g-{i + 1}", trial))
         if cfg.baselines:
             plan.append(("constant-2N-empty", lambda rig, tl, c, g: proc.exp1_baseline_constant(
                 rig, tl, c, g, 2.0, None, 0.0, "baseline-constant-2N-empty")))
@@ -345,9 +448,22 @@ def _plan(exp: str, cfg) -> list:
     return plan
 
 
+RUN_EXAMPLES = """examples:
+  farm run exp1 --rig lockstep --trials 1 --masses 300 --inputs step   # one quick trial, simulated clock
+  farm run exp1 --view                  # the embedded default, watched live in Rerun (needs .[view])"""
+
+
 def register(subparsers) -> None:
-    r = subparsers.add_parser("run", help="run one of the paper's experiments (exp1, exp2, exp3)")
-    r.add_argument("exp", choices=["exp1", "exp2", "exp3"])
+    import argparse
+
+    r = subparsers.add_parser("run", help="run one of the paper's experiments (exp1, exp2, exp3)",
+                              formatter_class=argparse.ArgumentDefaultsHelpFormatter, epilog=RUN_EXAMPLES,
+                              description="Run one of the paper's experiments and write its run folder"
+                                          " (outputs/<exp>/<timestamp>/). Exit status: 0 when every"
+                                          " trial met the paper's criteria, 1 when one missed, 130 when"
+                                          " interrupted (Ctrl-C or SIGTERM: the finished trials are"
+                                          " summarised), 2 for bad input.")
+    r.add_argument("exp", choices=["exp1", "exp2", "exp3"], help="which experiment")
     r.add_argument("--rig", choices=["embedded", "lockstep"], default="embedded",
                    help="embedded: all processes started here, real time; lockstep: in-process,"
                         " simulated time")
@@ -356,33 +472,47 @@ def register(subparsers) -> None:
     r.add_argument("--hand", default=None, help="real hand, e.g. softhand:/dev/ttyUSB0 (with --farm)")
     r.add_argument("--arm", default=None, help="real arm, e.g. ur5:10.0.0.2 (with --farm)")
     r.add_argument("--config", default=None,
-                   help="experiment config (default configs/experiments/<exp>.yaml)")
-    r.add_argument("--gains", default=None, help="gains file (default configs/gains.yaml)")
-    r.add_argument("--world-config", default=None, help="world parameters (lockstep)")
-    r.add_argument("--trials", type=int, default=None)
-    r.add_argument("--masses", type=float, nargs="+", default=None, help="rice, grams (exp1; exp2 the first)")
-    r.add_argument("--inputs", nargs="+", choices=["step", "ramp"], default=None, help="exp1")
-    r.add_argument("--step-duration", type=float, default=None, help="exp1: seconds for a step")
-    r.add_argument("--ramp-duration", type=float, default=None, help="exp1: seconds for a ramp (paper 7-9)")
-    r.add_argument("--rotation", type=float, default=None, help="exp2: gamma in degrees (paper 120)")
+                   help="experiment config (None: configs/experiments/<exp>.yaml)")
+    r.add_argument("--gains", default=None, help="gains file (None: configs/gains.yaml)")
+    r.add_argument("--world-config", default=None,
+                   help="world parameters (lockstep; None: the built-in defaults)")
+    r.add_argument("--trials", type=int, default=None,
+                   help="trials per condition (None: the experiment config's; the paper: 5, 20, 1)")
+    r.add_argument("--masses", type=float, nargs="+", default=None,
+                   help="rice, grams (exp1; exp2 takes the first; None: the config's)")
+    r.add_argument("--inputs", nargs="+", choices=["step", "ramp"], default=None,
+                   help="exp1's inputs (None: both)")
+    r.add_argument("--step-duration", type=float, default=None, help="exp1: seconds for a step (None: 0.8)")
+    r.add_argument("--ramp-duration", type=float, default=None,
+                   help="exp1: seconds for a ramp (None: 8; paper 7-9)")
+    r.add_argument("--rotation", type=float, default=None, help="exp2: gamma in degrees (None: paper's 120)")
     r.add_argument("--path", default=None, help='exp3: waypoints in mm as JSON, e.g. "[[0,0,0],[100,0,0]]"')
-    r.add_argument("--seed", type=int, default=None)
-    r.add_argument("--no-baselines", action="store_true")
+    r.add_argument("--seed", type=int, default=None,
+                   help="the first trial's seed; trial i uses seed + i (None: the config's)")
+    r.add_argument("--no-baselines", action="store_true", help="leave out the baseline trials")
     r.add_argument("--oracle", action="store_true",
                    help="fingertips report the world's true forces instead of their models' (debugging)")
     r.add_argument("--oracle-noise-mn", type=float, default=0.0,
                    help="with --oracle: white noise of this sd (mN) on each fingertip's true forces,"
                         " frame to frame (how quiet must a sensor be?)")
-    r.add_argument("--runtime", choices=["torch", "onnx"], default="onnx")
-    r.add_argument("--rate-hz", type=float, default=60.0)
-    r.add_argument("--max-age-ms", type=float, default=100.0, help="older readings are refused")
+    r.add_argument("--runtime", choices=["torch", "onnx"], default="onnx", help="how the models run")
+    r.add_argument("--rate-hz", type=float, default=60.0, help="control rate (the camera rate)")
+    r.add_argument("--max-age-ms", type=float, default=100.0,
+                   help="older readings are refused (the hand holds, the arm stops); in the experiment's"
+                        " time")
     r.add_argument("--latency-ms", type=float, default=None,
-                   help="lockstep: readings reach the loop this late, in whole ticks (default one"
+                   help="lockstep: readings reach the loop this late, in whole ticks (None: one"
                         " frame, 16.7 ms at 60 Hz, about the embedded default's p50; 0 = the ideal)")
     r.add_argument("--speed", type=float, default=None,
                    help="embedded default: simulated seconds per wall-clock second for the world, the"
-                        " cameras and the loop together (1: real time). Default: 1 with 4 cores or"
+                        " cameras and the loop together (1: real time). None: 1 with 4 cores or"
                         " more, else 0.5 (two cores cannot keep five 60 Hz cameras, their models, the"
                         " world and the loop in real time)")
-    r.add_argument("--out", default="outputs")
+    r.add_argument("--view", nargs="?", const="spawn", default=None, choices=["spawn", "web", "rrd"],
+                   help="stream the run to Rerun (needs .[view]): spawn a native viewer, serve the web"
+                        " viewer on 127.0.0.1 (web), or only keep the recording (rrd); every mode writes"
+                        " view.rrd into the run folder (`farm view RUN_FOLDER`)")
+    r.add_argument("--view-image-hz", type=float, default=5.0,
+                   help="with --view: fingertip images per second per finger")
+    r.add_argument("--out", default="outputs", help="where run folders are written")
     r.set_defaults(func=run_experiment)

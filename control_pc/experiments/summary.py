@@ -51,7 +51,8 @@ def summarise_run(exp: str, cfg, results: list[dict], wall_s: float, loop_stats:
     out = {"experiment": exp, "wall_s": wall_s, "trials": len(main), "paper": PAPER[exp],
            "control_loop": loop_stats, "readings": readings,
            "timing_warning": timing_warning(loop_stats, readings),
-           "passed_trials": sum(1 for r in main if r.get("passed")), "baselines": baselines}
+           "passed_trials": sum(1 for r in main if r.get("passed")), "baselines": baselines,
+           "trial_results": [{"trial": r["trial"], "passed": r.get("passed")} for r in main]}
     out["passed"] = bool(main) and out["passed_trials"] == len(main)
     if exp == "exp1":
         groups = {}
@@ -82,9 +83,31 @@ def summarise_run(exp: str, cfg, results: list[dict], wall_s: float, loop_stats:
 
 
 def _fmt(stat: dict, digits: int = 2) -> str:
+    """mean (min-max) over several trials; one trial's value and "(1 trial)"; "-" for none."""
     if not stat or stat.get("n", 0) == 0:
         return "-"
-    return f"{stat['mean']:.{digits}f} ({stat['min']:.{digits}f}-{stat['max']:.{digits}f})"
+    if stat["n"] == 1:
+        return f"{stat['mean']:.{digits}f} (1 trial)"
+    return f"{stat['mean']:.{digits}f} ({stat['min']:.{digits}f}-{stat['max']:.{digits}f}, {stat['n']} trials)"
+
+
+def _num(v, digits: int = 2, unit: str = "") -> str:
+    if not isinstance(v, (int, float)) or isinstance(v, bool) or not np.isfinite(v):
+        return "-" if v is None or isinstance(v, (int, float)) else str(v)
+    return f"{v:.{digits}f}{unit}"
+
+
+def _missed_lines(s: dict) -> list:
+    """The trials that missed the criteria (and those not judged), named, for the table's foot."""
+    runs = s.get("trial_results") or []
+    missed = [r["trial"] for r in runs if r.get("passed") is False]
+    unjudged = [r["trial"] for r in runs if not isinstance(r.get("passed"), bool)]
+    out = []
+    if missed:
+        out.append(f"**Missed the paper's criteria ({len(missed)}):** " + ", ".join(missed))
+    if unjudged:
+        out.append(f"**Not judged ({len(unjudged)}):** " + ", ".join(unjudged))
+    return ["", *out] if out else []
 
 
 def to_markdown(s: dict) -> str:
@@ -133,32 +156,56 @@ def to_markdown(s: dict) -> str:
                   f" {_fmt(s['fz_max_during_rotation_n'])} N; rice poured out {_fmt(s['poured_out_g'], 0)} g."]
     else:
         for r in s["runs"]:
-            lines += [f"{r['trial']}: {r['waypoints_reached']}/{r['waypoints']} waypoints, waypoint error"
+            mark = "" if r.get("passed") is not False else "**MISSED** "
+            mae = r.get("force_mae_vs_ft_n") or {}
+            lines += [f"{mark}{r['trial']}: {r['waypoints_reached']}/{r['waypoints']} waypoints, waypoint error"
                       f" {_fmt(r['waypoint_error_mm'], 1)} mm, drift while stationary"
                       f" {_fmt(r['drift_while_stationary_mm'], 2)} mm, stop time after release"
-                      f" {r['stop_time_after_release_s']} s, force MAE vs FT x {r['force_mae_vs_ft_n']['x']:.3f} N,"
-                      f" y {r['force_mae_vs_ft_n']['y']:.3f} N."]
+                      f" {_num(r.get('stop_time_after_release_s'), 2, ' s')}, force MAE vs FT x"
+                      f" {_num(mae.get('x'), 3, ' N')}, y {_num(mae.get('y'), 3, ' N')}."]
+    lines += _missed_lines(s)
+    if s.get("verdict"):
+        lines += ["", s["verdict"]]
     if s["baselines"]:
         lines += ["", "Baselines (no force feedback / no gravity scaling / constant gain):", ""]
         for b in s["baselines"]:
             keys = {k: v for k, v in b.items() if k in ("grasp_force_true_n", "dropped", "crushed", "passed",
                                                          "waypoints_reached", "drift_while_stationary_mm",
                                                          "drift_after_release_mm", "max_grasp_force_true_n")}
-            lines.append(f"- {b['trial']}: " + ", ".join(f"{k} {_short(v)}" for k, v in keys.items()))
+            lines.append(f"- {b['trial']}: " + ", ".join(f"{k.replace('_', ' ')} {_short(v)}"
+                                                        for k, v in keys.items()))
     return "\n".join(lines) + "\n"
 
 
 def _short(v):
+    """A baseline's value at two decimals (the unit is in its key: ``_n``, ``_mm``)."""
     if isinstance(v, float):
-        return f"{v:.2f}"
+        return _num(v)
     if isinstance(v, dict) and "max" in v:
-        return f"max {v['max']:.2f}"
+        return f"max {_num(v['max'])}"
+    if isinstance(v, dict) and v.get("n") == 0:
+        return "-"
     return str(v)
 
 
 def write_summary(folder: Path, summary: dict) -> None:
-    (Path(folder) / "summary.json").write_text(json.dumps(summary, indent=2, default=_plain))
+    """``summary.json`` as strict JSON (NaN and infinities as null) and ``summary.md``."""
+    (Path(folder) / "summary.json").write_text(json.dumps(finite(summary), indent=2, allow_nan=False,
+                                                          default=_plain))
     (Path(folder) / "summary.md").write_text(to_markdown(summary))
+
+
+def finite(v):
+    """``v`` with every NaN and infinity replaced by None (JSON's null), numpy scalars as Python's."""
+    if isinstance(v, dict):
+        return {k: finite(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [finite(x) for x in v]
+    if isinstance(v, (np.floating, np.integer, np.bool_)):
+        v = v.item()
+    if isinstance(v, float) and not np.isfinite(v):
+        return None
+    return v
 
 
 def _plain(v):
