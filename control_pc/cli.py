@@ -103,17 +103,27 @@ def cmd_demo(args) -> int:
     from control_pc.embedded import run_demo
 
     return run_demo(duration_s=args.duration, configs_dir=args.configs, ns_port=args.ns_port,
-                    base_port=args.base_port, out_root=args.out, live=not args.quiet)
+                    base_port=args.base_port, out_root=args.out, live=not args.quiet, view=args.view)
+
+
+def cmd_view(args) -> int:
+    from control_pc.view.open import open_recording
+
+    return open_recording(args.run_folder, web=args.web, web_port=args.port)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="farm", description="microTac sensor farm and control PC")
+    p = argparse.ArgumentParser(prog="farm", description="microTac sensor farm and control PC",
+                                epilog="examples:\n  farm demo --duration 20\n"
+                                       "  farm run exp1 --rig lockstep --trials 1 --masses 300"
+                                       " --inputs step\n"
+                                       "  farm <command> --help   # each command's options and examples")
     p.add_argument("--log-level", default="INFO", help="DEBUG, INFO, WARNING (default INFO)")
     sub = p.add_subparsers(dest="command", required=True)
 
     ns = sub.add_parser("ns", help="run a Pyro5 name server")
     ns.add_argument("--host", default="127.0.0.1", help="address to listen on (never 0.0.0.0)")
-    ns.add_argument("--port", type=int, default=9090)
+    ns.add_argument("--port", type=int, default=9090, help="port to listen on")
     ns.add_argument("--broadcast", action="store_true", help="also answer broadcast lookups")
     ns.set_defaults(func=cmd_ns)
 
@@ -128,10 +138,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_sensor)
 
     st = sub.add_parser("status", help="print finger, address, rate, age, SSIM and forces")
-    st.add_argument("--ns", type=_host_port, default=("127.0.0.1", 9090), metavar="HOST:PORT")
+    st.add_argument("--ns", type=_host_port, default="127.0.0.1:9090", metavar="HOST:PORT",
+                    help="the farm's name server")
     st.add_argument("--watch", action="store_true", help="refresh until Ctrl-C")
     st.add_argument("--wait", type=float, default=1.5, help="seconds to measure before printing")
-    st.add_argument("--serializer", default="msgpack")
+    st.add_argument("--serializer", default="msgpack", help="Pyro5 serializer (msgpack, serpent, json)")
     st.set_defaults(func=cmd_status)
 
     # the twin's and the data collection's commands live beside their code
@@ -148,12 +159,48 @@ def build_parser() -> argparse.ArgumentParser:
     d = sub.add_parser("demo", help="embedded default: name server + five replay nodes + client")
     d.add_argument("--duration", type=float, default=20.0, help="seconds to run (0: until Ctrl-C)")
     d.add_argument("--configs", default=None, help="folder of sensor configs (default configs/sensors)")
-    d.add_argument("--ns-port", type=int, default=9090)
-    d.add_argument("--base-port", type=int, default=9101)
+    d.add_argument("--ns-port", type=int, default=9090, help="the name server's port")
+    d.add_argument("--base-port", type=int, default=9101, help="the first node's port (the others follow)")
     d.add_argument("--out", default="outputs", help="where the run folder is written")
     d.add_argument("--quiet", action="store_true", help="no live table, only the summary")
+    d.add_argument("--view", nargs="?", const="spawn", default=None, choices=["spawn", "web", "rrd"],
+                   help="stream the fingertips' images, forces and SSIM to Rerun (needs .[view]); every"
+                        " mode keeps view.rrd in the run folder")
     d.set_defaults(func=cmd_demo)
+
+    v = sub.add_parser("view", help="open a run's live-view recording (view.rrd) in Rerun")
+    v.add_argument("run_folder", help="a run folder written with --view (or a .rrd file)")
+    v.add_argument("--web", action="store_true", help="serve the web viewer instead of the native one")
+    v.add_argument("--port", type=int, default=9090, help="with --web: the web viewer's HTTP port")
+    v.set_defaults(func=cmd_view)
+
+    from microtac_farm.helpformat import HelpFormatter
+
+    p.formatter_class = HelpFormatter
+    for name, parser in sub.choices.items():
+        parser.formatter_class = HelpFormatter
+        if not parser.epilog and name in EXAMPLES:
+            parser.epilog = EXAMPLES[name]
     return p
+
+
+#: each subcommand's examples, shown at the end of its help (where its module gives none)
+EXAMPLES = {
+    "ns": "example:\n  farm ns --host 127.0.0.1 --port 9090",
+    "sensor": "examples:\n  farm sensor --config configs/sensors/index.yaml\n"
+              "  farm sensor --config configs/sensors/index.yaml --set source.rate_hz=30",
+    "status": "examples:\n  farm status --ns 127.0.0.1:9090\n  farm status --watch",
+    "demo": "examples:\n  farm demo --duration 20\n"
+            "  farm demo --duration 0 --view   # until Ctrl-C, watched in Rerun",
+    "view": "examples:\n  farm view outputs/exp1/20250101-120000\n"
+            "  farm view outputs/exp1/20250101-120000 --web --port 9091",
+    "collect": "example:\n  farm collect --sensor index --n 3000 --out collections/index",
+    "datasets": "examples:\n  farm datasets --out datasets\n"
+                "  farm datasets --out datasets --sensors index --train 200 --val 50 --test 50",
+    "twin-check": "example:\n  farm twin-check",
+    "twin-record": "example:\n  farm twin-record --out recordings",
+    "world": "example:\n  farm world --port 9110 --ns-port 9090 --object cup",
+}
 
 
 def main(argv: Optional[list[str]] = None) -> int:

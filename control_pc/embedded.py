@@ -114,7 +114,7 @@ def plot_timing(rows: list[dict], fingers: list[str], path: Path) -> None:
 
 def run_demo(duration_s: float = 20.0, configs_dir: Optional[str] = None, ns_port: int = 9090,
              base_port: int = 9101, out_root: str = "outputs", live: bool = True,
-             sample_hz: float = 60.0) -> int:
+             sample_hz: float = 60.0, view: Optional[str] = None) -> int:
     configs = load_farm_configs(Path(configs_dir) if configs_dir else default_configs_dir())
     folder = run_folder(out_root, "demo")
     handler = logging.FileHandler(folder / "log.txt")
@@ -142,6 +142,7 @@ def run_demo(duration_s: float = 20.0, configs_dir: Optional[str] = None, ns_por
             if not farm.wait_for(fingers, timeout_s=30):
                 print(format_table(farm.status()))
                 raise FarmError(f"not every node delivered readings within 30 s; see {folder / 'logs'}")
+            live_view = _demo_view(view, folder, fingers, base_port)
             timer = CycleTimer(1.0 / sample_hz)
             t0 = time.monotonic()
             last_print = 0.0
@@ -164,12 +165,17 @@ def run_demo(duration_s: float = 20.0, configs_dir: Optional[str] = None, ns_por
                                    "stale": s.stale, "reason": s.reason}
                             rows.append(row)
                             writer.writerow(row)
+                        if live_view is not None:
+                            live_view.tick(_view_row(now - t0, statuses))
                         if live and now - last_print > 0.5:
                             last_print = now
                             fh.flush()
                             _print_live(statuses, now - t0, duration_s)
                 except KeyboardInterrupt:
                     print("\ninterrupted; writing what was recorded")
+                finally:
+                    if live_view is not None:
+                        live_view.close()
             elapsed = time.monotonic() - t0
     summary = summarise(rows, fingers, elapsed)
     summary["sampler"] = timer.stats()
@@ -180,6 +186,33 @@ def run_demo(duration_s: float = 20.0, configs_dir: Optional[str] = None, ns_por
     print(format_summary(summary))
     print(f"wrote {folder}/ (config.json, log.txt, logs/, ticks.csv, summary.json, farm_timing.png)")
     return 0
+
+
+def _demo_view(mode: Optional[str], folder: Path, fingers: list, base_port: int):
+    """The live view of the demo (``--view``): each node's images, SSIM and forces."""
+    if mode is None:
+        return None
+    from control_pc.view.live import RunView, attach_node_images
+
+    view = RunView(folder, "demo", mode=mode)
+    attach_node_images(view, {f: f"PYRO:microtac.sensor.{f}@127.0.0.1:{base_port + i}"
+                              for i, f in enumerate(fingers)})
+    if view.url:
+        print(f"view: open {view.url} in a browser")
+    return view
+
+
+def _view_row(t_s: float, statuses) -> dict:
+    """A sample of the farm as a tick-log row (the live view's columns)."""
+    row: dict = {"time_s": t_s, "trial": "demo", "phase": ""}
+    for s in statuses:
+        r = s.reading
+        if r is None:
+            continue
+        row[f"{s.finger}_ssim"] = r.ssim
+        for k, v in (r.predictions or {}).items():
+            row[f"{s.finger}_{k}"] = v
+    return row
 
 
 def _print_live(statuses, elapsed_s: float, duration_s: float) -> None:

@@ -454,10 +454,10 @@ RUN_EXAMPLES = """examples:
 
 
 def register(subparsers) -> None:
-    import argparse
+    from microtac_farm.helpformat import HelpFormatter
 
     r = subparsers.add_parser("run", help="run one of the paper's experiments (exp1, exp2, exp3)",
-                              formatter_class=argparse.ArgumentDefaultsHelpFormatter, epilog=RUN_EXAMPLES,
+                              formatter_class=HelpFormatter, epilog=RUN_EXAMPLES,
                               description="Run one of the paper's experiments and write its run folder"
                                           " (outputs/<exp>/<timestamp>/). Exit status: 0 when every"
                                           " trial met the paper's criteria, 1 when one missed, 130 when"

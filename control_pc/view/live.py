@@ -156,7 +156,7 @@ class RunView:
         rr, period, last, last_t = self._rr, 1.0 / self.image_hz, None, -math.inf
         entity = f"fingers/{finger}/image"
         while not self._halt.wait(period):
-            if self._latest_t - last_t < 0.9 * period:  # a rig slower than real time: by its clock too
+            if self._latest_t - last_t < 0.5 * period:  # a rig far slower than real time: by its clock too
                 continue
             try:
                 got = fetch()

@@ -19,11 +19,11 @@ def register(subparsers) -> None:
     w = subparsers.add_parser("world", help="run the simulated world (cup, rice, hand, arm, leader)"
                                             " as a real-time service")
     w.add_argument("--config", default=None, help="YAML overrides of the built-in world parameters")
-    w.add_argument("--host", default="127.0.0.1")
-    w.add_argument("--port", type=int, default=9110)
-    w.add_argument("--ns-host", default="127.0.0.1")
-    w.add_argument("--ns-port", type=int, default=9090)
-    w.add_argument("--seed", type=int, default=None)
+    w.add_argument("--host", default="127.0.0.1", help="address the world's daemon listens on")
+    w.add_argument("--port", type=int, default=9110, help="the world's daemon port")
+    w.add_argument("--ns-host", default="127.0.0.1", help="name server to register in")
+    w.add_argument("--ns-port", type=int, default=9090, help="name server port")
+    w.add_argument("--seed", type=int, default=None, help="the world's seed (None: the config's)")
     w.add_argument("--object", choices=["cup", "bar"], default=None, help="what the hand will hold")
     w.add_argument("--period-ms", type=float, default=2.0, help="how often the world advances")
     w.add_argument("--speed", type=float, default=1.0,

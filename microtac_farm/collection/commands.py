@@ -134,9 +134,10 @@ def register(subparsers) -> None:
     d.add_argument("--out", required=True, help="root folder of the datasets")
     d.add_argument("--sensors", type=_sensors, default=list(FINGERS),
                    help=f"comma-separated (default {','.join(FINGERS)})")
-    d.add_argument("--train", type=_positive, default=2400)
-    d.add_argument("--val", type=_positive, default=600)
-    d.add_argument("--test", type=_positive, default=600)
+    d.add_argument("--train", type=_positive, default=2400, help="training frames per sensor (paper 2400)")
+    d.add_argument("--val", type=_positive, default=600, help="validation frames per sensor (paper 600)")
+    d.add_argument("--test", type=_positive, default=600,
+                   help="test frames per sensor, a separate set (paper 600)")
     d.add_argument("--workers", type=int, default=2, help="processes (default 2)")
     d.add_argument("--seed", type=int, default=0, help="train/val pose seed; test uses seed + 1000")
     d.add_argument("--split-seed", type=int, default=0, help="seed of the train/val split (default 0)")

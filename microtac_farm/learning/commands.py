@@ -39,52 +39,67 @@ def _image_params(size: str):
 
 
 def register(subparsers) -> None:
-    t = subparsers.add_parser("train", help="train pose/force models by one of the paper's strategies")
+    from microtac_farm.helpformat import HelpFormatter as fmt
+    t = subparsers.add_parser("train", help="train pose/force models by one of the paper's strategies",
+                              formatter_class=fmt, epilog=TRAIN_EXAMPLES,
+                              description="Train by one of the paper's strategies; the bar counts batches"
+                                          " (with the stage's ETA). Ctrl-C saves the best finished epoch"
+                                          " of the stage under way.")
     t.add_argument("--strategy", required=True, choices=["individual", "aggregate", "progressive",
-                                                         "transfer"])
+                                                         "transfer"], help="the paper's four strategies")
     t.add_argument("--data", required=True, help="folder with <finger>/train and <finger>/val")
     t.add_argument("--sensors", default=",".join(FINGERS), help="comma-separated sensor folders")
     t.add_argument("--preset", default="microtac", help="microtac or tactip_real")
     t.add_argument("--out", default="weights", help="writes <out>/<strategy>/<sensor>/model.pt")
-    t.add_argument("--epochs", type=int, default=30)
-    t.add_argument("--finetune-epochs", type=int, default=None, help="transfer: epochs per sensor")
+    t.add_argument("--epochs", type=int, default=30,
+                   help="most epochs per stage (early stopping may end sooner)")
+    t.add_argument("--finetune-epochs", type=int, default=None,
+                   help="transfer: epochs per sensor (None: --epochs)")
     t.add_argument("--filters", type=_ints, default=(32, 32, 32, 32), help="conv filters per layer")
-    t.add_argument("--dense", type=_ints, default=(512, 512))
+    t.add_argument("--dense", type=_ints, default=(512, 512), help="units of the dense layers")
     t.add_argument("--size", default="240,135", help="network input width,height")
-    t.add_argument("--lr", type=float, default=1e-3)
+    t.add_argument("--lr", type=float, default=1e-3, help="Adam's learning rate")
     t.add_argument("--shift", type=int, default=3, help="random-shift augmentation, pixels")
-    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--seed", type=int, default=0,
+                   help="seeds the weights, the shuffling and the augmentation")
     t.add_argument("--device", default="cpu", help="cpu or cuda")
-    t.add_argument("--threads", type=int, default=None)
+    t.add_argument("--threads", type=int, default=None, help="torch CPU threads (None: torch's choice)")
+    t.add_argument("--limit", type=int, default=None,
+                   help="use the first N frames of each train and val set (a quick run; None: all)")
     t.add_argument("--pretrained", default=None, help="transfer: start from this model.pt")
     t.add_argument("--preset-ranges", action="store_true",
                    help="scale labels by the preset's ranges, not each dataset's (for sensors "
                         "collected over different ranges, e.g. the two real TacTips)")
     t.set_defaults(func=run_train)
 
-    e = subparsers.add_parser("eval", help="MAE per target and scatter plots of a model on data")
-    e.add_argument("--weights", required=True)
+    e = subparsers.add_parser("eval", help="MAE per target and scatter plots of a model on data",
+                              formatter_class=fmt, epilog=EVAL_EXAMPLES)
+    e.add_argument("--weights", required=True, help="a model.pt")
     e.add_argument("--data", required=True, help="a labelled lab-layout folder")
-    e.add_argument("--preset", default=None, help="label preset (default: from the weights)")
-    e.add_argument("--out", default="outputs")
+    e.add_argument("--preset", default=None, help="label preset (None: from the weights)")
+    e.add_argument("--out", default="outputs", help="writes <out>/eval/<timestamp>/")
     e.set_defaults(func=run_eval)
 
-    c = subparsers.add_parser("compare", help="the paper's comparison of the four strategies")
+    c = subparsers.add_parser("compare", help="the paper's comparison of the four strategies",
+                              formatter_class=fmt, epilog=COMPARE_EXAMPLES)
     c.add_argument("--data", required=True, help="folder with <finger>/train, val and test")
-    c.add_argument("--sensors", default=",".join(FINGERS))
-    c.add_argument("--strategies", default="individual,aggregate,progressive,transfer")
-    c.add_argument("--preset", default="microtac")
-    c.add_argument("--epochs", type=int, default=12)
-    c.add_argument("--finetune-epochs", type=int, default=None)
-    c.add_argument("--filters", type=_ints, default=(32, 32, 32, 32))
-    c.add_argument("--dense", type=_ints, default=(512, 512))
+    c.add_argument("--sensors", default=",".join(FINGERS), help="comma-separated sensor folders")
+    c.add_argument("--strategies", default="individual,aggregate,progressive,transfer",
+                   help="comma-separated strategies to compare")
+    c.add_argument("--preset", default="microtac", help="microtac or tactip_real")
+    c.add_argument("--epochs", type=int, default=12, help="most epochs per stage")
+    c.add_argument("--finetune-epochs", type=int, default=None,
+                   help="transfer: epochs per sensor (None: --epochs)")
+    c.add_argument("--filters", type=_ints, default=(32, 32, 32, 32), help="conv filters per layer")
+    c.add_argument("--dense", type=_ints, default=(512, 512), help="units of the dense layers")
     c.add_argument("--size", default="240,135", help="network input width,height")
-    c.add_argument("--lr", type=float, default=1e-3)
-    c.add_argument("--shift", type=int, default=3)
-    c.add_argument("--seed", type=int, default=0)
-    c.add_argument("--device", default="cpu")
-    c.add_argument("--threads", type=int, default=None)
-    c.add_argument("--out", default="outputs")
+    c.add_argument("--lr", type=float, default=1e-3, help="Adam's learning rate")
+    c.add_argument("--shift", type=int, default=3, help="random-shift augmentation, pixels")
+    c.add_argument("--seed", type=int, default=0,
+                   help="seeds the weights, the shuffling and the augmentation")
+    c.add_argument("--device", default="cpu", help="cpu or cuda")
+    c.add_argument("--threads", type=int, default=None, help="torch CPU threads (None: torch's choice)")
+    c.add_argument("--out", default="outputs", help="writes <out>/compare/<timestamp>/")
     c.add_argument("--docs", default=None, help="also copy the tables and figures here")
     c.add_argument("--limit", type=int, default=None,
                    help="use the first N frames of each set (a reduced run)")
@@ -92,9 +107,21 @@ def register(subparsers) -> None:
                    help="write the standard-transfer models as <dir>/<sensor>/model.pt (+ .onnx)")
     c.set_defaults(func=run_compare)
 
-    x = subparsers.add_parser("export-onnx", help="write <weights>.onnx for the ONNX Runtime option")
+    x = subparsers.add_parser("export-onnx", help="write <weights>.onnx for the ONNX Runtime option",
+                              formatter_class=fmt,
+                              epilog="example:\n  farm export-onnx --weights weights/*/model.pt")
     x.add_argument("--weights", required=True, nargs="+", help="model.pt file(s)")
     x.set_defaults(func=run_export)
+
+
+TRAIN_EXAMPLES = """examples:
+  farm train --strategy transfer --data datasets --out weights --epochs 20
+  farm train --strategy individual --data datasets --sensors index --limit 200 --epochs 2   # a quick check"""
+EVAL_EXAMPLES = """example:
+  farm eval --weights weights/index/model.pt --data datasets/index/test"""
+COMPARE_EXAMPLES = """examples:
+  farm compare --data datasets --epochs 12
+  farm compare --data datasets --sensors index,ring --limit 300 --epochs 2   # a reduced run"""
 
 
 def run_compare(args) -> int:
@@ -191,7 +218,7 @@ def run_export(args) -> int:
 def run_train(args) -> int:
     from microtac_farm.learning.datasets import load_dataset
     from microtac_farm.learning.strategies import run_strategy
-    from microtac_farm.learning.training import TrainConfig
+    from microtac_farm.learning.training import TrainConfig, TrainingInterrupted
     from microtac_farm.model.cnn import CNNArchitecture
     from microtac_farm.model.weights import WeightsMetadata, load_weights, save_weights
 
@@ -204,8 +231,8 @@ def run_train(args) -> int:
         if not (folder / "train").is_dir() or not (folder / "val").is_dir():
             raise FarmError(f"{folder} needs train/ and val/ folders (run `farm datasets --out {root}`)")
         own = not args.preset_ranges
-        data[s] = (load_dataset(folder / "train", args.preset, params, progress=True, collection_ranges=own),
-                   load_dataset(folder / "val", args.preset, params, progress=True, collection_ranges=own))
+        data[s] = tuple(load_dataset(folder / part, args.preset, params, progress=True, collection_ranges=own,
+                                     limit=args.limit) for part in ("train", "val"))
     labels = data[sensors[0]][0].labels
     arch = CNNArchitecture(conv_filters=args.filters, dense_units=args.dense,
                            input_shape=(params.size[1], params.size[0]), n_outputs=len(labels))
@@ -216,8 +243,11 @@ def run_train(args) -> int:
         finetune = dataclasses.replace(cfg, epochs=args.finetune_epochs)
     pretrained = load_weights(args.pretrained)[1] if args.pretrained else None
     t0 = time.perf_counter()
-    models = run_strategy(args.strategy, data, arch, cfg, progress=True, pretrained=pretrained,
-                          finetune_cfg=finetune)
+    try:
+        models = run_strategy(args.strategy, data, arch, cfg, progress=True, pretrained=pretrained,
+                              finetune_cfg=finetune)
+    except TrainingInterrupted as stop:
+        return _save_interrupted(args, stop, arch, params, labels, cfg, root, sensors)
     for s, m in models.items():
         finger = s if s in FINGERS and m.finger is not None else None
         meta = WeightsMetadata(architecture=arch, image=params, labels=labels, finger=finger,
@@ -229,6 +259,27 @@ def run_train(args) -> int:
         print(f"{s}: {path} (best validation loss {best:.5f}, {m.seconds / 60:.1f} min)")
     print(f"strategy {args.strategy}: {time.perf_counter() - t0:.0f} s in all")
     return 0
+
+
+def _save_interrupted(args, stop, arch, params, labels, cfg, root: Path, sensors: list) -> int:
+    """Ctrl-C in a stage: its best finished epoch is saved where that stage's model goes (the
+    sensor's folder for a one-sensor stage, ``<strategy>/<stage>/`` for a shared one), marked
+    interrupted in its metadata."""
+    from microtac_farm.model.weights import WeightsMetadata, save_weights
+
+    r, stage = stop.result, stop.label.split()[-1]
+    if r.best_epoch < 0:
+        print(f"\ninterrupted in {stop.label} before its first epoch finished: nothing saved")
+        return 130
+    finger = stage if stage in FINGERS else None
+    meta = WeightsMetadata(architecture=arch, image=params, labels=labels, finger=finger, sensor=stage,
+                           training={"strategy": args.strategy, "stages": [stop.label], "interrupted": True,
+                                     "best_epoch": r.best_epoch, "seconds": r.seconds,
+                                     "config": cfg.to_dict(), "data": str(root), "history": r.history})
+    path = save_weights(Path(args.out) / args.strategy / stage / "model.pt", r.best_state, meta)
+    print(f"\ninterrupted in {stop.label}: saved its best epoch ({r.best_epoch + 1} of"
+          f" {len(r.history)} finished, validation loss {r.best_val_loss:.5f}) to {path}")
+    return 130
 
 
 def run_eval(args) -> int:

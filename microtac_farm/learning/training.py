@@ -81,6 +81,16 @@ class TrainResult:
     history: list = field(default_factory=list)
     seconds: float = 0.0
     stopped_early: bool = False
+    interrupted: bool = False
+
+
+class TrainingInterrupted(KeyboardInterrupt):
+    """Ctrl-C during ``train``: ``result`` holds the best finished epoch (``best_epoch`` -1: none
+    finished), ``label`` the stage it interrupted."""
+
+    def __init__(self, result: TrainResult, label: str):
+        super().__init__(label)
+        self.result, self.label = result, label
 
 
 def resolve_device(name: str) -> torch.device:
@@ -119,17 +129,37 @@ def train(model: nn.Module, train_ds: TactileDataset, val_ds: TactileDataset, cf
     decay = torch.optim.lr_scheduler.LambdaLR(opt, lambda t: plateau[0] / (1.0 + cfg.decay * t))
     best = TrainResult(best_state=copy.deepcopy(model.state_dict()), best_epoch=-1,
                        best_val_loss=float("inf"))
-    since_best, since_reduce = 0, 0
     t_start = time.perf_counter()
     bar = None
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=cfg.epochs, desc=f"train {label}".strip(), unit="epoch", leave=False)
+        # batches, not epochs: a long epoch shows its progress and the ETA of the whole stage
+        bar = tqdm(total=cfg.epochs * len(loader), desc=f"train {label}".strip(), unit="batch", leave=False,
+                   dynamic_ncols=True)
+    try:
+        _epochs(model, loader, val_ds, cfg, opt, decay, plateau, best, device, bar, label)
+    except KeyboardInterrupt as exc:
+        best.interrupted = True
+        best.seconds = time.perf_counter() - t_start
+        if bar is not None:
+            bar.close()
+        raise TrainingInterrupted(best, label) from exc
+    if bar is not None:
+        bar.close()
+    best.seconds = time.perf_counter() - t_start
+    return best
+
+
+def _epochs(model, loader, val_ds, cfg: TrainConfig, opt, decay, plateau, best: TrainResult, device,
+            bar, label: str) -> None:
+    since_best, since_reduce = 0, 0
     for epoch in range(cfg.epochs):
         model.train()
         t0 = time.perf_counter()
         total, total_consistency, n = 0.0, 0.0, 0
+        if bar is not None:
+            bar.set_description(f"train {label} epoch {epoch + 1}/{cfg.epochs}".replace("  ", " "))
         for x, y in loader:
             x, y = x.to(device), y.to(device)
             opt.zero_grad(set_to_none=True)
@@ -148,6 +178,8 @@ def train(model: nn.Module, train_ds: TactileDataset, val_ds: TactileDataset, cf
             decay.step()
             total += float(supervised.detach()) * len(y)  # the val loss's measure, to compare with it
             n += len(y)
+            if bar is not None:
+                bar.update(1)
         val = evaluate_loss(model, val_ds, device)
         lr_now = opt.param_groups[0]["lr"]
         best.history.append({"epoch": epoch, "train_loss": total / max(n, 1), "val_loss": val,
@@ -167,12 +199,9 @@ def train(model: nn.Module, train_ds: TactileDataset, val_ds: TactileDataset, cf
             log.info("%s: validation loss flat for %d epochs, learning rate x%.2f", label,
                      cfg.plateau_patience, cfg.plateau_factor)
         if bar is not None:
-            bar.set_postfix(train=f"{total / max(n, 1):.4f}", val=f"{val:.4f}", best=best.best_epoch)
-            bar.update(1)
+            bar.set_postfix(train=f"{total / max(n, 1):.4f}", val=f"{val:.4f}", best=best.best_epoch + 1)
         if since_best >= cfg.early_stop_patience:
             best.stopped_early = True
+            if bar is not None:
+                bar.update(bar.total - bar.n)
             break
-    if bar is not None:
-        bar.close()
-    best.seconds = time.perf_counter() - t_start
-    return best
