@@ -109,7 +109,7 @@ def cmd_demo(args) -> int:
 def cmd_view(args) -> int:
     from control_pc.view.open import open_recording
 
-    return open_recording(args.run_folder, web=args.web, web_port=args.port)
+    return open_recording(args.run_folder, web=args.web, web_port=args.port, grpc_port=args.grpc_port)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -172,6 +172,8 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("run_folder", help="a run folder written with --view (or a .rrd file)")
     v.add_argument("--web", action="store_true", help="serve the web viewer instead of the native one")
     v.add_argument("--port", type=int, default=9090, help="with --web: the web viewer's HTTP port")
+    v.add_argument("--grpc-port", type=int, default=0,
+                   help="with --web: the port the recording is served on (0: a free one)")
     v.set_defaults(func=cmd_view)
 
     from microtac_farm.helpformat import HelpFormatter

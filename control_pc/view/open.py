@@ -21,7 +21,9 @@ def recording_path(target: str) -> Path:
     return path
 
 
-def viewer_command(path: Path, web: bool = False, web_port: int = 9090) -> list:
+def viewer_command(path: Path, web: bool = False, web_port: int = 9090, grpc_port: int = 0) -> list:
+    """The Rerun CLI on ``path``; with ``web``, its web viewer on 127.0.0.1:``web_port`` and the
+    recording served over gRPC on ``grpc_port`` (0: a free one)."""
     try:
         import rerun  # noqa: F401 - the viewer ships with the SDK
     except ImportError as exc:
@@ -29,15 +31,25 @@ def viewer_command(path: Path, web: bool = False, web_port: int = 9090) -> list:
                           " pip install -e '.[view]' (or pip install rerun-sdk)") from exc
     cmd = [sys.executable, "-m", "rerun", str(path)]
     if web:
-        cmd += ["--serve-web", "--web-viewer-port", str(int(web_port)), "--bind", "127.0.0.1"]
+        cmd += ["--serve-web", "--web-viewer-port", str(int(web_port)), "--bind", "127.0.0.1",
+                "--port", str(int(grpc_port))]
     return cmd
 
 
-def open_recording(target: str, web: bool = False, web_port: int = 9090) -> int:
+def web_url(web_port: int, grpc_port: int) -> str:
+    """The web viewer's page, connected to the recording's gRPC server."""
+    return f"http://127.0.0.1:{web_port}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{grpc_port}%2Fproxy"
+
+
+def open_recording(target: str, web: bool = False, web_port: int = 9090, grpc_port: int = 0) -> int:
     path = recording_path(target)
-    cmd = viewer_command(path, web, web_port)
+    if web and not grpc_port:
+        from control_pc.launcher import free_port
+
+        grpc_port = free_port()
+    cmd = viewer_command(path, web, web_port, grpc_port)
     if web:
-        print(f"view: {path} at http://127.0.0.1:{web_port} (Ctrl-C to stop)")
+        print(f"view: {path} at {web_url(web_port, grpc_port)} (Ctrl-C to stop)", flush=True)
     try:
         return subprocess.call(cmd)
     except KeyboardInterrupt:
