@@ -96,9 +96,9 @@ def test_view_writes_images_and_ticks_off_the_callers_thread(tmp_path):
 def test_web_viewer_shows_the_five_fingertip_images(tmp_path):
     import cv2
 
-    from tests.cdp import HeadlessChromium, chromium
     from control_pc.launcher import free_port, wait_port
     from control_pc.view.open import web_url
+    from tests.cdp import HeadlessChromium, chromium
 
     if chromium() is None:
         pytest.skip("no chromium on PATH (Debian: apt-get install chromium)")
