@@ -71,7 +71,8 @@ def _interrupted_story(proc: subprocess.Popen, folder: Path, done: int, planned:
     lines = output.strip().splitlines()
     assert lines[-1].startswith(f"interrupted after {done} of {planned} trials"), lines[-5:]
     summary = json.loads((folder / "summary.json").read_text())
-    assert summary["interrupted"] is True and summary["trials"] == done and summary["planned_trials"] == planned
+    assert summary["interrupted"] is True and summary["trials"] == done
+    assert summary["planned_trials"] == planned
     assert f"interrupted after {done} of {planned} trials" in (folder / "summary.md").read_text()
     return output
 

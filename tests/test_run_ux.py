@@ -209,3 +209,12 @@ def test_train_limit_and_ctrl_c_saves_the_best_finished_epoch(tmp_path, monkeypa
     meta, _state = load_weights(tmp_path / "w" / "individual" / "index" / "model.pt")
     assert meta.training["interrupted"] is True and meta.training["best_epoch"] == 0
     assert len(meta.training["history"]) == 1
+
+
+def test_eval_with_a_wrong_weights_path_names_the_flag(tmp_path, caplog):
+    from control_pc.cli import main
+
+    with caplog.at_level(logging.ERROR):
+        assert main(["eval", "--weights", str(tmp_path / "nope.pt"), "--data", str(tmp_path)]) == 2
+    message = " ".join(r.getMessage() for r in caplog.records)
+    assert f"--weights {tmp_path / 'nope.pt'}: no such file" in message and "model: null" not in message

@@ -182,6 +182,10 @@ class ControlLoop:
         self._thread.start()
         return self
 
+    def halt(self) -> None:
+        """Ask the threaded loop to stop after the tick under way, without waiting (``stop`` waits)."""
+        self._halt.set()
+
     def stop(self) -> None:
         self._halt.set()
         if self._thread is not None:

@@ -99,6 +99,25 @@ class _Embedded:
         self.world = WorldClient(find_world("127.0.0.1", self.local.ns_port))
         self.hand, self.arm = MockHand(self.world), MockArm(self.world)
 
+    def interrupt(self, grace_s: float = 1.5) -> None:
+        """Ctrl-C: every process started here is told to stop at once, and what has not stopped
+        within ``grace_s`` is killed (its name server dies with it: nothing to unregister from)."""
+        import subprocess
+
+        children = [c for c in (*self.local.nodes.values(), self.local.world, self.local.ns)
+                    if c is not None and c.poll() is None]
+        deadline = time.monotonic() + grace_s
+        for child in children:
+            child.terminate()
+        for child in children:
+            try:
+                child.wait(max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                log.info("pid %d did not stop within %.1f s of the interrupt: killed", child.pid, grace_s)
+                child.kill()
+        for child in children:
+            child.wait(5)
+
     def close(self) -> None:
         if self.farm is not None:
             self.farm.close()
@@ -314,6 +333,10 @@ def run_experiment(args) -> int:
     except KeyboardInterrupt:
         interrupted = True
         signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C must not cut the clean-up short
+        if rig is not None:
+            rig.loop.halt()
+        if hasattr(owner, "interrupt"):  # every child stops within moments, not one after another
+            owner.interrupt()
         print(f"\ninterrupted: stopping the rig; the summary covers the {len(results)} finished trials",
               flush=True)
     finally:

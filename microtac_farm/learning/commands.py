@@ -287,6 +287,10 @@ def run_eval(args) -> int:
     from microtac_farm.learning.evaluate import evaluate, plot_scatter
     from microtac_farm.model.predictor import TorchPredictor
 
+    if not Path(args.weights).is_file():
+        raise FarmError(f"--weights {args.weights}: no such file (a model.pt that `farm train` wrote)")
+    if not Path(args.data).is_dir():
+        raise FarmError(f"--data {args.data}: no such folder (a labelled lab-layout folder)")
     pred = TorchPredictor(args.weights)
     preset = args.preset or ("microtac" if pred.output_keys[-1] == "fz_n" else "tactip_real")
     ds = load_dataset(args.data, preset, pred.metadata.processing(), progress=True)
