@@ -19,12 +19,12 @@ PYTEST_ARGS ?=
 
 .PHONY: setup run demo test test-quick test-slow bench lint clean
 
-$(VENV)/.installed: pyproject.toml
+$(VENV)/.installed: pyproject.toml setup.py
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	@if $(PY) -c "import torch" 2>/dev/null; then echo "torch already in $(VENV): keeping it"; \
 	 else $(PY) -m pip install --quiet $(if $(TORCH_INDEX),--extra-index-url "$(TORCH_INDEX)") "$(TORCH_SPEC)"; fi
-	$(PY) -m pip install --quiet -e ".[test]"
+	$(PY) -m pip install --quiet -e ".[control,train,bench,test]"
 	touch $@
 
 setup: $(VENV)/.installed
@@ -45,6 +45,7 @@ test-slow: setup
 	$(PY) -m pytest -q -m slow $(PYTEST_ARGS)
 
 bench: setup
+	$(VENV)/bin/farm bench
 	$(PY) benchmarks/bench_pipeline.py
 	$(PY) benchmarks/bench_serializers.py
 

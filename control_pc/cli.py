@@ -7,12 +7,15 @@ Examples::
     farm sensor --config configs/sensors/index.yaml --set source.rate_hz=30
     farm status --ns 127.0.0.1:9090                            # what a running farm is doing
     farm demo --duration 20                                    # the embedded default, all local
+    farm hand /dev/ttyUSB0                                     # what the SoftHand reports
+    farm paths                                                 # where configs and weights are found
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 from typing import Optional
 
@@ -52,18 +55,22 @@ def _nested(pairs: list[tuple[str, object]]) -> dict:
 
 
 def cmd_ns(args) -> int:
-    import Pyro5.nameserver
+    from microtac_farm.node import security
 
+    security.harden()
+    if args.tls:
+        security.enable_tls(args.tls, "ns")
     logging.getLogger(__name__).info("name server on %s:%d", args.host, args.port)
-    Pyro5.nameserver.start_ns_loop(host=args.host, port=args.port, enableBroadcast=args.broadcast)
+    security.serve_name_server(args.host, args.port, broadcast=args.broadcast)
     return 0
 
 
-def cmd_sensor(args) -> int:
-    import Pyro5
-
-    from microtac_farm.config import SensorConfig, check_override_key, load_sensor_config
-    from microtac_farm.node.daemon import run_node
+def sensor_config(args):
+    """``farm sensor``'s config: the file, then ``--set`` and the address options over it; the paths
+    given here resolve against the working folder, else the data root (``microtac_farm.resources``).
+    A ``--set`` key that names no config key is refused, with the closest one."""
+    from microtac_farm import resources
+    from microtac_farm.config import PATH_KEYS, SensorConfig, check_override_key, load_sensor_config
 
     for key, value in args.set or []:
         try:
@@ -71,18 +78,34 @@ def cmd_sensor(args) -> int:
         except FarmError as exc:
             raise FarmError(f"--set {key}={value}: {exc}") from exc
     overrides = _nested(args.set or [])
+    for keys in PATH_KEYS:  # paths given here: the working folder's, else the data root's
+        holder = overrides
+        for key in keys[:-1]:
+            holder = holder.get(key) if isinstance(holder, dict) else None
+        if isinstance(holder, dict) and isinstance(holder.get(keys[-1]), str):
+            holder[keys[-1]] = str(resources.user_path(holder[keys[-1]]))
     node = overrides.setdefault("node", {})
     if args.host:
         node["host"] = args.host
     if args.port:
         node["port"] = args.port
+    if args.tls:
+        node["tls_dir"] = os.path.abspath(args.tls)  # the working folder's, not the config's
     if args.ns_host or args.ns_port:
         ns = node.setdefault("name_server", {})
         if args.ns_host:
             ns["host"] = args.ns_host
         if args.ns_port:
             ns["port"] = args.ns_port
-    config = load_sensor_config(args.config, overrides)
+    return load_sensor_config(resources.user_path(args.config), overrides)
+
+
+def cmd_sensor(args) -> int:
+    import Pyro5
+
+    from microtac_farm.node.daemon import run_node
+
+    config = sensor_config(args)
     Pyro5.config.POLLTIMEOUT = 0.2  # the request loop notices a stop request within 0.2 s
     log = logging.getLogger("farm.sensor")
     if config.description:
@@ -95,14 +118,36 @@ def cmd_sensor(args) -> int:
 def cmd_status(args) -> int:
     from control_pc.status import print_status
 
+    if args.tls:
+        from microtac_farm.node.security import enable_tls
+
+        enable_tls(args.tls, "controller")
     return print_status(args.ns[0], args.ns[1], watch=args.watch, wait_s=args.wait,
                         serializer=args.serializer)
 
 
+def cmd_paths(args) -> int:
+    from pathlib import Path
+
+    from microtac_farm import resources
+
+    root = resources.data_root()
+    if args.root:
+        print(root)
+        return 0
+    print(f"data root   {root}  ({resources.data_source()}; set ${resources.ENV} to use another)")
+    for folder in resources.FOLDERS:
+        print(f"{folder:<11} {root / folder}")
+    print(f"outputs     {Path.cwd() / 'outputs'}  (the working folder's; --out to change)")
+    return 0
+
+
 def cmd_demo(args) -> int:
     from control_pc.embedded import run_demo
+    from microtac_farm import resources
 
-    return run_demo(duration_s=args.duration, configs_dir=args.configs, ns_port=args.ns_port,
+    configs = resources.user_path(args.configs) if args.configs else None
+    return run_demo(duration_s=args.duration, configs_dir=configs, ns_port=args.ns_port,
                     base_port=args.base_port, out_root=args.out, live=not args.quiet, view=args.view)
 
 
@@ -112,7 +157,12 @@ def cmd_view(args) -> int:
     return open_recording(args.run_folder, web=args.web, web_port=args.port, grpc_port=args.grpc_port)
 
 
-def build_parser() -> argparse.ArgumentParser:
+#: Commands a sensor node's install runs (numpy, OpenCV, Pyro5, ONNX Runtime): their parser alone is
+#: built for them, so a node imports neither the control PC's nor the learning code.
+NODE_COMMANDS = ("ns", "sensor", "status", "paths")
+
+
+def build_parser(full: bool = True) -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="farm", description="microTac sensor farm and control PC",
                                 epilog="examples:\n  farm demo --duration 20\n"
                                        "  farm run exp1 --rig lockstep --trials 1 --masses 300"
@@ -125,6 +175,7 @@ def build_parser() -> argparse.ArgumentParser:
     ns.add_argument("--host", default="127.0.0.1", help="address to listen on (never 0.0.0.0)")
     ns.add_argument("--port", type=int, default=9090, help="port to listen on")
     ns.add_argument("--broadcast", action="store_true", help="also answer broadcast lookups")
+    ns.add_argument("--tls", metavar="DIR", help="mutual TLS with ns.crt from `farm certs DIR`")
     ns.set_defaults(func=cmd_ns)
 
     s = sub.add_parser("sensor", help="run one sensor node (a Pyro5 daemon)")
@@ -133,6 +184,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--port", type=int, help="override node.port")
     s.add_argument("--ns-host", help="override node.name_server.host")
     s.add_argument("--ns-port", type=int, help="override node.name_server.port")
+    s.add_argument("--tls", metavar="DIR", help="override node.tls_dir: mutual TLS with <finger>.crt"
+                                                " from `farm certs DIR`")
     s.add_argument("--set", action="append", type=_set_pair, metavar="KEY=VALUE",
                    help="override any config key, e.g. source.rate_hz=30 (repeatable)")
     s.set_defaults(func=cmd_sensor)
@@ -143,18 +196,31 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--watch", action="store_true", help="refresh until Ctrl-C")
     st.add_argument("--wait", type=float, default=1.5, help="seconds to measure before printing")
     st.add_argument("--serializer", default="msgpack", help="Pyro5 serializer (msgpack, serpent, json)")
+    st.add_argument("--tls", metavar="DIR", help="mutual TLS as the controller (`farm certs DIR`)")
     st.set_defaults(func=cmd_status)
 
+    pa = sub.add_parser("paths", help="where the configs, weights and recordings are found")
+    pa.add_argument("--root", action="store_true", help="print only the data root (for scripts)")
+    pa.set_defaults(func=cmd_paths)
+    if not full:
+        return _with_help_layout(p, sub)
+
     # the twin's and the data collection's commands live beside their code
+    from control_pc import bench as bench_commands
+    from control_pc import certs as certs_commands
     from control_pc.experiments import runner as experiment_commands
+    from control_pc.replay import replay as replay_commands
     from control_pc.world import commands as world_commands
     from microtac_farm.collection import commands as collection_commands
     from microtac_farm.learning import commands as learning_commands
     from microtac_farm.twin import commands as twin_commands
 
     for module in (collection_commands, twin_commands, learning_commands, world_commands,
-                   experiment_commands):
+                   experiment_commands, replay_commands, bench_commands, certs_commands):
         module.register(sub)
+    from control_pc.hardware import commands as hand_commands
+
+    hand_commands.register(sub)
 
     d = sub.add_parser("demo", help="embedded default: name server + five replay nodes + client")
     d.add_argument("--duration", type=float, default=20.0, help="seconds to run (0: until Ctrl-C)")
@@ -176,6 +242,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="with --web: the port the recording is served on (0: a free one)")
     v.set_defaults(func=cmd_view)
 
+    return _with_help_layout(p, sub)
+
+
+def _with_help_layout(p: argparse.ArgumentParser, sub) -> argparse.ArgumentParser:
+    """Every command's help shows its options' defaults and ends with its examples."""
     from microtac_farm.helpformat import HelpFormatter
 
     p.formatter_class = HelpFormatter
@@ -202,11 +273,33 @@ EXAMPLES = {
     "twin-check": "example:\n  farm twin-check",
     "twin-record": "example:\n  farm twin-record --out recordings",
     "world": "example:\n  farm world --port 9110 --ns-port 9090 --object cup",
+    "paths": "examples:\n  farm paths\n  farm paths --root",
 }
 
 
+def _command(argv: list[str]) -> Optional[str]:
+    """The subcommand's name: the first argument that is no option (nor --log-level's value)."""
+    skip = False
+    for arg in argv:
+        if skip:
+            skip = False
+        elif arg == "--log-level":
+            skip = True
+        elif not arg.startswith("-"):
+            return arg
+    return None
+
+
 def main(argv: Optional[list[str]] = None) -> int:
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    try:
+        parser = build_parser(full=_command(argv) not in NODE_COMMANDS)
+    except ImportError as exc:  # a node's install: the control and learning extras are not there
+        print(f"farm: only {', '.join(NODE_COMMANDS)} run on this install: the other commands need "
+              f"the control and train extras (module {exc.name!r} is missing): "
+              "pip install 'microtac-farm[control,train]'", file=sys.stderr)
+        return 2
+    args = parser.parse_args(argv)
     logging.basicConfig(level=args.log_level.upper(), format=LOG_FORMAT)
     try:
         return args.func(args) or 0

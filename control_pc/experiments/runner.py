@@ -11,9 +11,10 @@ Rigs:
   (``softhand:/dev/ttyUSB0``, ``ur5:10.0.0.2``) and a person at the console as the experimenter,
   otherwise the world service registered in that name server.
 
-Every run writes ``outputs/<exp>/<timestamp>/``: ``config.json``, ``log.txt``, ``ticks.csv`` (every
-control tick, flushed as written), ``trials.jsonl`` (each trial's metrics as it ends), and at the
-end ``summary.json``, ``summary.md`` and the plots.
+Configs, gains and the shipped models come from the data root (``microtac_farm.resources``). Every
+run writes ``outputs/<exp>/<timestamp>/`` under the working folder: ``config.json``, ``log.txt``,
+``ticks.csv`` (every control tick, flushed as written), ``trials.jsonl`` (each trial's metrics as it
+ends), and at the end ``summary.json``, ``summary.md`` and the plots.
 """
 
 from __future__ import annotations
@@ -44,12 +45,11 @@ from control_pc.experiments.rig import (
     WorldExperimenter,
 )
 from control_pc.experiments.summary import finite, summarise_run, timing_warning, write_summary
-from microtac_farm import FINGERS
+from microtac_farm import FINGERS, resources
 from microtac_farm.errors import ConfigError, FarmError
 from microtac_farm.runs import run_folder
 
 log = logging.getLogger(__name__)
-REPO = Path(__file__).resolve().parents[2]
 
 
 def _weights_overrides(runtime: str) -> dict:
@@ -73,7 +73,7 @@ class _Embedded:
 
     def _start(self, runtime: str, oracle: bool, speed: float, rate_hz: float) -> None:
         from control_pc.farm.client import SensorFarm
-        from control_pc.hardware.mock import MockArm, MockHand
+        from control_pc.hardware.mock import mock_rig
         from control_pc.launcher import free_port
         from control_pc.world.service import WorldClient, find_world
 
@@ -89,15 +89,18 @@ class _Embedded:
                          "source.rate_hz": float(rate_hz) * float(speed)}
             if f in models:
                 overrides["model"] = models[f]["model"]
-            self.local.start_node(str(REPO / "configs" / "sensors" / "live" / f"{f}.yaml"), port=port,
-                                  finger=f, wait=False, overrides=overrides)
+            config = resources.data_path("configs", "sensors", "live", f"{f}.yaml")
+            self.local.start_node(str(config), port=port, finger=f, wait=False, overrides=overrides)
             self.node_uris[f] = f"PYRO:microtac.sensor.{f}@127.0.0.1:{port}"
-        self.farm = SensorFarm("127.0.0.1", self.local.ns_port, stale_after_s=0.1 / speed).start()
+        self.control_token = self.local.control_token
+        self.farm = SensorFarm("127.0.0.1", self.local.ns_port, stale_after_s=0.1 / speed,
+                               pinned_uris=self.node_uris).start()
         if not self.farm.wait_for(FINGERS, timeout_s=90):
             raise FarmError("the five sensor nodes did not all start: " + "; ".join(
                 f"{s.finger}: {s.reason}" for s in self.farm.status()))
-        self.world = WorldClient(find_world("127.0.0.1", self.local.ns_port))
-        self.hand, self.arm = MockHand(self.world), MockArm(self.world)
+        self.world = WorldClient(find_world("127.0.0.1", self.local.ns_port), token=self.control_token)
+        # one state call serves a tick's hand and arm queries (3 world calls a tick, not 5)
+        self.hand, self.arm = mock_rig(self.world, state_max_age_s=0.005)
 
     def interrupt(self, grace_s: float = 1.5) -> None:
         """Ctrl-C: every process started here is told to stop at once, and what has not stopped
@@ -124,7 +127,7 @@ class _Embedded:
         self.local.close()
 
 
-def build_rig(args, folder: Path, ticklog: TickLog):
+def build_rig(args, folder: Path, ticklog: TickLog, recording=None):
     loop_cfg = LoopConfig(rate_hz=args.rate_hz, max_reading_age_s=args.max_age_ms / 1000.0)
     if args.rig == "lockstep":
         from control_pc.control.lockstep import LockstepFingertips, LockstepRig, sensor_configs
@@ -133,7 +136,7 @@ def build_rig(args, folder: Path, ticklog: TickLog):
         from control_pc.world.world import World
 
         api = WorldAPI(World(load_world_params(args.world_config)))
-        live = sensor_configs(REPO / "configs" / "sensors" / "live")
+        live = sensor_configs(resources.data_path("configs", "sensors", "live"))
         configs = None if args.oracle else with_shipped_models(live, args.runtime)
         tips = LockstepFingertips(api, configs=configs, oracle=args.oracle,
                                   processing=live["index"].processing,
@@ -155,18 +158,30 @@ def build_rig(args, folder: Path, ticklog: TickLog):
         # simulated time: on the wall clock both are stretched by 1 / speed
         wall_cfg = dataclasses.replace(loop_cfg, rate_hz=args.rate_hz * speed,
                                        max_reading_age_s=loop_cfg.max_reading_age_s / speed)
-        rig = LiveExperimentRig(emb.farm, emb.hand, emb.arm, experimenter, wall_cfg, ticklog, emb.node_uris,
-                                time_scale=speed)
+        hand, arm = recording.wrap(emb.hand, emb.arm) if recording else (emb.hand, emb.arm)
+        rig = LiveExperimentRig(emb.farm, hand, arm, experimenter, wall_cfg, ticklog, emb.node_uris,
+                                time_scale=speed, control_token=emb.control_token)
         return rig, emb
     # an existing farm
     from control_pc.farm.client import SensorFarm
 
     host, _, port = args.farm.rpartition(":")
-    farm = SensorFarm(host, int(port), stale_after_s=0.1).start()
+    if args.tls:
+        from microtac_farm.node.security import enable_tls
+
+        enable_tls(args.tls, "controller")
+    pinned = None
+    if args.pin:
+        from control_pc.farm.client import uris_from_configs
+
+        pinned = uris_from_configs(args.pin)
+    farm = SensorFarm(host, int(port), stale_after_s=0.1, pinned_uris=pinned).start()
     if not farm.wait_for(FINGERS, timeout_s=30):
         raise FarmError(f"the farm at {args.farm} did not deliver all five fingers within 30 s")
     hand, arm, experimenter = _hardware(args, host, int(port))
     ticklog.experimenter = experimenter
+    if recording:
+        hand, arm = recording.wrap(hand, arm)
     rig = LiveExperimentRig(farm, hand, arm, experimenter, loop_cfg, ticklog)
 
     class _Farm:
@@ -219,7 +234,7 @@ def with_shipped_models(configs: dict, runtime: str) -> dict:
 def _model_config(finger: str, runtime: str):
     from microtac_farm.config import ModelConfig
 
-    weights = REPO / "weights" / finger / "model.pt"
+    weights = resources.data_path("weights", finger, "model.pt")
     if not weights.is_file():
         raise FarmError(f"no shipped model for '{finger}' ({weights}); the experiments need the fingertips'"
                         " force predictions")
@@ -270,17 +285,24 @@ def run_experiment(args) -> int:
     if args.oracle_noise_mn < 0:
         raise ConfigError(f"--oracle-noise-mn must be >= 0, got {args.oracle_noise_mn}")
     args.speed = _speed(args)
+    if args.record and args.rig == "lockstep" and not args.farm:
+        raise ConfigError("--record keeps the frames the sensor nodes processed; the lock-step rig runs no"
+                          " nodes: record on the embedded default or a farm (--farm)")
     if args.latency_ms and (args.rig != "lockstep" or args.farm):
         raise ConfigError("--latency-ms delays the lock-step rig's readings; a live farm has its own latency"
                           " (each reading's age is in the tick log)")
+    for name in ("config", "gains", "world_config"):  # the working folder's, else the data root's
+        if getattr(args, name):
+            setattr(args, name, str(resources.user_path(getattr(args, name))))
     cfg = load_experiment_config(args.exp, args.config, _exp_overrides(args), sources=_OVERRIDE_FLAGS)
-    gains = load_gains(args.gains) if args.gains else load_gains()
+    gains = load_gains(args.gains)
     folder = run_folder(args.out, args.exp)
     handler = logging.FileHandler(folder / "log.txt")
     handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)-7s %(name)s: %(message)s"))
     logging.getLogger().addHandler(handler)
     (folder / "config.json").write_text(json.dumps(
         {"experiment": args.exp, "config": dataclasses.asdict(cfg), "gains": dataclasses.asdict(gains),
+         "data_root": str(resources.data_root()),
          "rig": args.rig if args.farm is None else f"farm {args.farm}", "hand": args.hand, "arm": args.arm,
          "oracle": args.oracle, "oracle_noise_mn": args.oracle_noise_mn, "runtime": args.runtime,
          "rate_hz": args.rate_hz,
@@ -293,7 +315,7 @@ def run_experiment(args) -> int:
     print(start_line(args.exp, plan, cfg, rig_name, args.speed))
     print(f"{args.exp}: writing {folder}/")
     ticklog = TickLog(folder / "ticks.csv")
-    rig = owner = view = None
+    rig = owner = recording = view = None
     results: list[dict] = []
     t0 = time.monotonic()
     trial_start = {"t": 0.0}
@@ -304,7 +326,15 @@ def run_experiment(args) -> int:
     interrupted = False
     restore = _interrupts_raise()
     try:
-        rig, owner = build_rig(args, folder, ticklog)
+        if args.record:
+            from control_pc.replay.record import RunRecording, save_references
+
+            clock = (lambda: args.speed * time.monotonic()) if args.speed != 1 else time.monotonic
+            recording = RunRecording(folder, clock)
+        rig, owner = build_rig(args, folder, ticklog, recording)
+        if recording:
+            recording.start_frames(rig.sensor_uris(), lambda: (ticklog.trial, ticklog.phase))
+            rig.on_references = lambda refs: save_references(recording.folder, ticklog.trial, refs)
         if args.view:
             from control_pc.view import attach_run_view
 
@@ -344,6 +374,10 @@ def run_experiment(args) -> int:
         loop_log.removeFilter(digest)
         if rig is not None:
             rig.close()
+        if recording is not None:
+            kept = recording.close()
+            print(f"recorded {sum(k['frames'] for k in kept['frames'].values())} frames and"
+                  f" {kept['commands']} commands in {recording.folder}/")
         if owner is not None:
             owner.close()
         if view is not None:
@@ -537,5 +571,13 @@ def register(subparsers) -> None:
                         " view.rrd into the run folder (`farm view RUN_FOLDER`)")
     r.add_argument("--view-image-hz", type=float, default=5.0,
                    help="with --view: fingertip images per second per finger")
+    r.add_argument("--tls", default=None, metavar="DIR",
+                   help="with --farm: mutual TLS as the controller, certificates from `farm certs DIR`")
+    r.add_argument("--pin", default=None, metavar="DIR",
+                   help="with --farm: each node's URI from its sensor config in DIR (e.g."
+                        " configs/sensors/rig); a name-server entry that differs is refused")
+    r.add_argument("--record", action="store_true",
+                   help="keep every frame each node processed and every hand and arm command in the run"
+                        " folder's record/ (for `farm replay`); live rigs only")
     r.add_argument("--out", default="outputs", help="where run folders are written")
     r.set_defaults(func=run_experiment)

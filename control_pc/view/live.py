@@ -254,7 +254,9 @@ def attach_run_view(mode: str, folder: Path, name: str, ticklog, rig, owner, ima
         for f in FINGERS:
             view.add_images(f, lambda f=f: tips.image(f))
     else:
-        uris = dict(getattr(owner, "node_uris", None) or getattr(rig, "node_uris", None) or {})
+        uris = dict(getattr(owner, "node_uris", None) or {})
+        if not uris and hasattr(rig, "sensor_uris"):  # a live rig: given, pinned, or the name server's
+            uris = dict(rig.sensor_uris())
         if not uris and ns is not None:
             from microtac_farm.node.daemon import name_server_proxy
 

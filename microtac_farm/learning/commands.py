@@ -220,6 +220,7 @@ def run_train(args) -> int:
     from microtac_farm.learning.strategies import run_strategy
     from microtac_farm.learning.training import TrainConfig, TrainingInterrupted
     from microtac_farm.model.cnn import CNNArchitecture
+    from microtac_farm.model.onnx_runtime import export_onnx
     from microtac_farm.model.weights import WeightsMetadata, load_weights, save_weights
 
     root = Path(args.data)
@@ -255,8 +256,9 @@ def run_train(args) -> int:
                                                    "seconds": m.seconds, "config": cfg.to_dict(),
                                                    "data": str(root), "history": m.history})
         path = save_weights(Path(args.out) / args.strategy / s / "model.pt", m.state, meta)
+        export_onnx(path)  # what a node without torch runs
         best = min((h["val_loss"] for h in m.history), default=float("nan"))
-        print(f"{s}: {path} (best validation loss {best:.5f}, {m.seconds / 60:.1f} min)")
+        print(f"{s}: {path} (+ .onnx; best validation loss {best:.5f}, {m.seconds / 60:.1f} min)")
     print(f"strategy {args.strategy}: {time.perf_counter() - t0:.0f} s in all")
     return 0
 
@@ -283,15 +285,17 @@ def _save_interrupted(args, stop, arch, params, labels, cfg, root: Path, sensors
 
 
 def run_eval(args) -> int:
+    from microtac_farm import resources
     from microtac_farm.learning.datasets import load_dataset
     from microtac_farm.learning.evaluate import evaluate, plot_scatter
     from microtac_farm.model.predictor import TorchPredictor
 
-    if not Path(args.weights).is_file():
+    weights = resources.user_path(args.weights)  # weights/index/model.pt: the shipped one
+    if not Path(weights).is_file():
         raise FarmError(f"--weights {args.weights}: no such file (a model.pt that `farm train` wrote)")
     if not Path(args.data).is_dir():
         raise FarmError(f"--data {args.data}: no such folder (a labelled lab-layout folder)")
-    pred = TorchPredictor(args.weights)
+    pred = TorchPredictor(weights)
     preset = args.preset or ("microtac" if pred.output_keys[-1] == "fz_n" else "tactip_real")
     ds = load_dataset(args.data, preset, pred.metadata.processing(), progress=True)
     scores = evaluate(pred, ds)
