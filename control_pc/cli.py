@@ -274,6 +274,11 @@ EXAMPLES = {
     "twin-record": "example:\n  farm twin-record --out recordings",
     "world": "example:\n  farm world --port 9110 --ns-port 9090 --object cup",
     "paths": "examples:\n  farm paths\n  farm paths --root",
+    "bench": "examples:\n  farm bench\n  farm bench --duration 20 --speed 0.5",
+    "certs": "example:\n  farm certs certs/   # a CA and a certificate for each node, the name server"
+             " and the controller",
+    "hand": "examples:\n  farm hand /dev/ttyUSB0          # what the SoftHand reports\n"
+            "  farm hand /dev/ttyUSB0 --json",
 }
 
 

@@ -163,8 +163,9 @@ def test_every_option_has_help_with_its_default_and_every_command_ends_with_exam
     for name, command in sub.choices.items():
         missing = [a.option_strings or a.dest for a in command._actions if not a.help]
         assert not missing, f"farm {name}: no help for {missing}"
-        text = command.format_help()
-        assert "\nexample" in text and f"  farm {name}" in text, f"farm {name}: no examples"
+        epilog = command.epilog or ""
+        assert "example" in epilog and f"farm {name}" in epilog, f"farm {name}: no examples"
+        assert f"farm {name}" in command.format_help().rstrip().split("\n\n")[-1]  # the help ends with it
     run = sub.choices["run"].format_help()
     assert "(default: 60.0)" in " ".join(run.split())  # --rate-hz shows its default
 
