@@ -323,7 +323,7 @@ def run_experiment(args) -> int:
                          note=_clock_note(args.speed, args.max_age_ms))
     loop_log = logging.getLogger("control_pc.control.loop")
     loop_log.addFilter(digest)
-    interrupted = False
+    interrupted = rig_closed = False
     restore = _interrupts_raise()
     try:
         if args.record:
@@ -361,18 +361,23 @@ def run_experiment(args) -> int:
                     if warned:
                         log.warning("%s", warned)
     except KeyboardInterrupt:
-        interrupted = True
+        interrupted, since = True, time.monotonic()
         signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C must not cut the clean-up short
         if rig is not None:
             rig.loop.halt()
+            try:  # the loop ends its tick and stops the arm while the world still answers
+                rig.close()
+            except Exception as exc:  # noqa: BLE001 - the children must still be stopped
+                log.warning("stopping the control loop: %s: %s", type(exc).__name__, exc)
+            rig_closed = True
         if hasattr(owner, "interrupt"):  # every child stops within moments, not one after another
-            owner.interrupt()
+            owner.interrupt(grace_s=max(0.3, 1.5 - (time.monotonic() - since)))
         print(f"\ninterrupted: stopping the rig; the summary covers the {len(results)} finished trials",
               flush=True)
     finally:
         digest.flush()
         loop_log.removeFilter(digest)
-        if rig is not None:
+        if rig is not None and not rig_closed:
             rig.close()
         if recording is not None:
             kept = recording.close()
