@@ -27,6 +27,7 @@ from collections import deque
 from pathlib import Path
 from typing import Callable, Optional
 
+import cv2
 import numpy as np
 
 from microtac_farm import FINGERS
@@ -171,8 +172,11 @@ class RunView:
             last, last_t, image = got[0], self._latest_t, np.ascontiguousarray(got[1])
             if image.dtype != np.uint8:
                 image = np.clip(image, 0, 255).astype(np.uint8)
+            ok, jpeg = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, 85])  # frees the GIL
+            if not ok:
+                continue
             self.rec.set_time(TIMELINE, duration=self._latest_t)
-            self.rec.log(entity, rr.Image(image).compress(jpeg_quality=85))
+            self.rec.log(entity, rr.EncodedImage(contents=jpeg.tobytes(), media_type="image/jpeg"))
 
     def _write_rows(self) -> None:
         while not self._halt.wait(self.flush_s):
