@@ -183,7 +183,8 @@ def run_demo(duration_s: float = 20.0, configs_dir: Optional[str] = None, ns_por
     logging.getLogger().removeHandler(handler)
     handler.close()
     print(format_summary(summary))
-    print(f"wrote {folder}/ (config.json, log.txt, logs/, ticks.csv, summary.json, farm_timing.png)")
+    kept = ", view.rrd" if view else ""
+    print(f"wrote {folder}/ (config.json, log.txt, logs/, ticks.csv, summary.json, farm_timing.png{kept})")
     return 0
 
 
