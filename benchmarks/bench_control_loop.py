@@ -25,9 +25,9 @@ from control_pc.controllers import GentleGrasp, load_gains
 from control_pc.farm.client import SensorFarm
 from control_pc.hardware.mock import MockArm, MockHand
 from control_pc.launcher import LocalFarm, free_port
-from control_pc.world.service import WorldClient, find_world
 from microtac_farm import FINGERS
 from microtac_farm.node.security import controller_proxy
+from microtac_farm.sim.world.service import WorldClient, find_world
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -46,7 +46,7 @@ def main() -> None:
         ports = {}
         for f in FINGERS:
             ports[f] = free_port()
-            overrides = {"source.renderer_args.provider_args.ns_port": ns_port}
+            overrides = {"source.world.ns_port": ns_port}
             if not args.model:
                 overrides["model"] = None
             local.start_node(str(REPO / "configs/sensors/live" / f"{f}.yaml"), port=ports[f], finger=f,

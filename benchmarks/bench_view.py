@@ -27,10 +27,10 @@ from control_pc.controllers import GentleGrasp, load_gains
 from control_pc.experiments.recording import TickLog
 from control_pc.experiments.rig import WorldExperimenter
 from control_pc.experiments.runner import with_shipped_models
-from control_pc.world.api import WorldAPI
-from control_pc.world.params import WorldParams
-from control_pc.world.world import World
 from microtac_farm import FINGERS
+from microtac_farm.sim.world.api import WorldAPI
+from microtac_farm.sim.world.params import WorldParams
+from microtac_farm.sim.world.world import World
 
 REPO = Path(__file__).resolve().parents[1]
 

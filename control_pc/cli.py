@@ -7,8 +7,10 @@ Examples::
     farm sensor --config configs/sensors/index.yaml --set source.rate_hz=30
     farm status --ns 127.0.0.1:9090                            # what a running farm is doing
     farm demo --duration 20                                    # the embedded default, all local
+    farm ping PYRO:microtac.sensor.index@10.0.0.12:9102        # health check: 0 if it answers
     farm hand /dev/ttyUSB0                                     # what the SoftHand reports
     farm paths                                                 # where configs and weights are found
+    farm rig-check --ns 10.0.0.1:9090 --hand softhand:/dev/ttyUSB0 --arm ur5:10.0.0.2 --move
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ from typing import Optional
 
 import yaml
 
-from microtac_farm.errors import FarmError
+from microtac_farm.common.errors import FarmError
 
 LOG_FORMAT = "%(asctime)s %(levelname)-7s %(name)s: %(message)s"
 
@@ -60,7 +62,6 @@ def cmd_ns(args) -> int:
     security.harden()
     if args.tls:
         security.enable_tls(args.tls, "ns")
-    logging.getLogger(__name__).info("name server on %s:%d", args.host, args.port)
     security.serve_name_server(args.host, args.port, broadcast=args.broadcast)
     return 0
 
@@ -70,7 +71,7 @@ def sensor_config(args):
     given here resolve against the working folder, else the data root (``microtac_farm.resources``).
     A ``--set`` key that names no config key is refused, with the closest one."""
     from microtac_farm import resources
-    from microtac_farm.config import PATH_KEYS, SensorConfig, check_override_key, load_sensor_config
+    from microtac_farm.node.config import PATH_KEYS, SensorConfig, check_override_key, load_sensor_config
 
     for key, value in args.set or []:
         try:
@@ -112,7 +113,41 @@ def cmd_sensor(args) -> int:
         log.info("sensor '%s': %s", config.finger, config.description)
     if config.model is None:
         log.info("sensor '%s' runs no model: its readings carry SSIM only, no forces", config.finger)
-    return run_node(config)
+    return run_node(config, standby=args.standby)
+
+
+def cmd_ping(args) -> int:
+    """A health check (docker, systemd): exit 0 if the Pyro5 object at ``uri`` answers ``ping()``
+    within the timeout, else one line on stderr and exit 1."""
+    import Pyro5.api
+    import Pyro5.errors
+
+    if args.timeout <= 0 or args.timeout > 60:
+        raise FarmError(f"--timeout must be in (0, 60] s, got {args.timeout}")
+    if (args.uri is None) == (args.config is None):
+        raise FarmError("farm ping: give a URI or --config (a sensor config: the node it describes)")
+    from microtac_farm.node.security import enable_tls
+
+    if args.tls:  # the rig's nodes and name server refuse a client without the farm's certificate
+        enable_tls(args.tls, args.tls_as)
+    if args.config is not None:
+        from microtac_farm.node.config import load_sensor_config
+
+        cfg = load_sensor_config(args.config)
+        node = cfg.node
+        if node.tls_dir and not args.tls:  # the node's own certificate, as its config says
+            enable_tls(node.tls_dir, cfg.finger)
+        args.uri = f"PYRO:{cfg.object_id}@{node.nat_host or node.host}:{node.nat_port or node.port}"
+    try:
+        with Pyro5.api.Proxy(args.uri) as proxy:
+            proxy._pyroTimeout = args.timeout
+            answer = proxy.ping()
+    except (Pyro5.errors.PyroError, OSError) as exc:
+        print(f"farm ping: {args.uri} did not answer: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return 1
+    if not args.quiet:
+        print(f"{args.uri}: {answer}")
+    return 0
 
 
 def cmd_status(args) -> int:
@@ -159,7 +194,7 @@ def cmd_view(args) -> int:
 
 #: Commands a sensor node's install runs (numpy, OpenCV, Pyro5, ONNX Runtime): their parser alone is
 #: built for them, so a node imports neither the control PC's nor the learning code.
-NODE_COMMANDS = ("ns", "sensor", "status", "paths")
+NODE_COMMANDS = ("ns", "sensor", "status", "paths", "ping")
 
 
 def build_parser(full: bool = True) -> argparse.ArgumentParser:
@@ -188,7 +223,21 @@ def build_parser(full: bool = True) -> argparse.ArgumentParser:
                                                 " from `farm certs DIR`")
     s.add_argument("--set", action="append", type=_set_pair, metavar="KEY=VALUE",
                    help="override any config key, e.g. source.rate_hz=30 (repeatable)")
+    s.add_argument("--standby", action="store_true",
+                   help="load everything, bind nothing, serve once a line 'go' arrives on stdin"
+                        " (a supervisor's ready replacement)")
     s.set_defaults(func=cmd_sensor)
+
+    pg = sub.add_parser("ping", help="health check: does the node, world or name server at URI answer?")
+    pg.add_argument("uri", nargs="?", help="e.g. PYRO:microtac.sensor.index@10.0.0.12:9102 or"
+                                           " PYRO:Pyro.NameServer@HOST:9090")
+    pg.add_argument("--config", help="instead of a URI: the node a sensor config describes")
+    pg.add_argument("--timeout", type=float, default=2.0, help="seconds (default 2)")
+    pg.add_argument("--quiet", action="store_true")
+    pg.add_argument("--tls", metavar="DIR", help="mutual TLS with a certificate from `farm certs DIR`")
+    pg.add_argument("--tls-as", default="controller",
+                    help="whose certificate in DIR (default controller; a node's own: its finger)")
+    pg.set_defaults(func=cmd_ping)
 
     st = sub.add_parser("status", help="print finger, address, rate, age, SSIM and forces")
     st.add_argument("--ns", type=_host_port, default="127.0.0.1:9090", metavar="HOST:PORT",
@@ -208,15 +257,16 @@ def build_parser(full: bool = True) -> argparse.ArgumentParser:
     # the twin's and the data collection's commands live beside their code
     from control_pc import bench as bench_commands
     from control_pc import certs as certs_commands
+    from control_pc import rig_check
     from control_pc.experiments import runner as experiment_commands
     from control_pc.replay import replay as replay_commands
-    from control_pc.world import commands as world_commands
-    from microtac_farm.collection import commands as collection_commands
     from microtac_farm.learning import commands as learning_commands
-    from microtac_farm.twin import commands as twin_commands
+    from microtac_farm.sim.collection import commands as collection_commands
+    from microtac_farm.sim.twin import commands as twin_commands
+    from microtac_farm.sim.world import commands as world_commands
 
     for module in (collection_commands, twin_commands, learning_commands, world_commands,
-                   experiment_commands, replay_commands, bench_commands, certs_commands):
+                   experiment_commands, replay_commands, bench_commands, certs_commands, rig_check):
         module.register(sub)
     from control_pc.hardware import commands as hand_commands
 

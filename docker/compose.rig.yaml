@@ -6,12 +6,16 @@
 # No world service: the experimenter is the person at the controller's console.
 # Mutual TLS everywhere: `farm certs tls/` makes the certificates (docs/security.md); each machine's
 # MICROTAC_TLS_DIR (default ./tls, beside this file) holds ca.crt and its own NAME.crt / NAME.key.
+# A service that exits on its own is restarted; `farm ping` (with the service's own certificate)
+# is its health check (docs/reliability.md).
 x-farm: &farm
   image: microtac-farm
   build: {context: .., dockerfile: docker/Dockerfile}
-  restart: "no"
+  restart: unless-stopped
   network_mode: host
   volumes: ["${MICROTAC_TLS_DIR:-./tls}:/etc/microtac-farm/tls:ro"]
+
+x-health: &health {interval: 5s, timeout: 4s, retries: 3, start_period: 60s}
 
 x-sensor: &sensor
   <<: *farm
@@ -21,34 +25,53 @@ services:
   ns:
     <<: *farm
     command: ["farm", "ns", "--host", "10.0.0.1", "--port", "9090", "--tls", "/etc/microtac-farm/tls"]
+    healthcheck:
+      <<: *health
+      test: ["CMD", "farm", "ping", "--quiet", "--tls", "/etc/microtac-farm/tls", "--tls-as", "ns", "PYRO:Pyro.NameServer@10.0.0.1:9090"]
 
   sensor-thumb:
     <<: *sensor
     devices: ["/dev/v4l/by-id/usb-microtac-thumb-video-index0"]
     command: ["farm", "sensor", "--config", "configs/sensors/rig/thumb.yaml"]
+    healthcheck:
+      <<: *health
+      test: ["CMD", "farm", "ping", "--quiet", "--tls", "/etc/microtac-farm/tls", "--tls-as", "thumb", "PYRO:microtac.sensor.thumb@10.0.0.11:9101"]
 
   sensor-index:
     <<: *sensor
     devices: ["/dev/v4l/by-id/usb-microtac-index-video-index0"]
     command: ["farm", "sensor", "--config", "configs/sensors/rig/index.yaml"]
+    healthcheck:
+      <<: *health
+      test: ["CMD", "farm", "ping", "--quiet", "--tls", "/etc/microtac-farm/tls", "--tls-as", "index", "PYRO:microtac.sensor.index@10.0.0.12:9102"]
 
   sensor-middle:
     <<: *sensor
     devices: ["/dev/v4l/by-id/usb-microtac-middle-video-index0"]
     command: ["farm", "sensor", "--config", "configs/sensors/rig/middle.yaml"]
+    healthcheck:
+      <<: *health
+      test: ["CMD", "farm", "ping", "--quiet", "--tls", "/etc/microtac-farm/tls", "--tls-as", "middle", "PYRO:microtac.sensor.middle@10.0.0.13:9103"]
 
   sensor-ring:
     <<: *sensor
     devices: ["/dev/v4l/by-id/usb-microtac-ring-video-index0"]
     command: ["farm", "sensor", "--config", "configs/sensors/rig/ring.yaml"]
+    healthcheck:
+      <<: *health
+      test: ["CMD", "farm", "ping", "--quiet", "--tls", "/etc/microtac-farm/tls", "--tls-as", "ring", "PYRO:microtac.sensor.ring@10.0.0.14:9104"]
 
   sensor-little:
     <<: *sensor
     devices: ["/dev/v4l/by-id/usb-microtac-little-video-index0"]
     command: ["farm", "sensor", "--config", "configs/sensors/rig/little.yaml"]
+    healthcheck:
+      <<: *health
+      test: ["CMD", "farm", "ping", "--quiet", "--tls", "/etc/microtac-farm/tls", "--tls-as", "little", "PYRO:microtac.sensor.little@10.0.0.15:9105"]
 
   controller:
     <<: *farm
+    restart: "no"             # one experiment, then done
     depends_on: [ns]
     stdin_open: true          # the experimenter answers the prompts (pour the rice, ...)
     tty: true

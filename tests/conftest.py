@@ -7,7 +7,7 @@ from pathlib import Path
 import cv2
 import pytest
 
-from microtac_farm.recordings import write_recording
+from microtac_farm.common.recordings import write_recording
 from tests.helpers import synthetic_frames
 
 

@@ -1,5 +1,5 @@
-"""The control loop refuses stale readings (the hand holds, the arm stops, the event is logged) and
-resumes when they are fresh again; its threaded form paces itself on the cycle timer."""
+"""The control loop refuses stale readings (with too few fresh the hand holds, the arm stops, the
+event is logged) and resumes when they are fresh again; its threaded form paces itself on the cycle timer."""
 
 from __future__ import annotations
 
@@ -10,17 +10,17 @@ import numpy as np
 import pytest
 
 from control_pc.control.adapters import HoldStep, LeaderFollowerStep
-from control_pc.control.lockstep import LockstepFingertips, LockstepRig
+from control_pc.control.lockstep import LockstepFingertips, LockstepRig, sensor_configs
 from control_pc.control.loop import Command, ControlLoop, LoopConfig
 from control_pc.controllers import LeaderFollower, load_gains
 from control_pc.experiments.rig import Idle
 from control_pc.farm.reading import Reading
 from control_pc.hardware.mock import MockArm, MockHand
-from control_pc.world.api import WorldAPI
-from control_pc.world.params import load_world_params
-from control_pc.world.world import World
 from microtac_farm import FINGERS
-from microtac_farm.errors import StaleReadingError
+from microtac_farm.common.errors import StaleReadingError
+from microtac_farm.sim.world.api import WorldAPI
+from microtac_farm.sim.world.params import load_world_params
+from microtac_farm.sim.world.world import World
 
 
 class Ramp:
@@ -34,25 +34,27 @@ class Ramp:
                        arm_velocity=np.array([0.02, 0, 0, 0, 0, 0]), record={"controller": "ramp"})
 
 
-def test_stale_reading_holds_the_hand_stops_the_arm_and_is_logged(caplog):
+def test_too_few_fresh_readings_hold_the_hand_stop_the_arm_and_are_logged(caplog):
     api = WorldAPI(World(load_world_params()))
     tips = LockstepFingertips(api, oracle=True, render=False)
     rig = LockstepRig(api, tips, Ramp(), LoopConfig(max_reading_age_s=0.05))
     rig.run(0.5)
     assert api.world.hand_command_ticks > 1000 and api.world.arm.velocity[0] > 0
-    tips.kill("ring")  # its node died mid-grasp
+    tips.kill("ring")  # its node died mid-grasp: control goes on with four
+    tips.kill("little")  # and a second one: three of five are too few
     with caplog.at_level("WARNING"):
         records = rig.run(0.5)
     held = api.world.hand_command_ticks
     stale = [r for r in records if r.stale]
     assert len(stale) >= 25  # refused from the fourth tick on (50 ms limit at 60 Hz)
     assert all(r.sent_hand_ticks is None and r.command is None for r in stale)
-    assert "ring" in stale[-1].stale
+    assert "ring" in stale[-1].stale and "little" in stale[-1].stale
     assert api.world.arm.velocity[0] == pytest.approx(0.0, abs=1e-9)  # stopped
     assert api.world.hand_command_ticks == held  # no command reached the hand
     assert len(rig.loop.stale_events) == 1 and "ring" in rig.loop.stale_events[0][1]
     assert any("holding the hand" in m for m in caplog.messages)
     tips.revive("ring")
+    tips.revive("little")
     rig.run(0.2)
     assert api.world.hand_command_ticks > held  # control resumed
 
@@ -209,3 +211,39 @@ def test_lockstep_oracle_noise_is_white_noise_of_the_given_sd_on_the_true_forces
         LockstepFingertips(api, oracle=False, configs={}, render=False, oracle_noise_n=0.001)
     with pytest.raises(ValueError, match="oracle_noise_n"):
         LockstepFingertips(api, oracle=True, render=False, oracle_noise_n=-0.001)
+
+
+@pytest.mark.slow
+def test_lockstep_fingertips_read_a_frame_as_the_node_does():
+    """One pipeline: the reading a lock-step fingertip makes of its frame is the one a sensor node
+    (VirtualSensor) makes of the same frame, bit for bit."""
+    from microtac_farm.node.sensor import VirtualSensor
+    from microtac_farm.node.sources import Frame
+
+    api = WorldAPI(World(load_world_params()))
+    api.command_hand(7400)
+    api.advance(1.0)
+    config = sensor_configs()["index"]
+    tips = LockstepFingertips(api, configs={"index": config})
+    tip = tips.tips["index"]
+    frames, render = [], tip.twin.render_contact
+
+    def recording_render(contact, add_noise):
+        frames.append(render(contact, add_noise))
+        return frames[-1]
+
+    tip.twin.render_contact = recording_render
+    tips.capture(api.world.time_s)
+    reading = tips.latest("index")
+    assert reading.predictions is not None and reading.predictions["fz_n"] > 0.05  # in contact
+
+    node = VirtualSensor(config, source=tip.sensor.source)
+    node._ssim = tip.ssim  # the twin's reference, as the lock-step fingertip took it
+    ref, _processed = node._make_reading(Frame(frames[0], 1, 0.0, "index"))
+    assert ref["predictions"] == reading.predictions and ref["ssim"] == reading.ssim
+    # without a model the reading carries SSIM only
+    no_model = LockstepFingertips(api, configs={})
+    no_model.capture(api.world.time_s)
+    assert no_model.latest("index").predictions is None and no_model.latest("index").ssim < 1.0
+    with pytest.raises(ValueError, match="render=False"):
+        LockstepFingertips(api, configs={"index": config}, render=False)

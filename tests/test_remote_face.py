@@ -15,7 +15,7 @@ import pytest
 
 from control_pc.farm.client import discover
 from control_pc.launcher import LocalFarm, free_port
-from microtac_farm.errors import FarmError
+from microtac_farm.common.errors import FarmError
 from microtac_farm.node import images
 from tests.helpers import REPO, write_sensor_config
 

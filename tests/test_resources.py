@@ -14,7 +14,7 @@ from control_pc.controllers import load_gains
 from control_pc.experiments.config import load_experiment_config
 from control_pc.experiments.runner import with_shipped_models
 from microtac_farm import resources
-from microtac_farm.errors import ConfigError
+from microtac_farm.common.errors import ConfigError
 from tests.helpers import REPO
 
 

@@ -12,10 +12,10 @@ import pytest
 
 from control_pc.experiments import metrics as m
 from control_pc.experiments.config import load_experiment_config
-from control_pc.experiments.progress import StaleDigest, exit_status, start_line, verdict_line
+from control_pc.experiments.progress import StaleDigest, start_line, verdict_line
 from control_pc.experiments.runner import _OVERRIDE_FLAGS, _plan, strict_json
 from control_pc.experiments.summary import _fmt, to_markdown, write_summary
-from microtac_farm.errors import ConfigError
+from microtac_farm.common.errors import ConfigError
 
 
 def _reject_constants(name):
@@ -62,18 +62,15 @@ def test_stale_events_are_grouped_into_one_line_with_the_time_in_the_trial(caplo
     assert "something else" in lines
 
 
-def test_verdict_names_the_misses_and_the_exit_status_follows_it():
+def test_verdict_names_the_misses_and_says_the_exit_status():
     results = [{"trial": f"step-100g-{i}", "passed": i != 3} for i in range(1, 7)]
-    assert verdict_line(results, 6, False).startswith(
-        "1 of 6 trials missed the paper's criteria (step-100g-3)")
-    assert exit_status(results, False) == 1
-    assert exit_status(results[:2], False) == 0
-    line = verdict_line(results[:2], 6, True)
+    assert verdict_line(results, 6, False, 1) == (
+        "1 of 6 trials missed the paper's criteria (step-100g-3) (exit status 1)")
+    line = verdict_line(results[:2], 6, True, 130)
     assert line.startswith("interrupted after 2 of 6 trials") and line.endswith("(exit status 130)")
-    assert exit_status(results[:2], True) == 130
     unjudged = [{"trial": "a", "passed": True}, {"trial": "b", "passed": None}]
-    assert "1 of 2 trials could not be judged" in verdict_line(unjudged, 2, False)
-    assert exit_status(unjudged, False) == 1
+    assert "1 of 2 trials could not be judged" in verdict_line(unjudged, 2, False, 3)
+    assert verdict_line([], 4, False, 4, ended="world died").startswith("the run ended after 0 of 4")
 
 
 def test_steady_state_error_ignores_a_nan_tick():
@@ -98,7 +95,7 @@ def test_trials_and_summary_are_strict_json(tmp_path):
     back = json.loads((tmp_path / "summary.json").read_text(), parse_constant=_reject_constants)
     assert back["wall_s"] is None and back["runs"][0]["stop_time_after_release_s"] is None
     md = (tmp_path / "summary.md").read_text()
-    assert "**MISSED** lead-1" in md and "0.15 (1 trial)" in md and "0.1542744763" not in md
+    assert "lead-1 (FAILED)" in md and "0.15 (1 trial)" in md and "0.1542744763" not in md
     assert "Missed the paper's criteria (1):** lead-1" in md
 
 
@@ -129,7 +126,7 @@ def test_a_bad_config_file_is_blamed_with_its_line(tmp_path):
     bad.write_text("masses_g: [100]\ntrials: 0\n")
     with pytest.raises(ConfigError, match="exp1.yaml"):
         load_experiment_config("exp1", bad, overrides={"trials": None}, sources=_OVERRIDE_FLAGS)
-    from microtac_farm.config import load_sensor_config
+    from microtac_farm.node.config import load_sensor_config
 
     sensor = tmp_path / "index.yaml"
     sensor.write_text("finger: index\nsource:\n  type: replay\n  path: x\nmodle: null\n")
@@ -139,7 +136,7 @@ def test_a_bad_config_file_is_blamed_with_its_line(tmp_path):
 
 
 def test_a_set_typo_names_the_override_and_the_closest_key():
-    from microtac_farm.config import SensorConfig, check_override_key
+    from microtac_farm.node.config import SensorConfig, check_override_key
 
     check_override_key(SensorConfig, "source.rate_hz")
     check_override_key(SensorConfig, "source.renderer_args.provider_args.ns_port")  # a plain mapping below
@@ -173,7 +170,7 @@ def test_every_option_has_help_with_its_default_and_every_command_ends_with_exam
 def test_train_limit_and_ctrl_c_saves_the_best_finished_epoch(tmp_path, monkeypatch):
     from control_pc.cli import build_parser
     from microtac_farm.learning import commands, training
-    from microtac_farm.model.weights import load_weights
+    from microtac_farm.node.model.weights import load_weights
     from tests.test_learning import make_tiny
 
     for part in ("train", "val"):

@@ -13,10 +13,10 @@ import pytest
 
 from control_pc.farm.client import SensorFarm
 from control_pc.launcher import LocalFarm, free_port
-from control_pc.world.service import find_world
-from microtac_farm.errors import AccessDeniedError, BadArgumentError
+from microtac_farm.common.errors import AccessDeniedError, BadArgumentError
 from microtac_farm.node.daemon import SENSOR_KIND, finger_tag, name_server_proxy
 from microtac_farm.node.security import HANDSHAKE_TIMEOUT_S, MAX_MESSAGE_BYTES, controller_proxy
+from microtac_farm.sim.world.service import find_world
 from tests.helpers import write_sensor_config
 
 REPLAY_HZ = 60.0

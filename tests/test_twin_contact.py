@@ -3,14 +3,14 @@
 import numpy as np
 import pytest
 
-from microtac_farm.twin.contact import (
+from microtac_farm.sim.twin.contact import (
     ContactParams,
     ContactPose,
     hertz_profiles,
     skin_displacement,
     solve_contact,
 )
-from microtac_farm.twin.geometry import MicroTacDesign, lattice_to_dome, make_sensor_params, pin_rings
+from microtac_farm.sim.twin.geometry import MicroTacDesign, lattice_to_dome, make_sensor_params, pin_rings
 
 P = ContactParams()
 
@@ -128,7 +128,7 @@ def test_five_sensors_differ_by_seed_and_are_reproducible():
 def test_surface_rotation_is_scipys_fixed_axis_xy_euler():
     from scipy.spatial.transform import Rotation
 
-    from microtac_farm.twin.contact import surface_rotation
+    from microtac_farm.sim.twin.contact import surface_rotation
 
     for alpha, beta in np.random.default_rng(0).uniform(-40.0, 40.0, (50, 2)):
         expected = Rotation.from_euler("xy", [alpha, beta], degrees=True).as_matrix()

@@ -65,10 +65,10 @@ def test_short_lockstep_run_keeps_a_recording_of_every_tick(tmp_path):
 
 
 def _twin_frames() -> dict:
-    from microtac_farm.config import ProcessingConfig
-    from microtac_farm.processing import process_frame
-    from microtac_farm.twin.geometry import make_sensor_params
-    from microtac_farm.twin.sensor import TwinSensor
+    from microtac_farm.node.config import ProcessingConfig
+    from microtac_farm.node.processing import process_frame
+    from microtac_farm.sim.twin.geometry import make_sensor_params
+    from microtac_farm.sim.twin.sensor import TwinSensor
 
     return {f: process_frame(TwinSensor(make_sensor_params(f, 0)).reference_frame(add_noise=False),
                              ProcessingConfig()) for f in FINGERS}
@@ -150,7 +150,7 @@ def test_web_viewer_shows_the_five_fingertip_images(tmp_path):
 
 def test_farm_view_names_a_folder_without_a_recording(tmp_path):
     from control_pc.view.open import recording_path
-    from microtac_farm.errors import ConfigError
+    from microtac_farm.common.errors import ConfigError
 
     with pytest.raises(ConfigError, match="without --view"):
         recording_path(str(tmp_path))

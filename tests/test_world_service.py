@@ -11,10 +11,10 @@ import pytest
 from control_pc.farm.client import SensorFarm
 from control_pc.hardware.mock import MockArm, MockHand
 from control_pc.launcher import LocalFarm, free_port
-from control_pc.world.service import find_world
 from microtac_farm import FINGERS
 from microtac_farm.node.daemon import SENSOR_KIND  # noqa: F401  (the metadata the farm looks for)
 from microtac_farm.node.security import controller_proxy
+from microtac_farm.sim.world.service import find_world
 from tests.helpers import REPO
 
 pytestmark = pytest.mark.slow  # the world service and live nodes run as processes
@@ -32,7 +32,7 @@ def live_rig(tmp_path_factory):
         ports[finger] = free_port()
         local.start_node(str(REPO / "configs" / "sensors" / "live" / f"{finger}.yaml"), port=ports[finger],
                          finger=finger, wait=False,
-                         overrides={"source.renderer_args.provider_args.ns_port": ns_port})
+                         overrides={"source.world.ns_port": ns_port})
     farm = SensorFarm("127.0.0.1", ns_port, stale_after_s=0.2, discovery_period_s=0.2).start()
     try:
         assert farm.wait_for(FINGERS, timeout_s=60), [s.reason for s in farm.status()]
@@ -78,7 +78,7 @@ def test_hand_closing_on_the_world_shows_in_the_live_fingertips(live_rig):
 def test_the_world_service_advances_speed_simulated_seconds_a_wall_clock_second():
     import time
 
-    from control_pc.world.service import RealTimeRunner
+    from microtac_farm.sim.world.service import RealTimeRunner
 
     class Counting:
         advanced = 0.0

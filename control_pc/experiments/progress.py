@@ -60,8 +60,9 @@ def start_line(exp: str, plan: list, cfg, rig: str, speed: float = 1.0) -> str:
     return f"{head}: about {_duration(sim / speed)}{scale}"
 
 
-def verdict_line(results: list, total: int, interrupted: bool) -> str:
-    """The run's last line: why it exits as it does. ``passed`` True is a pass, False a miss, and
+def verdict_line(results: list, total: int, interrupted: bool, status: int,
+                 ended: Optional[str] = None) -> str:
+    """The run's last line: why it exits with ``status``. ``passed`` True is a pass, False a miss,
     anything else (None: the outcome could not be judged) is counted apart."""
     done = len(results)
     judged = [r for r in results if isinstance(r.get("passed"), bool)]
@@ -70,6 +71,8 @@ def verdict_line(results: list, total: int, interrupted: bool) -> str:
     parts = []
     if interrupted:
         parts.append(f"interrupted after {done} of {total} trials")
+    elif ended:
+        parts.append(f"the run ended after {done} of {total} trials")
     if missed:
         names = ", ".join(r["trial"] for r in missed[:4]) + (", ..." if len(missed) > 4 else "")
         parts.append(f"{len(missed)} of {done} trials missed the paper's criteria ({names})")
@@ -80,15 +83,7 @@ def verdict_line(results: list, total: int, interrupted: bool) -> str:
         parts.append(f"{unjudged} of {done} trials could not be judged")
     if not done:
         parts.append("no trial finished")
-    status = 130 if interrupted else (0 if judged and not missed and not unjudged else 1)
     return "; ".join(parts) + f" (exit status {status})"
-
-
-def exit_status(results: list, interrupted: bool) -> int:
-    if interrupted:
-        return 130
-    judged = [r for r in results if isinstance(r.get("passed"), bool)]
-    return 0 if judged and len(judged) == len(results) and all(r["passed"] for r in judged) else 1
 
 
 class StaleDigest(logging.Filter):

@@ -31,7 +31,7 @@ import cv2
 import numpy as np
 
 from microtac_farm import FINGERS
-from microtac_farm.errors import ConfigError
+from microtac_farm.common.errors import ConfigError
 
 log = logging.getLogger(__name__)
 
@@ -227,7 +227,7 @@ def _node_fetch(uri: str):
     """The node's newest processed frame over Pyro5, on this thread's own proxy."""
     import Pyro5.api
 
-    from microtac_farm.sensor import image_from_payload
+    from microtac_farm.node.sensor import image_from_payload
 
     holder = {}
 

@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 
 from control_pc.view.live import RECORDING
-from microtac_farm.errors import ConfigError
+from microtac_farm.common.errors import ConfigError
 
 
 def recording_path(target: str) -> Path:

@@ -17,7 +17,7 @@ import math
 from collections.abc import Sequence
 from typing import Optional
 
-from microtac_farm.errors import BadArgumentError
+from microtac_farm.common.errors import BadArgumentError
 
 MAX_SHOWN_CHARS = 40  # an argument's value is shown, never echoed whole
 

@@ -4,7 +4,10 @@ The daemon listens on a fixed address and port and registers the sensor under a 
 so its URI (``PYRO:microtac.sensor.index@10.0.0.12:9101``) survives restarts and a client's
 reconnect finds it again. A registrar thread keeps the name-server entry alive: it registers as soon
 as the name server is reachable (a node may start first), re-registers after a name-server restart,
-and unregisters on shutdown.
+and unregisters on shutdown. A node whose frame source has given up (a camera gone, a world
+that stopped answering, too many bad frames in a row) says so in every reading's ``problem`` and in
+``info()``, then unregisters and exits with code 3, so that its supervisor (the embedded default's,
+systemd's, docker's) starts it again.
 
 Run a node::
 
@@ -24,16 +27,17 @@ import Pyro5.api
 import Pyro5.errors
 import Pyro5.server
 
-from microtac_farm.config import SensorConfig
-from microtac_farm.errors import AccessDeniedError, FarmError, ImageFormatError, NodeUnreachableError
+from microtac_farm.common.errors import AccessDeniedError, FarmError, ImageFormatError, NodeUnreachableError
 from microtac_farm.node import checks, security, wire  # noqa: F401  (wire: our errors cross it typed)
+from microtac_farm.node.config import SensorConfig
 from microtac_farm.node.images import decode_image
-from microtac_farm.sensor import IMAGE_STAGES, VirtualSensor, image_payload
+from microtac_farm.node.sensor import IMAGE_STAGES, VirtualSensor, image_payload
 
 log = logging.getLogger(__name__)
 
 SENSOR_KIND = "microtac.sensor"  # the name-server metadata every sensor node carries
 NS_OBJECT = "Pyro.NameServer"
+SOURCE_FAILED_EXIT = 3  # `farm sensor` exits with this when its frame source gave up
 
 
 def finger_tag(finger: str) -> str:
@@ -288,15 +292,22 @@ class SensorNode:
                                    retry_s=node.register_retry_s)
         self._stop = threading.Event()
 
-    def serve(self) -> None:
-        """Run until ``stop()`` (or SIGINT/SIGTERM when called from the main thread)."""
+    def serve(self) -> Optional[str]:
+        """Run until ``stop()`` (or SIGINT/SIGTERM when called from the main thread), or until the
+        frame source gives up; returns why it gave up, or None."""
         self.sensor.start()
         self.registrar.start()
         log.info("sensor '%s' serving at %s", self.config.finger, self.uri)
         try:
-            self.daemon.requestLoop(loopCondition=lambda: not self._stop.is_set())
+            self.daemon.requestLoop(
+                loopCondition=lambda: not self._stop.is_set() and self.sensor.source_failed is None)
         finally:
+            failed = self.sensor.source_failed
             self.shutdown()
+        if failed:
+            log.error("sensor '%s': its frame source gave up (%s); unregistered, exiting with code %d"
+                      " for its supervisor to start it again", self.config.finger, failed, SOURCE_FAILED_EXIT)
+        return failed
 
     def stop(self) -> None:
         self._stop.set()
@@ -307,10 +318,23 @@ class SensorNode:
         self.daemon.close()
 
 
-def run_node(config: SensorConfig) -> int:
-    """Entry point of ``farm sensor``: serve until SIGINT or SIGTERM; returns an exit code."""
+def run_node(config: SensorConfig, standby: bool = False) -> int:
+    """Entry point of ``farm sensor``: serve until SIGINT or SIGTERM; returns an exit code.
+
+    ``standby``: load everything (the model, the source, the imports) but bind nothing, and wait
+    for a line ``go`` on stdin before serving: a supervisor keeps one ready per node and a dead
+    node's replacement then serves within a fraction of a second of being told (EOF: exit 0)."""
+    import sys
+
     try:
-        node = SensorNode(config)
+        sensor = None
+        if standby:
+            sensor = VirtualSensor(config)
+            log.info("sensor '%s' on standby: waiting for 'go' on stdin", config.finger)
+            if sys.stdin.readline().strip() != "go":
+                return 0
+            _undo_nice(config.finger)
+        node = SensorNode(config, sensor=sensor)
     except FarmError as exc:
         log.error("%s", exc)
         return 2
@@ -321,5 +345,16 @@ def run_node(config: SensorConfig) -> int:
 
     signal.signal(signal.SIGTERM, _on_signal)
     signal.signal(signal.SIGINT, _on_signal)
-    node.serve()
-    return 0
+    return SOURCE_FAILED_EXIT if node.serve() else 0
+
+
+def _undo_nice(finger: str) -> None:
+    """A standby may wait at a lower priority (not to slow the running nodes while it loads);
+    serving, it takes the normal one back where it is allowed to."""
+    import os
+
+    try:
+        if os.getpriority(os.PRIO_PROCESS, 0) > 0:
+            os.setpriority(os.PRIO_PROCESS, 0, 0)
+    except (PermissionError, AttributeError) as exc:
+        log.warning("sensor '%s' keeps its lower priority (%s)", finger, exc)

@@ -1,7 +1,7 @@
 """Images a client sends to a node's remote face (``process``, ``predict``), checked before use.
 
 An image crosses the wire as ``{"data": bytes, "shape": [h, w] or [h, w, c], "dtype": "uint8"}``
-(``microtac_farm.sensor.image_payload``). Every field is checked, and the byte count against the
+(``microtac_farm.node.sensor.image_payload``). Every field is checked, and the byte count against the
 shape, before a single pixel is touched: a wrong image is refused by name, never resized or guessed.
 
 Example::
@@ -13,7 +13,7 @@ Example::
     >>> decode_image({"data": bytes(5), "shape": [2, 3], "dtype": "uint8"}, "predict")
     Traceback (most recent call last):
     ...
-    microtac_farm.errors.ImageFormatError: predict: 5 bytes of data for a uint8 image of shape [2, 3] (6 ...
+    microtac_farm.common.errors.ImageFormatError: predict: 5 bytes of data for a uint8 image ...
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ from typing import Optional
 
 import numpy as np
 
-from microtac_farm.errors import ImageFormatError
+from microtac_farm.common.errors import ImageFormatError
 
 #: a camera frame is at most this large (4K with three channels): bounds what one call may cost
 MAX_SIDE_PX = 4096
