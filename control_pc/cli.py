@@ -233,7 +233,7 @@ def build_parser(full: bool = True) -> argparse.ArgumentParser:
                                            " PYRO:Pyro.NameServer@HOST:9090")
     pg.add_argument("--config", help="instead of a URI: the node a sensor config describes")
     pg.add_argument("--timeout", type=float, default=2.0, help="seconds (default 2)")
-    pg.add_argument("--quiet", action="store_true")
+    pg.add_argument("--quiet", action="store_true", help="no output: the exit status says it (0: it answers)")
     pg.add_argument("--tls", metavar="DIR", help="mutual TLS with a certificate from `farm certs DIR`")
     pg.add_argument("--tls-as", default="controller",
                     help="whose certificate in DIR (default controller; a node's own: its finger)")
@@ -327,6 +327,11 @@ EXAMPLES = {
     "bench": "examples:\n  farm bench\n  farm bench --duration 20 --speed 0.5",
     "certs": "example:\n  farm certs certs/   # a CA and a certificate for each node, the name server"
              " and the controller",
+    "ping": "examples:\n  farm ping PYRO:microtac.sensor.index@10.0.0.12:9102\n"
+            "  farm ping --config configs/sensors/rig/index.yaml --quiet",
+    "rig-check": "examples:\n"
+                 "  farm rig-check --ns 10.0.0.1:9090 --hand softhand:/dev/ttyUSB0 --arm ur5:10.0.0.2\n"
+                 "  farm rig-check --hand mock --arm mock",
     "hand": "examples:\n  farm hand /dev/ttyUSB0          # what the SoftHand reports\n"
             "  farm hand /dev/ttyUSB0 --json",
 }

@@ -139,7 +139,8 @@ def test_a_set_typo_names_the_override_and_the_closest_key():
     from microtac_farm.node.config import SensorConfig, check_override_key
 
     check_override_key(SensorConfig, "source.rate_hz")
-    check_override_key(SensorConfig, "source.renderer_args.provider_args.ns_port")  # a plain mapping below
+    check_override_key(SensorConfig, "source.world.ns_port")  # through a union of source configs
+    check_override_key(SensorConfig, "source.path")  # a key of another source type
     with pytest.raises(ConfigError, match=r"unknown key 'rate_hs' in source; did you mean 'source.rate_hz'"):
         check_override_key(SensorConfig, "source.rate_hs")
     with pytest.raises(ConfigError, match="did you mean 'model'"):
