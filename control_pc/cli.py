@@ -68,10 +68,16 @@ def cmd_ns(args) -> int:
 
 def sensor_config(args):
     """``farm sensor``'s config: the file, then ``--set`` and the address options over it; the paths
-    given here resolve against the working folder, else the data root (``microtac_farm.resources``)."""
+    given here resolve against the working folder, else the data root (``microtac_farm.resources``).
+    A ``--set`` key that names no config key is refused, with the closest one."""
     from microtac_farm import resources
-    from microtac_farm.node.config import PATH_KEYS, load_sensor_config
+    from microtac_farm.node.config import PATH_KEYS, SensorConfig, check_override_key, load_sensor_config
 
+    for key, value in args.set or []:
+        try:
+            check_override_key(SensorConfig, key)
+        except FarmError as exc:
+            raise FarmError(f"--set {key}={value}: {exc}") from exc
     overrides = _nested(args.set or [])
     for keys in PATH_KEYS:  # paths given here: the working folder's, else the data root's
         holder = overrides
@@ -177,7 +183,13 @@ def cmd_demo(args) -> int:
 
     configs = resources.user_path(args.configs) if args.configs else None
     return run_demo(duration_s=args.duration, configs_dir=configs, ns_port=args.ns_port,
-                    base_port=args.base_port, out_root=args.out, live=not args.quiet)
+                    base_port=args.base_port, out_root=args.out, live=not args.quiet, view=args.view)
+
+
+def cmd_view(args) -> int:
+    from control_pc.view.open import open_recording
+
+    return open_recording(args.run_folder, web=args.web, web_port=args.port, grpc_port=args.grpc_port)
 
 
 #: Commands a sensor node's install runs (numpy, OpenCV, Pyro5, ONNX Runtime): their parser alone is
@@ -186,13 +198,17 @@ NODE_COMMANDS = ("ns", "sensor", "status", "paths", "ping")
 
 
 def build_parser(full: bool = True) -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="farm", description="microTac sensor farm and control PC")
+    p = argparse.ArgumentParser(prog="farm", description="microTac sensor farm and control PC",
+                                epilog="examples:\n  farm demo --duration 20\n"
+                                       "  farm run exp1 --rig lockstep --trials 1 --masses 300"
+                                       " --inputs step\n"
+                                       "  farm <command> --help   # each command's options and examples")
     p.add_argument("--log-level", default="INFO", help="DEBUG, INFO, WARNING (default INFO)")
     sub = p.add_subparsers(dest="command", required=True)
 
     ns = sub.add_parser("ns", help="run a Pyro5 name server")
     ns.add_argument("--host", default="127.0.0.1", help="address to listen on (never 0.0.0.0)")
-    ns.add_argument("--port", type=int, default=9090)
+    ns.add_argument("--port", type=int, default=9090, help="port to listen on")
     ns.add_argument("--broadcast", action="store_true", help="also answer broadcast lookups")
     ns.add_argument("--tls", metavar="DIR", help="mutual TLS with ns.crt from `farm certs DIR`")
     ns.set_defaults(func=cmd_ns)
@@ -217,17 +233,18 @@ def build_parser(full: bool = True) -> argparse.ArgumentParser:
                                            " PYRO:Pyro.NameServer@HOST:9090")
     pg.add_argument("--config", help="instead of a URI: the node a sensor config describes")
     pg.add_argument("--timeout", type=float, default=2.0, help="seconds (default 2)")
-    pg.add_argument("--quiet", action="store_true")
+    pg.add_argument("--quiet", action="store_true", help="no output: the exit status says it (0: it answers)")
     pg.add_argument("--tls", metavar="DIR", help="mutual TLS with a certificate from `farm certs DIR`")
     pg.add_argument("--tls-as", default="controller",
                     help="whose certificate in DIR (default controller; a node's own: its finger)")
     pg.set_defaults(func=cmd_ping)
 
     st = sub.add_parser("status", help="print finger, address, rate, age, SSIM and forces")
-    st.add_argument("--ns", type=_host_port, default=("127.0.0.1", 9090), metavar="HOST:PORT")
+    st.add_argument("--ns", type=_host_port, default="127.0.0.1:9090", metavar="HOST:PORT",
+                    help="the farm's name server")
     st.add_argument("--watch", action="store_true", help="refresh until Ctrl-C")
     st.add_argument("--wait", type=float, default=1.5, help="seconds to measure before printing")
-    st.add_argument("--serializer", default="msgpack")
+    st.add_argument("--serializer", default="msgpack", help="Pyro5 serializer (msgpack, serpent, json)")
     st.add_argument("--tls", metavar="DIR", help="mutual TLS as the controller (`farm certs DIR`)")
     st.set_defaults(func=cmd_status)
 
@@ -235,7 +252,7 @@ def build_parser(full: bool = True) -> argparse.ArgumentParser:
     pa.add_argument("--root", action="store_true", help="print only the data root (for scripts)")
     pa.set_defaults(func=cmd_paths)
     if not full:
-        return p
+        return _with_help_layout(p, sub)
 
     # the twin's and the data collection's commands live beside their code
     from control_pc import bench as bench_commands
@@ -260,12 +277,66 @@ def build_parser(full: bool = True) -> argparse.ArgumentParser:
     d = sub.add_parser("demo", help="embedded default: name server + five replay nodes + client")
     d.add_argument("--duration", type=float, default=20.0, help="seconds to run (0: until Ctrl-C)")
     d.add_argument("--configs", default=None, help="folder of sensor configs (default configs/sensors)")
-    d.add_argument("--ns-port", type=int, default=9090)
-    d.add_argument("--base-port", type=int, default=9101)
+    d.add_argument("--ns-port", type=int, default=9090, help="the name server's port")
+    d.add_argument("--base-port", type=int, default=9101, help="the first node's port (the others follow)")
     d.add_argument("--out", default="outputs", help="where the run folder is written")
     d.add_argument("--quiet", action="store_true", help="no live table, only the summary")
+    d.add_argument("--view", nargs="?", const="spawn", default=None, choices=["spawn", "web", "rrd"],
+                   help="stream the fingertips' images, forces and SSIM to Rerun (needs .[view]); every"
+                        " mode keeps view.rrd in the run folder")
     d.set_defaults(func=cmd_demo)
+
+    v = sub.add_parser("view", help="open a run's live-view recording (view.rrd) in Rerun")
+    v.add_argument("run_folder", help="a run folder written with --view (or a .rrd file)")
+    v.add_argument("--web", action="store_true", help="serve the web viewer instead of the native one")
+    v.add_argument("--port", type=int, default=9090, help="with --web: the web viewer's HTTP port")
+    v.add_argument("--grpc-port", type=int, default=0,
+                   help="with --web: the port the recording is served on (0: a free one)")
+    v.set_defaults(func=cmd_view)
+
+    return _with_help_layout(p, sub)
+
+
+def _with_help_layout(p: argparse.ArgumentParser, sub) -> argparse.ArgumentParser:
+    """Every command's help shows its options' defaults and ends with its examples."""
+    from microtac_farm.helpformat import HelpFormatter
+
+    p.formatter_class = HelpFormatter
+    for name, parser in sub.choices.items():
+        parser.formatter_class = HelpFormatter
+        if not parser.epilog and name in EXAMPLES:
+            parser.epilog = EXAMPLES[name]
     return p
+
+
+#: each subcommand's examples, shown at the end of its help (where its module gives none)
+EXAMPLES = {
+    "ns": "example:\n  farm ns --host 127.0.0.1 --port 9090",
+    "sensor": "examples:\n  farm sensor --config configs/sensors/index.yaml\n"
+              "  farm sensor --config configs/sensors/index.yaml --set source.rate_hz=30",
+    "status": "examples:\n  farm status --ns 127.0.0.1:9090\n  farm status --watch",
+    "demo": "examples:\n  farm demo --duration 20\n"
+            "  farm demo --duration 0 --view   # until Ctrl-C, watched in Rerun",
+    "view": "examples:\n  farm view outputs/exp1/20250101-120000\n"
+            "  farm view outputs/exp1/20250101-120000 --web --port 9091",
+    "collect": "example:\n  farm collect --sensor index --n 3000 --out collections/index",
+    "datasets": "examples:\n  farm datasets --out datasets\n"
+                "  farm datasets --out datasets --sensors index --train 200 --val 50 --test 50",
+    "twin-check": "example:\n  farm twin-check",
+    "twin-record": "example:\n  farm twin-record --out recordings",
+    "world": "example:\n  farm world --port 9110 --ns-port 9090 --object cup",
+    "paths": "examples:\n  farm paths\n  farm paths --root",
+    "bench": "examples:\n  farm bench\n  farm bench --duration 20 --speed 0.5",
+    "certs": "example:\n  farm certs certs/   # a CA and a certificate for each node, the name server"
+             " and the controller",
+    "ping": "examples:\n  farm ping PYRO:microtac.sensor.index@10.0.0.12:9102\n"
+            "  farm ping --config configs/sensors/rig/index.yaml --quiet",
+    "rig-check": "examples:\n"
+                 "  farm rig-check --ns 10.0.0.1:9090 --hand softhand:/dev/ttyUSB0 --arm ur5:10.0.0.2\n"
+                 "  farm rig-check --hand mock --arm mock",
+    "hand": "examples:\n  farm hand /dev/ttyUSB0          # what the SoftHand reports\n"
+            "  farm hand /dev/ttyUSB0 --json",
+}
 
 
 def _command(argv: list[str]) -> Optional[str]:

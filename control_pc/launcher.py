@@ -243,9 +243,10 @@ class LocalFarm:
             self._supervisor.start()
         return proc
 
-    def start_name_server(self, wait: bool = True) -> subprocess.Popen:
-        proc = self._add("ns", "name server", "nameserver",
-                         ["ns", "--host", self.host, "--port", str(self.ns_port)], self.ns_port)
+    def start_name_server(self, wait: bool = True, extra: Optional[list[str]] = None) -> subprocess.Popen:
+        """The name server (``farm ns``); ``extra`` arguments go to it (e.g. ``--tls DIR``)."""
+        args = ["ns", "--host", self.host, "--port", str(self.ns_port), *(extra or [])]
+        proc = self._add("ns", "name server", "nameserver", args, self.ns_port)
         if wait and not wait_port(self.host, self.ns_port, self.start_timeout_s, proc=proc):
             raise NodeUnreachableError(f"name server did not come up on {self.host}:{self.ns_port}"
                                        f" within {self.start_timeout_s:.0f} s{self._see('nameserver')}")
@@ -410,6 +411,29 @@ class LocalFarm:
                 fh.close()
             except OSError as exc:
                 log.error("closing a process log: %s", exc)
+
+    def stop_all(self, grace_s: float = 1.5) -> None:
+        """Ctrl-C: the supervisor stops, every child (standbys too) is told to stop at once, and
+        what has not stopped within ``grace_s`` is killed; ``close()`` then only tidies up."""
+        self._closed = True
+        self._halt.set()
+        with self._lock:
+            services = list(self._services.values())
+        procs = [s.proc for s in services] + [s.standby for s in services if s.standby is not None]
+        deadline = time.monotonic() + grace_s
+        for p in procs:
+            _signal(p, signal.SIGTERM)
+        for p in procs:
+            try:
+                p.wait(max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                log.info("pid %d did not stop within %.1f s: killed", p.pid, grace_s)
+                _signal(p, signal.SIGKILL)
+        for p in procs:
+            try:
+                p.wait(5)
+            except subprocess.TimeoutExpired:
+                log.error("process %d would not die", p.pid)
 
     def __enter__(self) -> LocalFarm:
         return self

@@ -9,7 +9,7 @@ import subprocess
 
 import pytest
 
-from control_pc.launcher import LocalFarm, free_port, wait_port
+from control_pc.launcher import LocalFarm, free_port
 from tests.helpers import PYTHON, write_sensor_config
 
 pytest.importorskip("cryptography")
@@ -71,9 +71,7 @@ def test_only_holders_of_the_farms_certificates_get_in(tmp_path, recording):
     ns_port, node_port = free_port(), free_port()
     node_uri = f"PYRO:microtac.sensor.index@127.0.0.1:{node_port}"
     with LocalFarm(ns_port=ns_port, log_dir=tmp_path / "logs") as local:
-        local.ns = local._spawn("nameserver", ["ns", "--host", "127.0.0.1", "--port", str(ns_port),
-                                               "--tls", str(tls)])
-        assert wait_port("127.0.0.1", ns_port, proc=local.ns)
+        local.start_name_server(extra=["--tls", str(tls)])
         cfg = write_sensor_config(tmp_path / "index.yaml", "index", recording, node_port, ns_port,
                                   node={"tls_dir": str(tls)})
         local.start_node(str(cfg), port=node_port, finger="index")

@@ -210,6 +210,10 @@ class ControlLoop:
         self._thread.start()
         return self
 
+    def halt(self) -> None:
+        """Ask the threaded loop to stop after the tick under way, without waiting (``stop`` waits)."""
+        self._halt.set()
+
     def resume(self) -> ControlLoop:
         """Start the threaded loop again after an error stopped it (a service it commands died and
         came back); a loop that is running is left as it is."""

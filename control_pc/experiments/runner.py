@@ -30,23 +30,27 @@ import dataclasses
 import json
 import logging
 import os
+import signal
+import threading
 import time
 from pathlib import Path
 from typing import Optional
 
 from tqdm import tqdm
+from tqdm.contrib.logging import logging_redirect_tqdm
 
 from control_pc.control.loop import LoopConfig
 from control_pc.controllers import load_gains
 from control_pc.experiments import procedures as proc
 from control_pc.experiments.config import load_experiment_config
+from control_pc.experiments.progress import StaleDigest, start_line, verdict_line
 from control_pc.experiments.recording import TickLog
 from control_pc.experiments.rig import (
     ConsoleExperimenter,
     LiveExperimentRig,
     LockstepExperimentRig,
 )
-from control_pc.experiments.summary import summarise_run, timing_warning, write_summary
+from control_pc.experiments.summary import finite, summarise_run, timing_warning, write_summary
 from microtac_farm import FINGERS, resources
 from microtac_farm.common.errors import ConfigError, FarmError
 from microtac_farm.common.runs import run_folder
@@ -108,6 +112,11 @@ class _Embedded:
         self.world = WorldClient(find_world("127.0.0.1", self.local.ns_port), token=self.control_token)
         # one state call serves a tick's hand and arm queries (3 world calls a tick, not 5)
         self.hand, self.arm = mock_rig(self.world, state_max_age_s=0.005)
+
+    def interrupt(self, grace_s: float = 1.5) -> None:
+        """Ctrl-C: every process started here is told to stop at once, and what has not stopped
+        within ``grace_s`` is killed (its name server dies with it: nothing to unregister from)."""
+        self.local.stop_all(grace_s)
 
     @property
     def events(self) -> list:
@@ -313,7 +322,7 @@ def run_experiment(args) -> int:
     for name in ("config", "gains", "world_config"):  # the working folder's, else the data root's
         if getattr(args, name):
             setattr(args, name, str(resources.user_path(getattr(args, name))))
-    cfg = load_experiment_config(args.exp, args.config, _exp_overrides(args))
+    cfg = load_experiment_config(args.exp, args.config, _exp_overrides(args), sources=_OVERRIDE_FLAGS)
     gains = load_gains(args.gains)
     folder = run_folder(args.out, args.exp)
     handler = logging.FileHandler(folder / "log.txt")
@@ -329,14 +338,24 @@ def run_experiment(args) -> int:
          "speed": args.speed,
          "lockstep_latency_ticks": (latency_ticks(args.latency_ms, args.rate_hz)
                                     if args.rig == "lockstep" else None)}, indent=2, default=str))
+    plan = _plan(args.exp, cfg)
+    rig_name = args.rig if args.farm is None else f"farm {args.farm}"
+    print(start_line(args.exp, plan, cfg, rig_name, args.speed))
     print(f"{args.exp}: writing {folder}/")
     ticklog = TickLog(folder / "ticks.csv")
-    rig = owner = recording = None
+    rig = owner = recording = view = None
     results: list[dict] = []
     abandoned: list[dict] = []
     trial_starts: list[tuple[float, str]] = []
     ended: Optional[str] = None
     t0 = time.monotonic()
+    trial_start = {"t": 0.0}
+    digest = StaleDigest(lambda: (ticklog.trial, _since(rig, trial_start["t"])),
+                         note=_clock_note(args.speed, args.max_age_ms))
+    loop_log = logging.getLogger("control_pc.control.loop")
+    loop_log.addFilter(digest)
+    interrupted = rig_closed = False
+    restore = _interrupts_raise()
     try:
         if args.record:
             from control_pc.replay.record import RunRecording, save_references
@@ -347,13 +366,22 @@ def run_experiment(args) -> int:
         if recording:
             recording.start_frames(rig.sensor_uris())
             rig.on_references = lambda refs: save_references(recording.folder, ticklog.trial, refs)
-        plan = _plan(args.exp, cfg)
-        bar = tqdm(plan, desc=args.exp, unit="trial")
+        if args.view:
+            from control_pc.view import attach_run_view
+
+            ns = None
+            if args.farm is not None:
+                host, _, port = args.farm.rpartition(":")
+                ns = (host, int(port))
+            view = attach_run_view(args.view, folder, args.exp, ticklog, rig, owner,
+                                   image_hz=args.view_image_hz, ns=ns)
         warned = None
-        with open(folder / "trials.jsonl", "a") as trials_out:
+        with open(folder / "trials.jsonl", "a") as trials_out, logging_redirect_tqdm():
+            bar = tqdm(plan, desc=args.exp, unit="trial", dynamic_ncols=True)
             for name, run in bar:
                 bar.set_postfix_str(name)
                 trial_starts.append((time.monotonic(), name))
+                trial_start["t"] = rig.now()
                 try:
                     result = run(rig, ticklog, cfg, gains)
                 except FarmError as exc:
@@ -363,8 +391,10 @@ def run_experiment(args) -> int:
                     trials_out.write(json.dumps(abandoned[-1]) + "\n")
                     tqdm.write(f"  {name}: abandoned ({why})")
                     continue
+                finally:
+                    digest.flush()
                 results.append(result)
-                trials_out.write(json.dumps(result, default=_plain) + "\n")
+                trials_out.write(strict_json(result) + "\n")
                 trials_out.flush()
                 tqdm.write(_one_line(result))
                 if not warned:  # said after the first trial that shows it, not only at the end
@@ -374,8 +404,22 @@ def run_experiment(args) -> int:
                         log.warning("%s", warned)
     except RunEnded as exc:
         ended = str(exc)
-    finally:
+    except KeyboardInterrupt:
+        interrupted, since = True, time.monotonic()
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C must not cut the clean-up short
         if rig is not None:
+            rig.loop.halt()
+            # the loop ends its tick and stops the arm while the world still answers
+            _quietly("the experiment rig", rig.close)
+            rig_closed = True
+        if hasattr(owner, "interrupt"):  # every child stops within moments, not one after another
+            owner.interrupt(grace_s=max(0.3, 1.5 - (time.monotonic() - since)))
+        print(f"\ninterrupted: stopping the rig; the summary covers the {len(results)} finished trials",
+              flush=True)
+    finally:
+        digest.flush()
+        loop_log.removeFilter(digest)
+        if rig is not None and not rig_closed:
             _quietly("the experiment rig", rig.close)
         if recording is not None:
             def close_recording() -> None:
@@ -386,27 +430,83 @@ def run_experiment(args) -> int:
             _quietly("the recording", close_recording)
         if owner is not None:
             _quietly("the farm", owner.close)
+        if view is not None:
+            _quietly("the live view", view.close)
         _quietly("the tick log", ticklog.close)
         logging.getLogger().removeHandler(handler)
         handler.close()
+        restore()
     summary = summarise_run(args.exp, cfg, results, wall_s=time.monotonic() - t0,
                             loop_stats=rig.loop.timer.stats() if rig is not None else {},
                             readings=ticklog.timing(), services=_deaths(owner, t0, trial_starts),
                             abandoned=abandoned, ended=ended)
+    status = 130 if interrupted else (EXIT_ENDED if ended else exit_status(summary))
+    last = verdict_line(results, len(plan), interrupted, status, ended)
+    summary["interrupted"] = interrupted
+    summary["planned_trials"] = len(plan)
+    summary["verdict"] = last
     write_summary(folder, summary)
     from control_pc.experiments.plots import plot_run
 
     if results:
-        for png in plot_run(args.exp, folder / "ticks.csv", folder):
+        finished = {r["trial"] for r in results}
+        failed = {r["trial"] for r in results if r.get("passed") is False}
+        for png in plot_run(args.exp, folder / "ticks.csv", folder, trials=finished, failed=failed):
             print(f"  plot {png}")
     print((folder / "summary.md").read_text())
-    print(f"wrote {folder}/ (config.json, log.txt, ticks.csv, trials.jsonl, summary.json, summary.md, plots)")
-    if ended:
-        print(f"farm run {args.exp}: run ended after {len(results)} of {len(_plan(args.exp, cfg))} trials:"
-              f" {ended}")
-        return EXIT_ENDED
-    return exit_status(summary)
+    extra = ", view.rrd" if view is not None else ""
+    print(f"wrote {folder}/ (config.json, log.txt, ticks.csv, trials.jsonl, summary.json, summary.md,"
+          f" plots{extra})")
+    if view is not None:
+        print(f"  farm view {folder}   # the live view's recording")
+    print(last)
+    return status
 
+
+#: the experiment config's keys the command line sets, and the flag that sets each
+_OVERRIDE_FLAGS = {"trials": "--trials", "seed": "--seed", "masses_g": "--masses", "mass_g": "--masses",
+                   "inputs": "--inputs", "step_duration_s": "--step-duration",
+                   "ramp_duration_s": "--ramp-duration", "gamma_deg": "--rotation", "path_mm": "--path",
+                   "baselines": "--no-baselines"}
+
+
+def _clock_note(speed: float, max_age_ms: float) -> str:
+    if speed == 1:
+        return ""
+    return (f" (ages on the wall clock: at {speed:g}x the {max_age_ms:g} ms limit is"
+            f" {max_age_ms / speed:g} ms)")
+
+
+def _since(rig, start_s: float) -> float:
+    try:
+        return rig.now() - start_s if rig is not None else float("nan")
+    except Exception:  # noqa: BLE001 - a clock read for a log line must never stop the run
+        return float("nan")
+
+
+def _interrupts_raise():
+    """SIGTERM to the run ends it as Ctrl-C does (KeyboardInterrupt in the main thread: the finished
+    trials are summarised, every child stopped). Returns what restores the previous handlers."""
+    if threading.current_thread() is not threading.main_thread():
+        return lambda: None
+
+    def _raise(signum, _frame):
+        raise KeyboardInterrupt(signal.Signals(signum).name)
+
+    before = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    signal.signal(signal.SIGTERM, _raise)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+
+    def restore():
+        for s, h in before.items():
+            signal.signal(s, h)
+
+    return restore
+
+
+def strict_json(value) -> str:
+    """JSON that strict parsers accept: NaN and infinities become null."""
+    return json.dumps(finite(value), allow_nan=False, default=_plain)
 
 #: ``farm run``'s exit status: every trial passed / one failed / none failed but one was not judged
 EXIT_PASSED, EXIT_FAILED, EXIT_NOT_JUDGED = 0, 1, 3
@@ -485,7 +585,7 @@ def _plan(exp: str, cfg) -> list:
                     def trial(rig, tl, c, g, k=kind, ms=mass, i=i):
                         return proc.exp1_trial(rig, tl, c, g, ms, k, i)
 
-                    plan.append((f"{kind}-{mass}g-{i + 1}", trial))
+                    plan.append((f"{kind}-{mass:g}g-{i + 1}", trial))
         if cfg.baselines:
             plan.append(("constant-2N-empty", lambda rig, tl, c, g: proc.exp1_baseline_constant(
                 rig, tl, c, g, 2.0, None, 0.0, "baseline-constant-2N-empty")))
@@ -507,9 +607,22 @@ def _plan(exp: str, cfg) -> list:
     return plan
 
 
+RUN_EXAMPLES = """examples:
+  farm run exp1 --rig lockstep --trials 1 --masses 300 --inputs step   # one quick trial, simulated clock
+  farm run exp1 --view                  # the embedded default, watched live in Rerun (needs .[view])"""
+
+
 def register(subparsers) -> None:
-    r = subparsers.add_parser("run", help="run one of the paper's experiments (exp1, exp2, exp3)")
-    r.add_argument("exp", choices=["exp1", "exp2", "exp3"])
+    from microtac_farm.helpformat import HelpFormatter
+
+    r = subparsers.add_parser("run", help="run one of the paper's experiments (exp1, exp2, exp3)",
+                              formatter_class=HelpFormatter, epilog=RUN_EXAMPLES,
+                              description="Run one of the paper's experiments and write its run folder"
+                                          " (outputs/<exp>/<timestamp>/). Exit status: 0 when every"
+                                          " trial met the paper's criteria, 1 when one missed, 130 when"
+                                          " interrupted (Ctrl-C or SIGTERM: the finished trials are"
+                                          " summarised), 2 for bad input.")
+    r.add_argument("exp", choices=["exp1", "exp2", "exp3"], help="which experiment")
     r.add_argument("--rig", choices=["embedded", "lockstep"], default="embedded",
                    help="embedded: all processes started here, real time; lockstep: in-process,"
                         " simulated time")
@@ -518,34 +631,48 @@ def register(subparsers) -> None:
     r.add_argument("--hand", default=None, help="real hand, e.g. softhand:/dev/ttyUSB0 (with --farm)")
     r.add_argument("--arm", default=None, help="real arm, e.g. ur5:10.0.0.2 (with --farm)")
     r.add_argument("--config", default=None,
-                   help="experiment config (default configs/experiments/<exp>.yaml)")
-    r.add_argument("--gains", default=None, help="gains file (default configs/gains.yaml)")
-    r.add_argument("--world-config", default=None, help="world parameters (lockstep)")
-    r.add_argument("--trials", type=int, default=None)
-    r.add_argument("--masses", type=float, nargs="+", default=None, help="rice, grams (exp1; exp2 the first)")
-    r.add_argument("--inputs", nargs="+", choices=["step", "ramp"], default=None, help="exp1")
-    r.add_argument("--step-duration", type=float, default=None, help="exp1: seconds for a step")
-    r.add_argument("--ramp-duration", type=float, default=None, help="exp1: seconds for a ramp (paper 7-9)")
-    r.add_argument("--rotation", type=float, default=None, help="exp2: gamma in degrees (paper 120)")
+                   help="experiment config (None: configs/experiments/<exp>.yaml)")
+    r.add_argument("--gains", default=None, help="gains file (None: configs/gains.yaml)")
+    r.add_argument("--world-config", default=None,
+                   help="world parameters (lockstep; None: the built-in defaults)")
+    r.add_argument("--trials", type=int, default=None,
+                   help="trials per condition (None: the experiment config's; the paper: 5, 20, 1)")
+    r.add_argument("--masses", type=float, nargs="+", default=None,
+                   help="rice, grams (exp1; exp2 takes the first; None: the config's)")
+    r.add_argument("--inputs", nargs="+", choices=["step", "ramp"], default=None,
+                   help="exp1's inputs (None: both)")
+    r.add_argument("--step-duration", type=float, default=None, help="exp1: seconds for a step (None: 0.8)")
+    r.add_argument("--ramp-duration", type=float, default=None,
+                   help="exp1: seconds for a ramp (None: 8; paper 7-9)")
+    r.add_argument("--rotation", type=float, default=None, help="exp2: gamma in degrees (None: paper's 120)")
     r.add_argument("--path", default=None, help='exp3: waypoints in mm as JSON, e.g. "[[0,0,0],[100,0,0]]"')
-    r.add_argument("--seed", type=int, default=None)
-    r.add_argument("--no-baselines", action="store_true")
+    r.add_argument("--seed", type=int, default=None,
+                   help="the first trial's seed; trial i uses seed + i (None: the config's)")
+    r.add_argument("--no-baselines", action="store_true", help="leave out the baseline trials")
     r.add_argument("--oracle", action="store_true",
                    help="fingertips report the world's true forces instead of their models' (debugging)")
     r.add_argument("--oracle-noise-mn", type=float, default=0.0,
                    help="with --oracle: white noise of this sd (mN) on each fingertip's true forces,"
                         " frame to frame (how quiet must a sensor be?)")
-    r.add_argument("--runtime", choices=["torch", "onnx"], default="onnx")
-    r.add_argument("--rate-hz", type=float, default=60.0)
-    r.add_argument("--max-age-ms", type=float, default=100.0, help="older readings are refused")
+    r.add_argument("--runtime", choices=["torch", "onnx"], default="onnx", help="how the models run")
+    r.add_argument("--rate-hz", type=float, default=60.0, help="control rate (the camera rate)")
+    r.add_argument("--max-age-ms", type=float, default=100.0,
+                   help="older readings are refused (the hand holds, the arm stops); in the experiment's"
+                        " time")
     r.add_argument("--latency-ms", type=float, default=None,
-                   help="lockstep: readings reach the loop this late, in whole ticks (default one"
+                   help="lockstep: readings reach the loop this late, in whole ticks (None: one"
                         " frame, 16.7 ms at 60 Hz, about the embedded default's p50; 0 = the ideal)")
     r.add_argument("--speed", type=float, default=None,
                    help="embedded default: simulated seconds per wall-clock second for the world, the"
-                        " cameras and the loop together (1: real time). Default: 1 with 4 cores or"
+                        " cameras and the loop together (1: real time). None: 1 with 4 cores or"
                         " more, else 0.5 (two cores cannot keep five 60 Hz cameras, their models, the"
                         " world and the loop in real time)")
+    r.add_argument("--view", nargs="?", const="spawn", default=None, choices=["spawn", "web", "rrd"],
+                   help="stream the run to Rerun (needs .[view]): spawn a native viewer, serve the web"
+                        " viewer on 127.0.0.1 (web), or only keep the recording (rrd); every mode writes"
+                        " view.rrd into the run folder (`farm view RUN_FOLDER`)")
+    r.add_argument("--view-image-hz", type=float, default=5.0,
+                   help="with --view: fingertip images per second per finger")
     r.add_argument("--max-restarts", type=int, default=5,
                    help="embedded default: how often each of its services (name server, world, a node)"
                         " is restarted when it dies before the run ends (default 5)")
@@ -557,5 +684,5 @@ def register(subparsers) -> None:
     r.add_argument("--record", action="store_true",
                    help="keep every frame each node processed and every hand and arm command in the run"
                         " folder's record/ (for `farm replay`); live rigs only")
-    r.add_argument("--out", default="outputs")
+    r.add_argument("--out", default="outputs", help="where run folders are written")
     r.set_defaults(func=run_experiment)

@@ -19,6 +19,7 @@ microtac_farm.common.errors.ConfigError: gains: unknown key(s) ['kd']; known key
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import os
 import typing
 from pathlib import Path
@@ -71,7 +72,9 @@ def build(cls: type, raw: Any, where: str) -> Any:
     known = {f.name for f in dataclasses.fields(cls)}
     unknown = sorted(set(raw) - known)
     if unknown:
-        raise ConfigError(f"{where}: unknown key(s) {unknown}; known keys are {sorted(known)}")
+        hints = "".join(f"; did you mean '{close}' for '{key}'?" for key in unknown
+                        for close in difflib.get_close_matches(key, sorted(known), n=1))
+        raise ConfigError(f"{where}: unknown key(s) {unknown}{hints}; known keys are {sorted(known)}")
     kwargs = {}
     for f in dataclasses.fields(cls):
         if f.name not in raw:

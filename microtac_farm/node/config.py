@@ -13,13 +13,16 @@ works from any working directory.
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import os
+import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import ClassVar, Optional, Union
 
 from microtac_farm import FINGERS
 from microtac_farm.common.config import build, merge, read_yaml_mapping, to_plain
+from microtac_farm.common.errors import ConfigError
 
 
 @dataclass(frozen=True)
@@ -231,10 +234,61 @@ def load_sensor_config(path: Union[str, os.PathLike], overrides: Optional[dict] 
     path = Path(path)
     raw = read_yaml_mapping(path, "sensor config")
     _resolve_paths(raw, path.parent)
+    where = f"sensor config {path}"
     if overrides:
-        raw = merge(raw, overrides)
-    raw["config_path"] = str(path)
-    return build(SensorConfig, raw, f"sensor config {path}")
+        try:
+            return build(SensorConfig, {**merge(raw, overrides), "config_path": str(path)},
+                         f"{where} with its overrides")
+        except ConfigError:
+            pass  # the file's own error, if it has one, is the one to tell; else the overrides'
+    try:
+        config = build(SensorConfig, {**raw, "config_path": str(path)}, where)
+    except ConfigError as exc:
+        raise ConfigError(_with_line(str(exc), path)) from exc
+    if overrides:  # the file alone is good: the overrides are what is wrong
+        return build(SensorConfig, {**merge(raw, overrides), "config_path": str(path)},
+                     f"{where} with its overrides")
+    return config
+
+
+def check_override_key(cls: type, dotted: str) -> None:
+    """``ConfigError`` unless ``dotted`` (``source.rate_hz``) names a field of ``cls``, nested through
+    its dataclass fields (any of a union's); the message suggests the closest known key."""
+    holders, parts = [cls], dotted.split(".")
+    for depth, part in enumerate(parts):
+        holders = [h for h in holders if dataclasses.is_dataclass(h)]
+        if not holders:
+            return  # below a plain mapping (renderer_args): the component checks its own keys
+        fields = sorted({f.name for h in holders for f in dataclasses.fields(h)})
+        owners = [h for h in holders if part in {f.name for f in dataclasses.fields(h)}]
+        if not owners:
+            at = ".".join(parts[:depth]) or "the top level"
+            close = difflib.get_close_matches(part, fields, n=1)
+            hint = f"; did you mean '{'.'.join([*parts[:depth], close[0]])}'?" if close else ""
+            raise ConfigError(f"unknown key '{part}' in {at}{hint} (known: {', '.join(fields)})")
+        nxt = []
+        for h in owners:
+            hint_type = typing.get_type_hints(h)[part]
+            args = [x for x in typing.get_args(hint_type) if x is not type(None)]
+            nxt += args if args else [hint_type]
+        holders = nxt
+
+
+def _with_line(message: str, path: Path) -> str:
+    """The message with the line of the first unknown key it names in ``path``, where found."""
+    import re
+
+    found = re.search(r"unknown key\(s\) \['([^']+)'", message)
+    if not found:
+        return message
+    try:
+        lines = path.read_text().splitlines()
+    except OSError:
+        return message
+    for number, line in enumerate(lines, 1):
+        if re.match(rf"\s*{re.escape(found.group(1))}\s*:", line):
+            return message.replace(f"{path}:", f"{path}, line {number}:", 1)
+    return message
 
 
 def _resolve_paths(raw: dict, base: Path) -> None:
