@@ -24,7 +24,7 @@ $(VENV)/.installed: pyproject.toml setup.py
 	$(PY) -m pip install --quiet --upgrade pip
 	@if $(PY) -c "import torch" 2>/dev/null; then echo "torch already in $(VENV): keeping it"; \
 	 else $(PY) -m pip install --quiet $(if $(TORCH_INDEX),--extra-index-url "$(TORCH_INDEX)") "$(TORCH_SPEC)"; fi
-	$(PY) -m pip install --quiet -e ".[control,train,bench,test]"
+	$(PY) -m pip install --quiet -e ".[control,train,bench,test,view]"
 	touch $@
 
 setup: $(VENV)/.installed
