@@ -201,7 +201,7 @@ def test_train_limit_and_ctrl_c_saves_the_best_finished_epoch(tmp_path, monkeypa
     args = build_parser().parse_args(
         ["train", "--strategy", "individual", "--data", str(tmp_path / "data"), "--sensors", "index",
          "--epochs", "5", "--filters", "4,4,4", "--dense", "16", "--size", "64,36", "--limit", "20",
-         "--out", str(tmp_path / "w")])
+         "--late-fraction", "0", "--out", str(tmp_path / "w")])  # one validation loss an epoch
     assert real_load is None  # the command imports it where it runs: the spy is what it gets
     assert commands.run_train(args) == 130
     assert loaded == [20, 20]

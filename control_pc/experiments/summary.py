@@ -270,10 +270,6 @@ def per_trial_lines(rows: list[dict], paper_sse_n_per_s: float) -> list[str]:
     return out
 
 
-def _num(v, digits: int) -> str:
-    return f"{v:.{digits}f}" if isinstance(v, (int, float)) and np.isfinite(v) else "-"
-
-
 def _against_calibration(b: dict) -> Optional[str]:
     fz, crush = b.get("grasp_force_true_n", b.get("max_grasp_force_true_n")), b.get("crush_force_n")
     if not isinstance(fz, (int, float)) or not isinstance(crush, (int, float)):

@@ -373,9 +373,15 @@ def _plain(v):
 
 
 def register(subparsers) -> None:
+    from microtac_farm.helpformat import HelpFormatter
+
     s = subparsers.add_parser("sweep",
-                              help="the paper's criteria over a seeded sample of conditions and worlds")
-    s.add_argument("exp", choices=sorted(CONDITIONS))
+                              help="the paper's criteria over a seeded sample of conditions and worlds",
+                              formatter_class=HelpFormatter,
+                              epilog="examples:\n  farm sweep exp1 --cases 40 --seed 1\n"
+                                     "  farm sweep exp2 --cases 20 --seed 2 --backend dask --address"
+                                     " tcp://10.0.0.5:8786")
+    s.add_argument("exp", choices=sorted(CONDITIONS), help="the experiment whose criteria judge each case")
     s.add_argument("--cases", type=int, default=40, help="how many cases to draw (default 40)")
     s.add_argument("--seed", type=int, default=0, help="the sample's seed (tune on one, report on another)")
     s.add_argument("--spread", type=float, default=0.25,
@@ -393,5 +399,5 @@ def register(subparsers) -> None:
     s.add_argument("--gains", default=None, help="gains file (default configs/gains.yaml)")
     s.add_argument("--keep-ticks", action="store_true",
                    help="keep each case's tick log (ticks/case-NNNN.csv)")
-    s.add_argument("--out", default="outputs")
+    s.add_argument("--out", default="outputs", help="writes <out>/sweep/<timestamp>/")
     s.set_defaults(func=run_sweep)
