@@ -3,6 +3,7 @@ hand and arm command is logged as it is sent."""
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import os
@@ -21,8 +22,9 @@ from microtac_farm.node.processing import process_frame
 from tests.helpers import write_sensor_config
 
 
-@pytest.mark.slow
-def test_the_recorder_keeps_every_processed_frame_losslessly(tmp_path, recording):
+@contextlib.contextmanager
+def thumb_node(tmp_path, recording):
+    """A name server and the thumb's node replaying ``recording``: yields (config path, URI)."""
     ns_port, port = free_port(), free_port()
     cfg = write_sensor_config(tmp_path / "thumb.yaml", "thumb", recording, port, ns_port)
     local = LocalFarm(ns_port=ns_port, log_dir=tmp_path / "logs")
@@ -30,14 +32,19 @@ def test_the_recorder_keeps_every_processed_frame_losslessly(tmp_path, recording
     try:
         local.start_node(str(cfg), port=port, finger="thumb", wait=False)
         assert wait_port("127.0.0.1", port, timeout_s=60, proc=local.nodes["thumb"])
-        uri = f"PYRO:microtac.sensor.thumb@127.0.0.1:{port}"
+        yield cfg, f"PYRO:microtac.sensor.thumb@127.0.0.1:{port}"
+    finally:
+        local.close()
+
+
+@pytest.mark.slow
+def test_the_recorder_keeps_every_processed_frame_losslessly(tmp_path, recording):
+    with thumb_node(tmp_path, recording) as (cfg, uri):
         recorder = FrameRecorder(tmp_path / "record", {"thumb": uri}, poll_s=0.1).start()
         deadline = time.monotonic() + 30
         while recorder.written()["thumb"] < 90 and time.monotonic() < deadline:
             time.sleep(0.1)
         kept = recorder.close()["thumb"]
-    finally:
-        local.close()
     assert kept["missed"] == 0 and kept["frames"] >= 90
     rec = read_recording(tmp_path / "record" / "frames" / "thumb")
     assert len(rec) == kept["frames"]
@@ -76,15 +83,9 @@ def test_every_hand_and_arm_command_is_logged_as_sent(tmp_path):
 def test_a_runs_recording_fetches_frames_in_a_process_of_its_own(tmp_path, recording):
     from control_pc.replay.record import RunRecording
 
-    ns_port, port = free_port(), free_port()
-    cfg = write_sensor_config(tmp_path / "thumb.yaml", "thumb", recording, port, ns_port)
-    local = LocalFarm(ns_port=ns_port, log_dir=tmp_path / "logs")
-    local.start_name_server()
-    try:
-        local.start_node(str(cfg), port=port, finger="thumb", wait=False)
-        assert wait_port("127.0.0.1", port, timeout_s=60, proc=local.nodes["thumb"])
+    with thumb_node(tmp_path, recording) as (_cfg, uri):
         run = RunRecording(tmp_path / "run", clock=time.monotonic)
-        run.start_frames({"thumb": f"PYRO:microtac.sensor.thumb@127.0.0.1:{port}"})
+        run.start_frames({"thumb": uri})
         recorder = run._recorder
         assert recorder.pid != os.getpid() and recorder.poll() is None
         targets = tmp_path / "run" / "record" / "frames" / "thumb" / "targets.csv"
@@ -95,8 +96,6 @@ def test_a_runs_recording_fetches_frames_in_a_process_of_its_own(tmp_path, recor
         while rows() < 60 and time.monotonic() < deadline:
             time.sleep(0.2)
         kept = run.close()
-    finally:
-        local.close()
     assert recorder.poll() == 0  # stopped on close, after writing its account
     assert kept["frames"]["thumb"]["frames"] >= 60 and kept["frames"]["thumb"]["missed"] == 0
     assert json.loads((tmp_path / "run" / "record" / "recorded.json").read_text())["frames"] == kept["frames"]
