@@ -70,7 +70,8 @@ def test_verdict_names_the_misses_and_says_the_exit_status():
     assert line.startswith("interrupted after 2 of 6 trials") and line.endswith("(exit status 130)")
     unjudged = [{"trial": "a", "passed": True}, {"trial": "b", "passed": None}]
     assert "1 of 2 trials could not be judged" in verdict_line(unjudged, 2, False, 3)
-    assert verdict_line([], 4, False, 4, ended="world died").startswith("the run ended after 0 of 4")
+    ended = verdict_line([], 4, False, 4, ended="world died")
+    assert ended.startswith("the run ended after 0 of 4 trials: world died")
 
 
 def test_steady_state_error_ignores_a_nan_tick():

@@ -280,7 +280,8 @@ def test_the_world_dying_for_good_ends_the_run_in_one_line_with_the_finished_tri
     assert run.returncode == 4, out[-3000:]
     assert "Traceback" not in out
     last = [line for line in out.splitlines() if line.strip()][-1]
-    assert last.startswith("farm run exp1: run ended after 1 of 2 trials:") and "world died" in last, last
+    assert last.startswith("the run ended after 1 of 2 trials: trial") and "world died" in last, last
+    assert last.endswith("(exit status 4)"), last
     folder = next((tmp_path / "out").glob("exp1/*/"))
     summary = json.loads((folder / "summary.json").read_text())
     assert summary["trials"] == 1 and summary["ended"] and summary["passed"] is False

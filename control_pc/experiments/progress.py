@@ -71,8 +71,8 @@ def verdict_line(results: list, total: int, interrupted: bool, status: int,
     parts = []
     if interrupted:
         parts.append(f"interrupted after {done} of {total} trials")
-    elif ended:
-        parts.append(f"the run ended after {done} of {total} trials")
+    elif ended:  # the one line that says what ended it
+        parts.append(f"the run ended after {done} of {total} trials: {ended}")
     if missed:
         names = ", ".join(r["trial"] for r in missed[:4]) + (", ..." if len(missed) > 4 else "")
         parts.append(f"{len(missed)} of {done} trials missed the paper's criteria ({names})")
