@@ -60,7 +60,7 @@ def _node_rate_hz(local: LocalFarm, seconds: float = 1.5) -> float:
 def test_a_stranger_reads_but_cannot_take_a_reference_or_set_the_phase(guarded):
     local, node_uri, _ = guarded
     with _stranger(node_uri) as node:
-        assert node.read()["finger"] == "index"
+        assert node.read_next(-1, 5.0)["finger"] == "index"  # listening comes before the first reading
         with pytest.raises(AccessDeniedError, match="capture_reference is the controller's alone"):
             node.capture_reference()
         with pytest.raises(AccessDeniedError, match="set_phase"):
