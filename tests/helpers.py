@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import os
 import sys
+import time
 from pathlib import Path
 
 import cv2
@@ -55,3 +56,13 @@ def write_sensor_config(path: Path, finger: str, recording: Path, port: int, ns_
         raw[key] = value if not isinstance(value, dict) else {**(raw.get(key) or {}), **value}
     path.write_text(yaml.safe_dump(raw))
     return path
+
+
+def wait_until(predicate, timeout_s: float, step_s: float = 0.005) -> bool:
+    """Poll ``predicate`` until it holds or ``timeout_s`` passes; its last answer."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(step_s)
+    return predicate()

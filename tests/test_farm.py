@@ -15,19 +15,13 @@ from microtac_farm import FINGERS
 from microtac_farm.common.errors import NoPredictionsError, StaleReadingError
 from microtac_farm.node.sensor import image_from_payload
 from tests.helpers import PYTHON, REPO, write_sensor_config
+from tests.helpers import wait_until as _wait
 
 pytestmark = pytest.mark.slow  # every test here starts a name server, nodes or a `farm` command as processes
 
 REPLAY_HZ = 60.0
 
 
-def _wait(predicate, timeout_s: float, step_s: float = 0.005) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(step_s)
-    return predicate()
 
 
 @pytest.fixture(scope="module")

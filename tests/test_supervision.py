@@ -18,15 +18,7 @@ import yaml
 from control_pc.farm.client import SensorFarm
 from control_pc.launcher import LocalFarm, RestartPolicy, ServiceEvent, free_port
 from tests.helpers import PYTHON, REPO, write_sensor_config
-
-
-def _wait(predicate, timeout_s: float, step_s: float = 0.01) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(step_s)
-    return predicate()
+from tests.helpers import wait_until as _wait
 
 
 def _alive(pid: int) -> bool:
