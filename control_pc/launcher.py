@@ -27,6 +27,7 @@ Example::
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import ctypes.util
 import logging
@@ -62,6 +63,31 @@ def _child_setup(parent_pid: int) -> None:
         _LIBC.prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
         if os.getppid() != parent_pid:
             os._exit(1)
+
+
+@contextlib.contextmanager
+def interrupts_deferred():
+    """Ctrl-C (SIGINT) and SIGTERM wait until the block ends: a child started in it is on the books
+    before the interrupt is raised. Without this, one raised inside ``Popen`` (after the fork) leaves
+    a process that nobody stops. Only the main thread takes signals; elsewhere this does nothing."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    pending: list[int] = []
+    before = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    for s in before:
+        signal.signal(s, lambda signum, _frame: pending.append(signum))
+    try:
+        yield
+    finally:
+        for s, handler in before.items():
+            signal.signal(s, handler)
+        if pending:
+            handler = before[pending[0]]
+            if callable(handler):
+                handler(pending[0], None)
+            elif handler == signal.SIG_DFL:
+                os.kill(os.getpid(), pending[0])
 
 
 @dataclass(frozen=True)
@@ -235,8 +261,8 @@ class LocalFarm:
     def _add(self, key: str, label: str, log_name: str, args: list[str], port: int) -> subprocess.Popen:
         if self._closed:
             raise RuntimeError("this LocalFarm is closed")
-        proc = self._spawn(log_name, args)
-        with self._lock:
+        with interrupts_deferred(), self._lock:
+            proc = self._spawn(log_name, args)
             self._services[key] = _Service(key, label, args, port, proc)
         if self.policy is not None and self._supervisor is None:
             self._supervisor = threading.Thread(target=self._supervise, name="supervisor", daemon=True)
@@ -297,13 +323,15 @@ class LocalFarm:
         with self._lock:
             for svc in self._services.values():
                 if svc.key.startswith("node:") and svc.standby is None:
-                    svc.standby = self._spawn(_log_name(svc.key), svc.args, standby=True, nice=10)
+                    with interrupts_deferred():
+                        svc.standby = self._spawn(_log_name(svc.key), svc.args, standby=True, nice=10)
 
     def restart_node(self, finger: str, wait: bool = True) -> subprocess.Popen:
         """Start a (dead) node again by hand, on the same port."""
         with self._lock:
             svc = self._services[f"node:{finger}"]
-            svc.proc = self._spawn(f"sensor-{finger}", svc.args)
+            with interrupts_deferred():
+                svc.proc = self._spawn(f"sensor-{finger}", svc.args)
             svc.expected_exit = False
         if wait and not wait_port(self.host, svc.port, self.start_timeout_s, proc=svc.proc):
             raise NodeUnreachableError(f"sensor '{finger}' did not come back on port {svc.port}"

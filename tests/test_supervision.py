@@ -16,7 +16,7 @@ import pytest
 import yaml
 
 from control_pc.farm.client import SensorFarm
-from control_pc.launcher import LocalFarm, RestartPolicy, ServiceEvent, free_port
+from control_pc.launcher import LocalFarm, RestartPolicy, ServiceEvent, free_port, interrupts_deferred
 from tests.helpers import PYTHON, REPO, write_sensor_config
 from tests.helpers import wait_until as _wait
 
@@ -30,6 +30,20 @@ def _alive(pid: int) -> bool:
         return Path(f"/proc/{pid}/stat").read_text().split(")")[-1].split()[0] != "Z"
     except FileNotFoundError:
         return False
+
+
+def test_an_interrupt_inside_a_spawn_waits_until_the_child_is_on_the_books():
+    done = []
+    with pytest.raises(KeyboardInterrupt):
+        with interrupts_deferred():
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.05)  # the handler would have run here
+            done.append("registered")
+    assert done == ["registered"]
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    with interrupts_deferred():  # nothing pending: nothing raised
+        done.append("again")
+    assert done == ["registered", "again"]
 
 
 def test_restart_policy_backs_off_and_checks_its_numbers():

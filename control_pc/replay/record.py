@@ -267,11 +267,11 @@ class RunRecording:
             nodes[finger] = {"uri": uri, "processing": info["config"]["processing"],
                              "model": info["config"].get("model"), "has_reference": info["has_reference"]}
         (self.folder / "nodes.json").write_text(json.dumps(nodes, indent=2))
-        from control_pc.launcher import _child_setup
+        from control_pc.launcher import _child_setup, interrupts_deferred
 
         parent = os.getpid()
         args = [f"{f}={uri}" for f, uri in node_uris.items()]
-        with open(self.folder / "recorder.log", "ab") as out:
+        with open(self.folder / "recorder.log", "ab") as out, interrupts_deferred():
             self._recorder = subprocess.Popen(
                 [sys.executable, "-m", "control_pc.replay.record", str(self.folder), *args],
                 stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT,
