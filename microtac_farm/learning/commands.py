@@ -95,6 +95,15 @@ def register(subparsers) -> None:
                         "(0: train on all of train/, validate on val/ alone)")
     t.add_argument("--select-on", choices=["late", "random"], default="late",
                    help="the validation set that picks the best epoch and stops training")
+    t.add_argument("--held-out", choices=["late", "blocked"], default="late",
+                   help="what the 'late' set holds: the last --late-fraction collected, or (blocked) "
+                        "that fraction in stretches spread along the collection (every fifth of ten "
+                        "blocks at 0.2), for a sensor that drifts along its collection")
+    t.add_argument("--loss", choices=["mse", "l1", "huber"], default="mse",
+                   help="training loss on the label-scaled targets (mse: the paper's)")
+    t.add_argument("--gamma", type=float, default=0.0,
+                   help="augmentation against threshold and lighting drift: a random gamma on each "
+                        "draw, log-uniform in [exp(-g), exp(g)] (0: off)")
     t.add_argument("--limit", type=int, default=None,
                    help="read only the first N frames of each set in collection order (a reduced run)")
     t.add_argument("--no-channels-last", dest="channels_last", action="store_false",
@@ -249,7 +258,7 @@ def run_export(args) -> int:
 
 
 def run_train(args) -> int:
-    from microtac_farm.learning.datasets import collection_split, load_dataset
+    from microtac_farm.learning.datasets import blocked_split, collection_split, load_dataset
     from microtac_farm.learning.strategies import run_strategy
     from microtac_farm.learning.training import TrainConfig, TrainingInterrupted, model_scores
     from microtac_farm.node.model.cnn import CNNArchitecture
@@ -273,22 +282,29 @@ def run_train(args) -> int:
                               collection_ranges=own)
         if args.late_fraction > 0:
             try:
-                sp = collection_split(train_ds, val_ds, args.late_fraction)
+                sp = (blocked_split if args.held_out == "blocked" else collection_split)(
+                    train_ds, val_ds, args.late_fraction)
             except ValueError as exc:
                 raise FarmError(f"--late-fraction {args.late_fraction}: {exc}") from exc
             splits[s] = sp
             chosen, other = ("late", "random") if args.select_on == "late" else ("random", "late")
             data[s] = (sp.train, getattr(sp, chosen))
             monitor[s] = {other: getattr(sp, other)}
+            where = "collected from" if args.held_out == "late" else "in stretches from"
             print(f"{s}: {len(sp.train)} training frames; validation: random {len(sp.random)}, late "
-                  f"{len(sp.late)} (collected from {sp.cut:g} on); the best epoch is chosen on {chosen}")
+                  f"{len(sp.late)} ({args.held_out}, {where} {sp.cut:g} on); the best epoch is chosen on"
+                  f" {chosen}")
         else:
             data[s] = (train_ds, val_ds)
     labels = data[sensors[0]][0].labels
     arch = CNNArchitecture(conv_filters=args.filters, dense_units=args.dense,
                            input_shape=(params.size[1], params.size[0]), n_outputs=len(labels))
-    cfg = TrainConfig(epochs=args.epochs, lr=args.lr, augment_shift_px=args.shift, seed=args.seed,
-                      device=args.device, threads=args.threads, channels_last=args.channels_last)
+    try:
+        cfg = TrainConfig(epochs=args.epochs, lr=args.lr, augment_shift_px=args.shift, seed=args.seed,
+                          device=args.device, threads=args.threads, channels_last=args.channels_last,
+                          loss=args.loss, augment_gamma=args.gamma)
+    except ValueError as exc:
+        raise FarmError(str(exc)) from exc
     finetune = None
     if args.finetune_epochs:
         finetune = dataclasses.replace(cfg, epochs=args.finetune_epochs)
@@ -313,9 +329,11 @@ def run_train(args) -> int:
             maes = {"random": model_scores(net, sp.random, args.device).mae,
                     "late": model_scores(net, sp.late, args.device).mae}
             training["validation"] = {"split": sp.describe(), "late_fraction": args.late_fraction,
+                                      "held_out": args.held_out,
                                       "selected_on": args.select_on, "mae": maes}
-            print(f"{s}: MAE per target on the two validation sets (late: the last "
-                  f"{args.late_fraction:.0%} collected, as another run)")
+            held = (f"the last {args.late_fraction:.0%} collected" if args.held_out == "late" else
+                    f"{args.late_fraction:.0%} in stretches along the collection")
+            print(f"{s}: MAE per target on the two validation sets (late: {held}, as another run)")
             print(_mae_table(maes, {"random": len(sp.random), "late": len(sp.late)}))
         meta = WeightsMetadata(architecture=arch, image=params, labels=labels, finger=finger,
                                sensor=s, training=training)

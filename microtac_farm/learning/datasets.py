@@ -85,11 +85,12 @@ class TactileDataset:
                        names=[self.names[i] for i in idx],
                        collected=None if self.collected is None else self.collected[idx])
 
-    def torch(self, augment_shift_px: int = 0, seed: int = 0, augment_noise_std: float = 0.0):
+    def torch(self, augment_shift_px: int = 0, seed: int = 0, augment_noise_std: float = 0.0,
+              augment_gamma: float = 0.0):
         from microtac_farm.learning.torch_data import TorchTactileDataset
 
         return TorchTactileDataset(self.images, self.scaled_targets(), augment_shift_px, seed,
-                                   augment_noise_std)
+                                   augment_noise_std, augment_gamma)
 
 
 def concat(datasets: Sequence[TactileDataset]) -> TactileDataset:
@@ -236,3 +237,44 @@ def load_dataset(root, preset: str = "microtac", image_params: Optional[Processi
     return TactileDataset(root=root, images=images, targets=values, labels=labels,
                           image_params=params, names=[p.name for p in paths],
                           sensor=sensor or root.parent.name, collected=collected)
+
+
+def blocked_split(train: TactileDataset, val: TactileDataset, fraction: float = 0.2, n_blocks: int = 10
+                  ) -> CollectionSplit:
+    """Hold out whole stretches of collection spread along it: the training frames' collection
+    order cut into ``n_blocks`` equal blocks, and every ``round(1 / fraction)``-th block from the
+    middle of the first such group held out (``late`` in the result: frames of other stretches of
+    time than any training frame). For a sensor whose frames drift along the collection the held
+    stretches sample the drift, where the last 20 % alone would sample one end of it.
+
+    Validation frames (one numbering with ``train``) join the held set when they fall in a held
+    block's stretch of collection, else the random set; ``cut`` is the first held block's start."""
+    if not (math.isfinite(fraction) and 0 < fraction < 1):
+        raise ValueError(f"fraction must be in (0, 1), got {fraction!r}")
+    step = int(round(1 / fraction))
+    if n_blocks < step:
+        raise ValueError(f"n_blocks {n_blocks} must be at least 1 / fraction ({step})")
+    order = _with_order(train, "training")
+    rank = np.argsort(order, kind="stable")
+    bounds = [int(round(i * len(train) / n_blocks)) for i in range(n_blocks + 1)]
+    held = [b for b in range(n_blocks) if b % step == step // 2]
+    if any(bounds[b + 1] <= bounds[b] for b in range(n_blocks)):
+        raise ValueError(f"{train.root}: {len(train)} training frames are too few for {n_blocks} blocks")
+    held_idx = np.concatenate([rank[bounds[b]: bounds[b + 1]] for b in held])
+    keep = np.setdiff1d(np.arange(len(train)), held_idx)
+    # each held block's stretch of collection keys, from its first frame to the next block's first
+    edges = [(order[rank[bounds[b]]], order[rank[bounds[b + 1]]] if bounds[b + 1] < len(train) else np.inf)
+             for b in held]
+    one_numbering = not set(train.names) & set(val.names)
+    parts = [train.subset(held_idx)]
+    random = val
+    if one_numbering:
+        v = _with_order(val, "validation")
+        in_held = np.zeros(len(val), dtype=bool)
+        for lo, hi in edges:
+            in_held |= (v >= lo) & (v < hi)
+        random = val.subset(np.flatnonzero(~in_held))
+        parts.append(val.subset(np.flatnonzero(in_held)))
+    late = replace(concat(parts) if len(parts) > 1 else parts[0], root=train.root, sensor=train.sensor)
+    return CollectionSplit(train=train.subset(keep), random=random, late=late, cut=float(edges[0][0]),
+                           one_numbering=one_numbering)

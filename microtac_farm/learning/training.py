@@ -29,6 +29,20 @@ from microtac_farm.learning.datasets import TactileDataset
 log = logging.getLogger(__name__)
 
 
+LOSSES = ("mse", "l1", "huber")
+
+
+def loss_fn(name: str, huber_delta: float = 0.05, reduction: str = "mean"):
+    """The training loss ``name`` (one of ``LOSSES``) as ``f(output, target)``."""
+    if name == "mse":
+        return lambda out, y: nn.functional.mse_loss(out, y, reduction=reduction)
+    if name == "l1":
+        return lambda out, y: nn.functional.l1_loss(out, y, reduction=reduction)
+    if name == "huber":
+        return lambda out, y: nn.functional.huber_loss(out, y, reduction=reduction, delta=huber_delta)
+    raise ValueError(f"loss must be one of {LOSSES}, got {name!r}")
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     epochs: int = 30
@@ -41,6 +55,13 @@ class TrainConfig:
     early_stop_patience: int = 6
     augment_shift_px: int = 3
     augment_noise_std: float = 0.0  # grey levels of fresh white noise on each draw (torch_data)
+    # threshold and lighting drift: each draw's pixels (in [0, 1]) raised to a gamma drawn
+    # log-uniform in [exp(-a), exp(a)], a = augment_gamma (torch_data.random_gamma); 0: off
+    augment_gamma: float = 0.0
+    # the training loss on the label-scaled targets: "mse" (the paper's), "l1" (the MAE the models
+    # are judged by; robust to labels made noisy by slip) or "huber" (quadratic below huber_delta)
+    loss: str = "mse"
+    huber_delta: float = 0.05
     # consistency: the squared difference of the outputs on two fresh noise draws of each image
     # (``consistency_noise_std`` grey levels), times this weight, added to the loss
     consistency_weight: float = 0.0
@@ -57,10 +78,15 @@ class TrainConfig:
         for name in ("epochs", "batch_size", "plateau_patience", "early_stop_patience"):
             if int(getattr(self, name)) < 1:
                 problems.append(f"{name} must be >= 1, got {getattr(self, name)!r}")
-        for name in ("lr", "decay", "augment_shift_px", "augment_noise_std", "consistency_weight"):
+        for name in ("lr", "decay", "augment_shift_px", "augment_noise_std", "consistency_weight",
+                     "augment_gamma"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 problems.append(f"{name} must be a finite number >= 0, got {value!r}")
+        if self.loss not in LOSSES:
+            problems.append(f"loss must be one of {LOSSES}, got {self.loss!r}")
+        if self.loss == "huber" and not (math.isfinite(self.huber_delta) and self.huber_delta > 0):
+            problems.append(f"huber_delta must be a finite number > 0, got {self.huber_delta!r}")
         if not 0 < self.plateau_factor <= 1:
             problems.append(f"plateau_factor must be in (0, 1], got {self.plateau_factor!r}")
         if self.consistency_weight > 0 and not (math.isfinite(self.consistency_noise_std)
@@ -102,14 +128,17 @@ def resolve_device(name: str) -> torch.device:
     return torch.device(name)
 
 
-def evaluate_loss(model: nn.Module, ds: TactileDataset, device: torch.device, batch_size: int = 64) -> float:
+def evaluate_loss(model: nn.Module, ds: TactileDataset, device: torch.device, batch_size: int = 64,
+                  loss: str = "mse", huber_delta: float = 0.05) -> float:
+    """The mean of ``loss`` over every output of ``ds`` (label-scaled)."""
+    f = loss_fn(loss, huber_delta, reduction="sum")
     model.eval()
     loader = DataLoader(ds.torch(0), batch_size=batch_size, shuffle=False)
     total, n = 0.0, 0
     with torch.inference_mode():
         for x, y in loader:
             out = model(x.to(device))
-            total += float(nn.functional.mse_loss(out, y.to(device), reduction="sum"))
+            total += float(f(out, y.to(device)))
             n += y.numel()
     return total / max(n, 1)
 
@@ -150,7 +179,8 @@ def train(model: nn.Module, train_ds: TactileDataset, val_ds: TactileDataset, cf
     layout = torch.channels_last if cfg.channels_last else torch.contiguous_format
     model.to(device, memory_format=layout)
     generator = torch.Generator().manual_seed(cfg.seed)
-    loader = DataLoader(train_ds.torch(cfg.augment_shift_px, cfg.seed, cfg.augment_noise_std),
+    loader = DataLoader(train_ds.torch(cfg.augment_shift_px, cfg.seed, cfg.augment_noise_std,
+                                       cfg.augment_gamma),
                         batch_size=cfg.batch_size, shuffle=True, generator=generator, drop_last=False)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, betas=cfg.betas)
     plateau = [1.0]  # reduced on plateau; multiplies the time-decayed rate
@@ -181,6 +211,7 @@ def train(model: nn.Module, train_ds: TactileDataset, val_ds: TactileDataset, cf
 def _epochs(model, loader, val_ds, cfg: TrainConfig, opt, decay, plateau, best: TrainResult, device,
             bar, label: str, layout, monitor: Optional[dict]) -> None:
     since_best, since_reduce = 0, 0
+    fit = loss_fn(cfg.loss, cfg.huber_delta)
     for epoch in range(cfg.epochs):
         model.train()
         t0 = time.perf_counter()
@@ -194,12 +225,12 @@ def _epochs(model, loader, val_ds, cfg: TrainConfig, opt, decay, plateau, best: 
                 sd = cfg.consistency_noise_std / 255.0
                 pair = torch.cat([x + sd * torch.randn_like(x), x + sd * torch.randn_like(x)])
                 out_a, out_b = model(pair).chunk(2)
-                supervised = nn.functional.mse_loss(out_a, y)
+                supervised = fit(out_a, y)
                 consistency = nn.functional.mse_loss(out_a, out_b)
                 loss = supervised + cfg.consistency_weight * consistency
                 total_consistency += float(consistency.detach()) * len(y)
             else:
-                loss = supervised = nn.functional.mse_loss(model(x), y)
+                loss = supervised = fit(model(x), y)
             loss.backward()
             opt.step()
             decay.step()
@@ -208,13 +239,14 @@ def _epochs(model, loader, val_ds, cfg: TrainConfig, opt, decay, plateau, best: 
             if bar is not None:
                 bar.update(1)
         train_s = time.perf_counter() - t0
-        val = evaluate_loss(model, val_ds, device)
+        val = evaluate_loss(model, val_ds, device, loss=cfg.loss, huber_delta=cfg.huber_delta)
         lr_now = opt.param_groups[0]["lr"]
         best.history.append({"epoch": epoch, "train_loss": total / max(n, 1), "val_loss": val,
                              "lr": lr_now, "seconds": time.perf_counter() - t0,
                              "train_images_per_s": n / max(train_s, 1e-9)})
         for name, ds in (monitor or {}).items():
-            best.history[-1][f"{name}_loss"] = evaluate_loss(model, ds, device)
+            best.history[-1][f"{name}_loss"] = evaluate_loss(model, ds, device, loss=cfg.loss,
+                                                             huber_delta=cfg.huber_delta)
         if cfg.consistency_weight > 0:  # the unweighted mean squared disagreement of the two draws
             best.history[-1]["train_consistency"] = total_consistency / max(n, 1)
         if val < best.best_val_loss - 1e-7:
