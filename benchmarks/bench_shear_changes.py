@@ -1,0 +1,94 @@
+"""One change at a time to the real-TacTip individual model, scored on an honest held-out split.
+
+Each run trains one model on a sensor's training frames less the held-out ones (``--held-out``:
+``late``, the last 20 % collected; ``blocked``, 20 % in stretches spread along the collection,
+``microtac_farm.learning.datasets.blocked_split``) and prints, as one JSON line, its MAE per
+target on the held-out set, on the random validation set and on the whole of ``val/`` (which no
+run trains on). ``--change`` is the one thing that differs from the baseline (the shipped recipe:
+MSE, 3 px random shifts):
+
+- ``l1``: the L1 loss (the MAE the models are judged by);
+- ``gamma``: a random gamma on each draw (``--gamma`` of 0.4), against threshold and lighting drift;
+- ``diffref``: the input is the frame minus the sensor's no-contact reference frame
+  (``train/processed_images/image_0.png``; cr_tactip has one), 128 + difference / 2;
+- ``diffmean``: the same against the mean training frame (for a sensor without a reference).
+
+Run::
+
+    .venv/bin/python benchmarks/bench_shear_changes.py --data ../shared/data/tactip_real \\
+        --sensor cr_tactip --held-out late --change diffref [--size 64] [--epochs 15] [--seed 0]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from microtac_farm.common.recordings import load_frame
+from microtac_farm.learning.datasets import blocked_split, collection_split, load_dataset
+from microtac_farm.learning.training import TrainConfig, model_scores, train
+from microtac_farm.node.config import ProcessingConfig
+from microtac_farm.node.model.cnn import CNNArchitecture, PoseForceCNN
+from microtac_farm.node.processing import process_frame
+
+CHANGES = ("base", "l1", "gamma", "diffref", "diffmean")
+
+
+def difference_images(images: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """``128 + (image - reference) / 2`` as uint8: the change from the reference, both signs kept."""
+    diff = 128.0 + (images.astype(np.float32) - reference.astype(np.float32)) / 2.0
+    return np.clip(diff, 0, 255).astype(np.uint8)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", required=True, help="folder with <sensor>/train and <sensor>/val")
+    ap.add_argument("--sensor", required=True)
+    ap.add_argument("--held-out", choices=["late", "blocked"], default="late")
+    ap.add_argument("--change", choices=CHANGES, default="base")
+    ap.add_argument("--size", type=int, default=64, help="square input, pixels")
+    ap.add_argument("--epochs", type=int, default=15)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--out", default=None, help="also append the JSON line to this file")
+    args = ap.parse_args()
+    folder = Path(args.data) / args.sensor
+    params = ProcessingConfig(size=(args.size, args.size), interpolation="area")
+    d = {k: load_dataset(folder / k, "tactip_real", params) for k in ("train", "val")}
+    if args.change.startswith("diff"):
+        ref_path = folder / "train" / "processed_images" / "image_0.png"
+        if args.change == "diffref" and not ref_path.exists():
+            raise SystemExit(f"{ref_path}: no no-contact reference frame for --change diffref")
+        ref = (process_frame(load_frame(ref_path), params) if args.change == "diffref"
+               else d["train"].images.astype(np.float32).mean(axis=0))
+        for ds in d.values():
+            ds.images = difference_images(ds.images, ref)
+    sp = (collection_split if args.held_out == "late" else blocked_split)(d["train"], d["val"], 0.2)
+    cfg = TrainConfig(epochs=args.epochs, threads=args.threads, seed=args.seed,
+                      loss="l1" if args.change == "l1" else "mse",
+                      augment_gamma=0.4 if args.change == "gamma" else 0.0)
+    torch.manual_seed(args.seed)
+    net = PoseForceCNN(CNNArchitecture(input_shape=(args.size, args.size), n_outputs=5))
+    t0 = time.perf_counter()
+    r = train(net, sp.train, sp.late, cfg, progress=True, monitor={"random": sp.random})
+    net.load_state_dict(r.best_state)
+    line = {"sensor": args.sensor, "held_out": args.held_out, "change": args.change, "size": args.size,
+            "epochs": args.epochs, "seed": args.seed, "best_epoch": r.best_epoch,
+            "seconds": time.perf_counter() - t0, "split": sp.describe(),
+            "train_images_per_s": float(np.mean([h["train_images_per_s"] for h in r.history])),
+            "mae": {"held": model_scores(net, sp.late).mae, "random": model_scores(net, sp.random).mae,
+                    "val": model_scores(net, d["val"]).mae}}
+    print(json.dumps(line), flush=True)
+    if args.out:
+        with open(args.out, "a") as fh:
+            fh.write(json.dumps(line) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
