@@ -27,11 +27,14 @@ def test_replay_reads_lab_layout_in_collection_order(recording):
 
 
 def test_replay_loops_and_starts_at_offset(recording):
-    # 20 Hz: a reader that must see every frame gets 50 ms for each (at 500 Hz a loaded machine
-    # skipped one, as a slow reader may by design)
-    with ReplaySource("thumb", str(recording), rate_hz=20, loop=True, start=118) as src:
-        tags = [src.next_frame(i - 1, timeout_s=2).tag for i in range(4)]
-    assert tags == ["image_119.png", "image_120.png", "image_1.png", "image_2.png"]
+    # frame k of a replay started at file 118 of 120 is file (118 + k) mod 120, looping (frames 2 on
+    # are the files from the start again); a reader that falls behind (a loaded machine) skips
+    # frames by design, so each frame is checked by its index
+    got = []
+    with ReplaySource("thumb", str(recording), rate_hz=50, loop=True, start=118) as src:
+        while not got or got[-1].index < 4:
+            got.append(src.next_frame(got[-1].index if got else -1, timeout_s=2))
+    assert [f.tag for f in got] == [f"image_{(118 + f.index) % 120 + 1}.png" for f in got]
 
 
 def test_replay_at_recorded_timestamps(tmp_path):
