@@ -16,7 +16,8 @@ MSE, 3 px random shifts):
 Run::
 
     .venv/bin/python benchmarks/bench_shear_changes.py --data ../shared/data/tactip_real \\
-        --sensor cr_tactip --held-out late --change diffref [--size 64] [--epochs 15] [--seed 0]
+        --sensor cr_tactip --held-out late --change diffref [--size 64] [--epochs 15] [--seed 0] \
+        [--save-predictions s0.npz]
 """
 
 from __future__ import annotations
@@ -56,6 +57,9 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--out", default=None, help="also append the JSON line to this file")
+    ap.add_argument("--save-predictions", default=None,
+                    help="write the held and random sets' predictions and targets (physical units) to"
+                         " this .npz, to average several runs' outputs (an ensemble)")
     args = ap.parse_args()
     folder = Path(args.data) / args.sensor
     params = ProcessingConfig(size=(args.size, args.size), interpolation="area")
@@ -77,11 +81,15 @@ def main() -> int:
     t0 = time.perf_counter()
     r = train(net, sp.train, sp.late, cfg, progress=True, monitor={"random": sp.random})
     net.load_state_dict(r.best_state)
+    held, rand = model_scores(net, sp.late), model_scores(net, sp.random)
+    if args.save_predictions:
+        np.savez(args.save_predictions, held=held.predictions, held_targets=held.targets,
+                 random=rand.predictions, random_targets=rand.targets, keys=np.array(held.keys))
     line = {"sensor": args.sensor, "held_out": args.held_out, "change": args.change, "size": args.size,
             "epochs": args.epochs, "seed": args.seed, "best_epoch": r.best_epoch,
             "seconds": time.perf_counter() - t0, "split": sp.describe(),
             "train_images_per_s": float(np.mean([h["train_images_per_s"] for h in r.history])),
-            "mae": {"held": model_scores(net, sp.late).mae, "random": model_scores(net, sp.random).mae,
+            "mae": {"held": held.mae, "random": rand.mae,
                     "val": model_scores(net, d["val"]).mae}}
     print(json.dumps(line), flush=True)
     if args.out:
