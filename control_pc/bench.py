@@ -88,6 +88,7 @@ def bench_stages(n: int = 200) -> dict:
     """CPU ms per frame of each node stage, for the shipped ``index`` configs (replay and live)."""
     from microtac_farm.common.recordings import load_frame, read_recording
     from microtac_farm.node.config import load_sensor_config
+    from microtac_farm.node.daemon import set_opencv_threads
     from microtac_farm.node.model.predictor import load_predictor
     from microtac_farm.node.processing import SSIMReference, process_frame
     from microtac_farm.node.sources.replay import ReplaySource
@@ -95,6 +96,7 @@ def bench_stages(n: int = 200) -> dict:
 
     replay_cfg = load_sensor_config(REPO / "configs" / "sensors" / f"{FINGER}.yaml")
     live_cfg = load_sensor_config(REPO / "configs" / "sensors" / "live" / f"{FINGER}.yaml")
+    set_opencv_threads(live_cfg.node.opencv_threads)  # as a node runs them
     recording = read_recording(replay_cfg.source.path)
     paths = recording.images
     out: dict = {}

@@ -188,8 +188,15 @@ class NodeConfig:
     nat_host: Optional[str] = None
     nat_port: Optional[int] = None
     tls_dir: Optional[str] = None  # a `farm certs` folder: mutual TLS as this finger (docs/security.md)
+    # OpenCV's threads for the node's image work (render, process, SSIM; process-wide). 1: each call
+    # runs in its caller's thread. More splits a call over a pool whose idle workers spin between
+    # frames: on two cores that cost 1 ms of CPU a frame and saved none. 0: OpenCV's own default.
+    opencv_threads: int = 1
 
     def __post_init__(self) -> None:
+        if not 0 <= self.opencv_threads <= 64:
+            raise ValueError(f"opencv_threads must be in 0-64 (0: OpenCV's default), got"
+                             f" {self.opencv_threads}")
         if self.host in ("0.0.0.0", "::", ""):
             raise ValueError("host must be an address clients can reach, never 0.0.0.0 (Pyro5 URIs)")
         if not 0 < self.port < 65536:

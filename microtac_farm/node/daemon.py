@@ -217,6 +217,14 @@ def _bounded_seconds(value, what: str, limit_s: float) -> float:
     return float(value)
 
 
+def set_opencv_threads(threads: int) -> None:
+    """OpenCV's thread count for this process (``NodeConfig.opencv_threads``; 0 leaves OpenCV's)."""
+    if threads > 0:
+        import cv2
+
+        cv2.setNumThreads(int(threads))
+
+
 class Registrar(threading.Thread):
     """Keeps ``name -> uri`` registered in the name server, whenever that is up."""
 
@@ -273,8 +281,9 @@ class SensorNode:
 
     def __init__(self, config: SensorConfig, sensor: Optional[VirtualSensor] = None):
         self.config = config
-        self.sensor = sensor or VirtualSensor(config)
         node = config.node
+        set_opencv_threads(node.opencv_threads)
+        self.sensor = sensor or VirtualSensor(config)
         security.harden()
         if node.tls_dir:
             security.enable_tls(node.tls_dir, config.finger)
