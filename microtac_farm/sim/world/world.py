@@ -1,7 +1,8 @@
 """The simulated world: the SoftHand, its five fingertip contacts, a paper cup with rice (or the
 sensorised bar and a human leader), and the UR5 that sets the grasp frame's pose against gravity.
 
-Pure logic in simulated time: ``advance(dt)`` integrates it (sub-steps of ``params.step_s``), the
+Pure logic in simulated time: ``advance(dt)`` integrates it (sub-steps of ``params.step_s``, on
+plain floats: ``microtac_farm.sim.world.physics``), the
 mock adapters command it, and ``contact(finger)`` gives each fingertip's solved twin contact, which is
 what that fingertip's frame is rendered from. Deterministic under ``params.seed``.
 
@@ -37,11 +38,11 @@ from microtac_farm.sim.twin.contact import Contact, ContactParams, ContactPose, 
 from microtac_farm.sim.world.params import WorldParams
 from microtac_farm.sim.world.physics import (
     NormalLaw,
-    balance_normal,
+    balance_normal_floats,
     hertz_depth_mm,
-    mindlin_force_n,
-    row_norm,
-    slip_distance_mm,
+    mindlin_floats,
+    np_sum,
+    slip_distance_floats,
 )
 
 FINGERS_NOT_THUMB = tuple(f for f in FINGERS if f != "thumb")
@@ -104,8 +105,16 @@ class World:
         # constants of every step, worked out once (the world steps at 1 kHz, in real time too)
         self._perp_mm = np.stack([-self.r_mm[:, 1], self.r_mm[:, 0]], axis=1)  # r rotated by 90 deg
         self._r2_mm2 = (self.r_mm**2).sum(1)
-        self._tan_taper = np.tan(np.radians(p.cup.taper_deg))
-        self._tan_wedge = np.tan(np.radians(p.cup.wedge_angle_deg))
+        self._perp_list = [tuple(v) for v in self._perp_mm.tolist()]
+        self._r2_list = self._r2_mm2.tolist()
+        self._i_thumb = FINGERS.index("thumb")
+        self._i_fingers = [i for i in range(len(FINGERS)) if i != self._i_thumb]
+        self._travel_per_tick = [p.hand.travel_mm_per_tick[f] for f in FINGERS]
+        self._contact_ticks = [p.hand.contact_ticks[f] for f in FINGERS]
+        self._gravity = np.array([0.0, 0.0, -p.gravity_m_s2])
+        self._tilt_of: Optional[tuple] = None  # (rotation, its tilt in degrees, gravity along x')
+        self._tan_taper = float(np.tan(np.radians(p.cup.taper_deg)))
+        self._tan_wedge = float(np.tan(np.radians(p.cup.wedge_angle_deg)))
         self._axes_of: Optional[tuple] = None  # (rotation, its grasp axes)
         # hand
         self.hand_command_ticks = float(p.hand.limits_ticks[0])
@@ -229,8 +238,17 @@ class World:
 
     def tilt_deg(self) -> float:
         """The cup's tilt from upright: the angle between gravity and y' (the paper's theta_y)."""
-        y = self.grasp_axes()[1]
-        return float(np.degrees(np.arccos(np.clip(-y[2], -1.0, 1.0))))
+        return self._tilt()[0]
+
+    def _tilt(self) -> tuple[float, float]:
+        """(tilt in degrees, gravity's share along x'), worked out again only when the arm turned."""
+        rotation = self.arm.rotation
+        if self._tilt_of is None or self._tilt_of[0] is not rotation:
+            axes = self.grasp_axes()
+            y = axes[1]
+            tilt = float(np.degrees(np.arccos(np.clip(-y[2], -1.0, 1.0))))
+            self._tilt_of = (rotation, tilt, float((axes[:2] @ np.array([0.0, 0.0, -1.0]))[0]))
+        return self._tilt_of[1], self._tilt_of[2]
 
     def grasp_force_n(self) -> float:
         return float(self.fz_n.sum())
@@ -244,9 +262,16 @@ class World:
             self._step(h)
         self._contacts = None
         if not (self.supported or self.dropped):  # report the forces of the state reached
-            k_t2 = self.params.skin.tangential_stiffness_n_per_mm
-            depth = hertz_depth_mm(self.fz_n, self.params.skin.normal_stiffness_n_per_mm15)
-            self.shear_force_n = mindlin_force_n(self._shear_mm(), self.fz_n, depth, self.friction, k_t2)
+            fz = self.fz_n.tolist()
+            s_star = slip_distance_floats(fz, self._depths(fz), self.friction,
+                                          self.params.skin.tangential_stiffness_n_per_mm)
+            forces = mindlin_floats(self._shear_mm().tolist(), fz, s_star, self.friction)
+            self.shear_force_n = np.array(forces)
+
+    def _depths(self, fz: list) -> list:
+        """``hertz_depth_mm`` of each contact's force, on plain floats."""
+        k_n = self.params.skin.normal_stiffness_n_per_mm15
+        return [(max(f, 0.0) / k_n) ** (2.0 / 3.0) for f in fz]
 
     def _step(self, h: float) -> None:
         self.time_s += h
@@ -266,16 +291,19 @@ class World:
         added = min(rate * h, room)
         self.rice_kg += added
         self._inflow_kg_per_s = added / h
-        excess = cup.excess_rice_kg(self.rice_kg, self.tilt_deg())
+        tilt, g_x = self._tilt()
+        excess = cup.excess_rice_kg(self.rice_kg, tilt)
         if excess > 0 and not self.dropped:  # what the tilted cup cannot hold runs out over pour_time_s
             out = min(excess * min(h / cup.pour_time_s, 1.0), self.rice_kg)
             self.rice_kg -= out
             self.poured_out_kg += out
         # the rice's centre of mass runs to the low side of the grasp plane, lagging the tilt
-        g_plane = self.grasp_axes()[:2] @ np.array([0.0, 0.0, -1.0])
         fill = self.rice_kg / cup.capacity_kg
-        target = np.array([cup.com_offset_full_mm * fill * g_plane[0], 0.0])
-        self.com_mm += (target - self.com_mm) * min(h / cup.slosh_time_s, 1.0)
+        gain = min(h / cup.slosh_time_s, 1.0)
+        com = self.com_mm
+        x, y = float(com[0]), float(com[1])
+        com[0] = x + (cup.com_offset_full_mm * fill * g_x - x) * gain
+        com[1] = y + (0.0 - y) * gain
 
     def _step_motor(self, h: float) -> None:
         hp = self.params.hand
@@ -302,7 +330,12 @@ class World:
             desired = arm.velocity_command
             acc_lin = arm.acceleration
         else:
-            desired = np.zeros(6)  # the command lapsed: brake
+            desired = None  # the command lapsed: brake
+        if desired is None or not desired.any():
+            if not arm.velocity.any():  # at rest and told to stay: nothing moves
+                self._arm_acc = np.zeros(3)
+                return
+            desired = np.zeros(6)
         dv = desired - arm.velocity
         dv[:3] = _limit(dv[:3], acc_lin * h)
         dv[3:] = _limit(dv[3:], acc_ang * h)
@@ -363,9 +396,8 @@ class World:
     def _external_load(self) -> np.ndarray:
         """The load on the object (N) along x', y', n': gravity, the arm's acceleration, the rice
         landing in it, the leader's pull."""
-        g = np.array([0.0, 0.0, -self.params.gravity_m_s2])
         acc = getattr(self, "_arm_acc", np.zeros(3))
-        force = self.mass_kg * (g - acc) + self.leader_force_n
+        force = self.mass_kg * (self._gravity - acc) + self.leader_force_n
         inflow = getattr(self, "_inflow_kg_per_s", 0.0)
         if inflow > 0:
             force = force + inflow * self.params.cup.impact_speed_m_s * np.array([0.0, 0.0, -1.0])
@@ -373,38 +405,40 @@ class World:
 
     def _step_normal(self, h: float) -> None:
         p = self.params
-        hp = p.hand
         q = self.hand_position_ticks
-        travel = np.array([hp.travel_mm_per_tick[f] * (q - hp.contact_ticks[f]) for f in FINGERS])
-        travel = travel - self.relax_mm - self.dent_mm
+        dent = self.dent_mm
+        travel = [k * (q - c) - r - dent
+                  for k, c, r in zip(self._travel_per_tick, self._contact_ticks, self.relax_mm.tolist())]
         if p.obj == "cup" and not self.supported:
-            travel = travel + self.disp_mm[1] * self._tan_taper
+            wedge = float(self.disp_mm[1]) * self._tan_taper
+            travel = [t + wedge for t in travel]
         self.load_n = load = self._external_load()
         if self.dropped:
             self.fz_n[:] = 0.0
             return
         normal_load = 0.0 if self.supported else float(load[2])
-        i_thumb = FINGERS.index("thumb")
-        fingers = [i for i in range(len(FINGERS)) if i != i_thumb]
-        s, ff, ft = balance_normal(self.law, travel[fingers], float(travel[i_thumb]), normal_load,
-                                   self.shift_mm)
+        i_thumb = self._i_thumb
+        s, ff, ft = balance_normal_floats(self.law, [travel[i] for i in self._i_fingers], travel[i_thumb],
+                                          normal_load, self.shift_mm)
         self.shift_mm = s
-        fz = np.empty(len(FINGERS))
-        fz[fingers] = ff
+        fz = [0.0] * len(FINGERS)
+        for i, f in zip(self._i_fingers, ff):
+            fz[i] = f
         fz[i_thumb] = ft
-        self.fz_n = fz
-        total = float(fz.sum())
+        self.fz_n = np.array(fz)
+        total = np_sum(fz)
         self.max_grasp_force_n = max(self.max_grasp_force_n, total)
         # viscoelastic relaxation: each wall creeps towards F / k_relax
         obj = p.cup if p.obj == "cup" else None
         if obj is not None:
-            target = fz / obj.relax_stiffness_n_per_mm
-            self.relax_mm += (target - self.relax_mm) * min(h / obj.relax_time_s, 1.0)
+            gain = min(h / obj.relax_time_s, 1.0)
+            self.relax_mm = np.array([r + (f / obj.relax_stiffness_n_per_mm - r) * gain
+                                      for r, f in zip(self.relax_mm.tolist(), fz)])
             limit = obj.crush_force_n(self.rice_kg)
             if total > limit:  # the wall buckles: a permanent dent that gives way until the force is down
                 if not self.crushed:
                     self.crushed, self.crush_time_s = True, self.time_s
-                k = float(np.sum(self.law.stiffness_n_per_mm(travel)))
+                k = np_sum([self.law.stiffness_at(t) for t in travel])
                 self.dent_mm += 0.5 * (total - limit) / max(k, 1e-3)
 
     def _step_tangential(self, h: float) -> None:
@@ -421,50 +455,63 @@ class World:
             self.shear_force_n[:] = 0.0
             return
         k_t2 = p.skin.tangential_stiffness_n_per_mm
-        depth = hertz_depth_mm(self.fz_n, p.skin.normal_stiffness_n_per_mm15)
-        perp = self._perp_mm
-        surface = self.disp_mm[None, :] + self.angle_rad * perp
-        shear = surface - self.anchors_mm
-        s = row_norm(shear)
-        s_star = slip_distance_mm(self.fz_n, depth, self.friction, k_t2)
-        over = s > s_star
-        if np.any(over):  # gross slip at those contacts: the skin holds s*, the surface slides
-            scale = np.where(over, s_star / np.maximum(s, 1e-12), 1.0)
-            new_shear = shear * scale[:, None]
-            new_anchors = surface - new_shear
-            self.gross_slip_mm += float(row_norm(new_anchors - self.anchors_mm).mean())
+        fz = self.fz_n.tolist()
+        depth = self._depths(fz)
+        perp = self._perp_list
+        dx, dy = self.disp_mm.tolist()
+        angle = self.angle_rad
+        surface = [(dx + angle * px, dy + angle * py) for px, py in perp]
+        anchors = [tuple(a) for a in self.anchors_mm.tolist()]
+        shear = [(sx - ax, sy - ay) for (sx, sy), (ax, ay) in zip(surface, anchors)]
+        s_star = slip_distance_floats(fz, depth, self.friction, k_t2)
+        s = [math.sqrt(x * x + y * y) for x, y in shear]
+        if any(a > b for a, b in zip(s, s_star)):  # gross slip at those contacts: the skin holds s*,
+            # the surface slides
+            scale = [b / max(a, 1e-12) if a > b else 1.0 for a, b in zip(s, s_star)]
+            new_shear = [(x * c, y * c) for (x, y), c in zip(shear, scale)]
+            new_anchors = [(sx - nx, sy - ny) for (sx, sy), (nx, ny) in zip(surface, new_shear)]
+            moved = [math.sqrt((nx - ax) * (nx - ax) + (ny - ay) * (ny - ay))
+                     for (nx, ny), (ax, ay) in zip(new_anchors, anchors)]
+            self.gross_slip_mm += np_sum(moved) / len(moved)
             if self.slip_onset_kg is None and self.gross_slip_mm > 0.2:
                 self.slip_onset_kg = self.rice_kg
-            self.anchors_mm = new_anchors
+            self.anchors_mm = np.array(new_anchors)
             shear = new_shear
-        forces = mindlin_force_n(shear, self.fz_n, depth, self.friction, k_t2)  # on the skins
-        self.shear_force_n = forces
-        load = self.load_n[:2].copy()
+        forces = mindlin_floats(shear, fz, s_star, self.friction)  # on the skins
+        self.shear_force_n = np.array(forces)
+        lx, ly = float(self.load_n[0]), float(self.load_n[1])
         if p.obj == "cup":  # squeezing a cone pushes it towards its wide end (its rim, -y')
-            load[1] -= float(self.fz_n.sum()) * self._tan_wedge
+            ly -= np_sum(fz) * self._tan_wedge
         mass = self.mass_kg
-        com = self.com_mm if p.obj == "cup" else np.zeros(2)
+        com_x, com_y = (float(self.com_mm[0]), float(self.com_mm[1])) if p.obj == "cup" else (0.0, 0.0)
         rice_share = self.rice_kg / mass if mass > 0 else 0.0
-        torque_load = rice_share * (com[0] * load[1] - com[1] * load[0])  # N mm about n'
-        k_each = np.where(depth > 0, k_t2 * np.sqrt(depth / 2.0), 0.0)  # N/mm, per contact
-        k_total = float(np.sum(k_each))
+        torque_load = rice_share * (com_x * ly - com_y * lx)  # N mm about n'
+        k_each = [k_t2 * math.sqrt(d / 2.0) if d > 0 else 0.0 for d in depth]  # N/mm, per contact
+        k_total = np_sum(k_each)
         zeta = p.skin.damping_ratio
         # m [kg] * a [mm/s^2] / 1000 = F [N]
-        c_lin = 2 * zeta * np.sqrt(max(k_total, 1e-9) * 1000.0 * mass)  # N s/m
-        acc = 1000.0 * (load - forces.sum(axis=0) - c_lin * self.vel_mm_s / 1000.0) / mass
-        self.vel_mm_s = self.vel_mm_s + acc * h
-        self.disp_mm = self.disp_mm + self.vel_mm_s * h
+        c_lin = 2 * zeta * math.sqrt(max(k_total, 1e-9) * 1000.0 * mass)  # N s/m
+        fx_sum = fy_sum = None
+        for fx, fy in forces:  # in turn, as numpy sums down the rows
+            fx_sum, fy_sum = (fx, fy) if fx_sum is None else (fx_sum + fx, fy_sum + fy)
+        vx, vy = self.vel_mm_s.tolist()
+        vx = vx + 1000.0 * (lx - fx_sum - c_lin * vx / 1000.0) / mass * h
+        vy = vy + 1000.0 * (ly - fy_sum - c_lin * vy / 1000.0) / mass * h
+        dx, dy = dx + vx * h, dy + vy * h
+        self.vel_mm_s = np.array([vx, vy])
+        self.disp_mm = np.array([dx, dy])
         inertia = mass * (35.0**2) / 2.0  # kg mm^2, a 70 mm cup
-        torque = torque_load - float(np.sum(perp * forces))  # N mm
-        k_rot = float(np.sum(k_each * self._r2_mm2))
-        c_rot = 2 * zeta * np.sqrt(max(k_rot, 1e-9) * 1000.0 * inertia)  # N mm s (k_rot in N mm)
+        torque = torque_load - np_sum([c * f for (px, py), (fx, fy) in zip(perp, forces)
+                                       for c, f in ((px, fx), (py, fy))])  # N mm
+        k_rot = np_sum([k * r2 for k, r2 in zip(k_each, self._r2_list)])
+        c_rot = 2 * zeta * math.sqrt(max(k_rot, 1e-9) * 1000.0 * inertia)  # N mm s (k_rot in N mm)
         # inertia [kg mm^2] * alpha / 1000 = torque [N mm]  (1 N mm = 1 kg mm^2 / s^2 / 1000)
         ang_acc = 1000.0 * (torque - c_rot * self.ang_vel / 1000.0) / inertia
         self.ang_vel += ang_acc * h
         self.angle_rad += self.ang_vel * h
-        self.slid_mm = math.sqrt(self.disp_mm.dot(self.disp_mm))
+        self.slid_mm = math.sqrt(dx * dx + dy * dy)
         gone = (self.slid_mm > (p.cup.drop_slip_mm if p.obj == "cup" else 30.0)
-                or (self.fz_n.sum() < 1e-4 and np.linalg.norm(load) > 0))
+                or (np_sum(fz) < 1e-4 and (lx != 0.0 or ly != 0.0)))
         if gone and not self.dropped:
             self.dropped, self.drop_time_s = True, self.time_s
             self.fz_n[:] = 0.0
