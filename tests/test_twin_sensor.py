@@ -156,3 +156,22 @@ def test_a_contact_that_has_not_moved_draws_the_same_frame_without_drawing_it_ag
                           fresh.render_contact(fresh.observe(pose)[1], add_noise=False))
     still.observe(ContactPose(z_mm=1.2, x_mm=0.35))
     assert still.markers_drawn == 2  # it moved: drawn again
+
+
+def test_redrawing_only_the_markers_that_moved_gives_the_frame_drawing_them_all_gives():
+    # A grasp that creeps moves a few markers a frame by 1/16 px or more; the twin puts the
+    # background back under those and draws them again, and the frame is the full drawing's, to
+    # the bit, through small and large moves alike.
+    part, whole = TwinSensor(make_sensor_params("index")), TwinSensor(make_sensor_params("index"))
+    rng = np.random.default_rng(7)
+    z, x = 1.0, 0.2
+    for i in range(200):
+        if i % 50 == 49:
+            z, x = rng.uniform(0.2, 3.5), rng.normal(0.0, 0.8)  # a jump: everything moves
+        else:
+            z, x = z + rng.normal(0.0, 0.0005), x + rng.normal(0.0, 0.0003)
+        pose = ContactPose(z_mm=max(z, 0.0), x_mm=x, alpha_deg=2.0, beta_deg=-3.0)
+        whole._clean = None  # draw every marker every time
+        assert np.array_equal(part.observe(pose, add_noise=False)[0], whole.observe(pose, add_noise=False)[0])
+    assert part.markers_drawn_in_part > 100  # most frames took the short way
+    assert part.markers_drawn_in_part < part.markers_drawn  # the jumps drew every marker

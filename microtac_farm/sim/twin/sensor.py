@@ -30,6 +30,7 @@ from microtac_farm.sim.twin.geometry import SensorParams, lattice_to_dome, make_
 
 _SHIFT = 4  # cv2 drawing with 1/16 px precision: sub-pixel marker motion survives down-sampling
 _ONE = 1 << _SHIFT
+_NEIGHBOUR_SPAN = 100  # px: markers farther apart on the undeformed dome are not checked against each other
 
 
 class CameraNoise:
@@ -131,11 +132,23 @@ class TwinSensor:
         self._marker_radius = (d.marker_radius_mm * self.params.marker_scale
                                * self.params.marker_size_jitter)
         self.background = self._background()
-        self._clean: Optional[tuple] = None  # (what was drawn, the noise-free frame it gave)
+        # (what was drawn, the noise-free frame it gave, centres, radii, levels)
+        self._clean: Optional[tuple] = None
         self.markers_drawn = 0  # frames whose markers were drawn, not reused from the last one
+        self.markers_drawn_in_part = 0  # ... of them, those where only the markers that moved were
         self._noise = CameraNoise(self.background.shape, noise_std,
                                   [self.params.seed, zlib.crc32(self.params.name.encode())], noise_frames)
         self.reference_markers_px = self.project(self.marker_positions(None))[0]
+        # the undeformed markers to the 1/16 px, and each one's neighbours there (within
+        # _NEIGHBOUR_SPAN, the larger of dx and dy), for redrawing only the markers that moved
+        self._reference_fixed = ref = np.round(self.reference_markers_px * _ONE).astype(np.int64)
+        apart = np.abs(ref[:, None, :] - ref[None, :, :]).max(axis=2)
+        self._neighbour_span = _NEIGHBOUR_SPAN * _ONE
+        lists = [np.flatnonzero((row < self._neighbour_span) & (np.arange(len(ref)) != i))
+                 for i, row in enumerate(apart)]
+        width = max(len(v) for v in lists)
+        self._neighbours = np.array([np.concatenate([v, np.full(width - len(v), i)])
+                                     for i, v in enumerate(lists)])
 
     # -- geometry and camera -------------------------------------------------------------------
     def marker_positions(self, contact: Optional[Contact]) -> np.ndarray:
@@ -197,17 +210,69 @@ class TwinSensor:
         if self._clean is not None and np.array_equal(key, self._clean[0]):
             img = self._clean[1]
         else:
-            img = self.background.copy()
-            # plain ints for cv2 (numpy scalars cost more to convert than the circle takes to draw)
-            for x, y, r, level in zip(c_fixed[:, 0].tolist(), c_fixed[:, 1].tolist(), r_fixed.tolist(),
-                                      level_int.tolist()):
-                cv2.circle(img, (x, y), r, level, -1, cv2.LINE_AA, _SHIFT)
+            img = self._redrawn(c_fixed, r_fixed, level_int)
+            if img is None:
+                img = self.background.copy()
+                self._draw(img, range(len(r_fixed)), c_fixed, r_fixed, level_int)
             img.setflags(write=False)  # kept for the next frame: nobody may draw on it
-            self._clean = (key, img)
+            self._clean = (key, img, c_fixed, r_fixed, level_int)
             self.markers_drawn += 1
         if add_noise and self._noise:
             return self._noise.add_next(img)  # a new frame
         return img.copy()
+
+    @staticmethod
+    def _draw(img: np.ndarray, which, c_fixed: np.ndarray, r_fixed: np.ndarray,
+              level_int: np.ndarray) -> None:
+        # plain ints for cv2 (numpy scalars cost more to convert than the circle takes to draw)
+        xs, ys = c_fixed[:, 0].tolist(), c_fixed[:, 1].tolist()
+        rs, levels = r_fixed.tolist(), level_int.tolist()
+        for i in which:
+            cv2.circle(img, (xs[i], ys[i]), rs[i], levels[i], -1, cv2.LINE_AA, _SHIFT)
+
+    def _redrawn(self, c_fixed: np.ndarray, r_fixed: np.ndarray,
+                 level_int: np.ndarray) -> Optional[np.ndarray]:
+        """The last frame with only the markers that moved drawn again, or None where drawing them
+        all is as cheap or where a moved marker's box meets another marker's.
+
+        A filled circle changes only the pixels under it, blended with what was there: while no
+        two markers' boxes (the circle, its anti-aliased edge and a pixel to spare) meet, each
+        marker's pixels depend on the background and that marker alone, so putting the background
+        back under the markers that moved and drawing them where they are now gives, to the bit,
+        the frame that drawing every marker on the background gives."""
+        if self._clean is None:
+            return None
+        _, last, c_old, r_old, l_old = self._clean
+        moved = np.flatnonzero((c_fixed != c_old).any(axis=1) | (r_fixed != r_old) | (level_int != l_old))
+        if moved.size > len(r_fixed) // 4:
+            return None
+        # boxes of whole pixels round each marker, now and before: radius, edge and a spare pixel
+        half = np.maximum(r_fixed, r_old) + 2 * _ONE
+        # markers that were `_NEIGHBOUR_SPAN` apart on the undeformed dome cannot meet while none has
+        # drifted far from its place there; the moved ones are checked against the nearer ones
+        drift = max(int(np.abs(c_fixed - self._reference_fixed).max()),
+                    int(np.abs(c_old - self._reference_fixed).max()))
+        if self._neighbour_span <= 2 * int(half.max()) + 2 * drift:
+            return None
+        near = self._neighbours[moved]  # (moved, k): their neighbours' indices (themselves as padding)
+        reach = half[near] + half[moved][:, None]
+        others = near != moved[:, None]
+        for mine in (c_fixed[moved], c_old[moved]):
+            for theirs in (c_fixed[near], c_old[near]):
+                gap = np.abs(mine[:, None, :] - theirs)
+                if ((gap[..., 0] < reach) & (gap[..., 1] < reach) & others).any():
+                    return None
+        img = last.copy()
+        h, w = img.shape[:2]
+        for i in moved.tolist():  # the background back under where each moved marker was
+            x, y, r = int(c_old[i, 0]), int(c_old[i, 1]), int(half[i])
+            x0, x1 = max((x - r) >> _SHIFT, 0), min(((x + r) >> _SHIFT) + 1, w)
+            y0, y1 = max((y - r) >> _SHIFT, 0), min(((y + r) >> _SHIFT) + 1, h)
+            if x0 < x1 and y0 < y1:
+                img[y0:y1, x0:x1] = self.background[y0:y1, x0:x1]
+        self._draw(img, moved.tolist(), c_fixed, r_fixed, level_int)
+        self.markers_drawn_in_part += 1
+        return img
 
     def observe(self, pose: ContactPose, add_noise: bool = True) -> tuple[np.ndarray, Contact]:
         """Solve the contact for ``pose`` and render the frame it produces."""
