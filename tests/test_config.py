@@ -52,6 +52,8 @@ def test_malformed_yaml_names_file_and_line(tmp_path):
     ("finger: index\nsource: {type: replay, path: x}\nprocessing: {bbox: [10, 10, 5, 20]}\n", "bbox"),
     ("finger: index\nsource: {type: replay, path: x}\nprocessing: {size: [240]}\n", "key 'size'"),
     ("finger: index\nsource: {type: replay, path: x}\nnode: {host: 0.0.0.0}\n", "never 0.0.0.0"),
+    ("finger: index\nsource: {type: replay, path: x}\nnode: {opencv_threads: -1}\n",
+     "opencv_threads must be"),
     ("- just\n- a list\n", "expected a mapping"),
 ])
 def test_invalid_configs_say_what_is_wrong(tmp_path, text, expected):
@@ -72,3 +74,18 @@ def test_overrides_merge_over_the_file(tmp_path):
     cfg = load_sensor_config(p, {"source": {"rate_hz": 30}, "node": {"port": 9999}})
     assert cfg.source.rate_hz == 30.0 and cfg.node.port == 9999
     assert cfg.source.path == str(tmp_path / "rec")
+
+
+def test_a_node_runs_opencv_with_the_threads_its_config_gives():
+    import cv2
+
+    from microtac_farm.node.daemon import set_opencv_threads
+
+    before = cv2.getNumThreads()
+    try:
+        set_opencv_threads(1)
+        assert cv2.getNumThreads() == 1
+        set_opencv_threads(0)  # 0 leaves OpenCV's setting as it is
+        assert cv2.getNumThreads() == 1
+    finally:
+        cv2.setNumThreads(before)
