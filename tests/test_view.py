@@ -156,3 +156,53 @@ def test_farm_view_names_a_folder_without_a_recording(tmp_path):
         recording_path(str(tmp_path))
 
 
+
+
+def _descendants(pid: int) -> list[int]:
+    children: dict[int, list[int]] = {}
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                ppid = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            except (OSError, IndexError, ValueError):
+                continue
+            children.setdefault(ppid, []).append(int(entry.name))
+    out, todo = [], [pid]
+    while todo:
+        for c in children.get(todo.pop(), []):
+            out.append(c)
+            todo.append(c)
+    return out
+
+
+def _running(pid: int) -> bool:
+    try:
+        return (Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]) != "Z"
+    except OSError:
+        return False
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_farm_view_stopped_by_sigterm_leaves_no_viewer_running(tmp_path):
+    from control_pc.launcher import free_port, wait_port
+    from tests.helpers import wait_until
+
+    view = RunView(tmp_path, "stop-check", mode="rrd", image_hz=20.0, flush_s=0.02)
+    view.tick({"time_s": 0.0, "trial": "t1", "phase": "hold", f"{FINGERS[0]}_fz_n": 1.0})
+    view.close()
+    web = free_port()
+    server = subprocess.Popen([sys.executable, "-m", "control_pc.cli", "view", str(tmp_path), "--web",
+                               "--port", str(web)], cwd=REPO, stdout=subprocess.DEVNULL,
+                              stderr=subprocess.DEVNULL, env=dict(os.environ, RERUN_ANALYTICS="false"))
+    try:
+        assert wait_port("127.0.0.1", web, timeout_s=60, proc=server), "the web viewer did not start"
+        viewers = _descendants(server.pid)
+        assert viewers, "farm view started no viewer process"
+        server.terminate()
+        assert server.wait(30) == 130
+        assert wait_until(lambda: not any(_running(p) for p in viewers), 15), \
+            [Path(f"/proc/{p}/cmdline").read_bytes() for p in viewers if _running(p)]
+    finally:
+        if server.poll() is None:
+            server.kill()

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -29,11 +31,28 @@ def viewer_command(path: Path, web: bool = False, web_port: int = 9090, grpc_por
     except ImportError as exc:
         raise ConfigError("farm view needs rerun-sdk, the optional extra `.[view]`:"
                           " pip install -e '.[view]' (or pip install rerun-sdk)") from exc
-    cmd = [sys.executable, "-m", "rerun", str(path)]
+    cmd = [_rerun_binary(), str(path)]
     if web:
         cmd += ["--serve-web", "--web-viewer-port", str(int(web_port)), "--bind", "127.0.0.1",
                 "--port", str(int(grpc_port))]
     return cmd
+
+
+def _rerun_binary() -> str:
+    """The viewer binary the SDK ships (what ``python -m rerun`` runs, as its own child): started
+    directly, it is this process's child, and stops when this process does."""
+    import rerun_cli
+
+    if os.environ.get("RERUN_CLI_PATH"):
+        return os.environ["RERUN_CLI_PATH"]
+    base = Path(rerun_cli.__file__).parent
+    bundled = base / "Rerun.app" / "Contents" / "MacOS" / "Rerun"
+    path = bundled if sys.platform == "darwin" and bundled.exists() else base / "rerun"
+    if sys.platform.startswith("win"):
+        path = path.with_suffix(".exe")
+    if not path.exists():
+        raise ConfigError(f"farm view: the Rerun viewer is not at {path} (reinstall rerun-sdk)")
+    return str(path)
 
 
 def web_url(web_port: int, grpc_port: int) -> str:
@@ -50,7 +69,25 @@ def open_recording(target: str, web: bool = False, web_port: int = 9090, grpc_po
     cmd = viewer_command(path, web, web_port, grpc_port)
     if web:
         print(f"view: {path} at {web_url(web_port, grpc_port)} (Ctrl-C to stop)", flush=True)
+    from control_pc.launcher import _child_setup
+
+    parent = os.getpid()
+    before = signal.signal(signal.SIGTERM, _interrupt)  # SIGTERM stops the viewer as Ctrl-C does
+    viewer = subprocess.Popen(cmd, preexec_fn=(lambda: _child_setup(parent)) if os.name == "posix" else None)
     try:
-        return subprocess.call(cmd)
+        return viewer.wait()
     except KeyboardInterrupt:
         return 130
+    finally:
+        signal.signal(signal.SIGTERM, before)
+        if viewer.poll() is None:
+            viewer.terminate()
+            try:
+                viewer.wait(5)
+            except subprocess.TimeoutExpired:
+                viewer.kill()
+                viewer.wait(5)
+
+
+def _interrupt(signum, _frame):
+    raise KeyboardInterrupt(signal.Signals(signum).name)
