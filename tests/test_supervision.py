@@ -34,16 +34,20 @@ def _alive(pid: int) -> bool:
 
 def test_an_interrupt_inside_a_spawn_waits_until_the_child_is_on_the_books():
     done = []
-    with pytest.raises(KeyboardInterrupt):
-        with interrupts_deferred():
-            os.kill(os.getpid(), signal.SIGINT)
-            time.sleep(0.05)  # the handler would have run here
-            done.append("registered")
-    assert done == ["registered"]
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
-    with interrupts_deferred():  # nothing pending: nothing raised
-        done.append("again")
-    assert done == ["registered", "again"]
+    before = signal.signal(signal.SIGINT, signal.default_int_handler)  # Python's Ctrl-C
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            with interrupts_deferred():
+                os.kill(os.getpid(), signal.SIGINT)
+                time.sleep(0.05)  # the handler would have run here
+                done.append("registered")
+        assert done == ["registered"]
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+        with interrupts_deferred():  # nothing pending: nothing raised
+            done.append("again")
+        assert done == ["registered", "again"]
+    finally:
+        signal.signal(signal.SIGINT, before)
 
 
 def test_restart_policy_backs_off_and_checks_its_numbers():
