@@ -51,6 +51,12 @@ force_feedback:
   # step, and 10 samples (first null at 6 Hz) settle the 300 g step in about 0.2 s with one or two
   # frames of latency (docs/experiments.md, "The derivative's window").
   derivative_window_s: 0.16667
+  # Not in the paper: the command closes the hand at most 800 ticks/s (docs/robustness.md). A step
+  # of rice asks up to about 1300 ticks/s for a few frames, which drives the normal force ahead of
+  # the cup's crush force as it rises with the fill; ramps ask under 100 ticks/s and never meet it.
+  # What the PID asks beyond the cap is dropped: a step ends on a lighter grip (6.3-6.6 N for
+  # 270-340 g instead of 6.9-8.6 N). 500 drops too much (the heavy steps slip, settle late or drop).
+  max_closing_rate_ticks_per_s: 800
 
 # Experiment 2, moving robot (column "Experiment 2").
 gravity_scaled:

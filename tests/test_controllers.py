@@ -500,6 +500,29 @@ def test_force_feedback_derivative_over_its_own_shorter_window():
         ForceFeedbackConfig(derivative_window_s=-0.1)
 
 
+def _step_then_back(t):
+    return 0.0 if t < 1.1 else (3.0 if t < 2.5 else 0.0)  # 3 N of shear at once, gone 1.4 s later
+
+
+def test_force_feedback_closing_rate_cap_drops_what_it_asks_beyond_and_leaves_opening_alone():
+    free = _run(ForceFeedback(FF50), _step_then_back, 250)
+    capped_config = dataclasses.replace(FF50, max_closing_rate_ticks_per_s=100.0)
+    capped = _run(ForceFeedback(capped_config), _step_then_back, 250)
+    rate = lambda outs: np.diff([o.position_ticks for o in outs]) / 0.02  # noqa: E731 - ticks/s
+    assert rate(free).max() > 300.0  # the PID asks 110 x 3 = 330 ticks/s and more while the step is in
+    assert rate(capped).max() == pytest.approx(100.0)  # ... the capped command closes at 100 at most
+    # the same PID runs under the cap: the shear rate and its output are those of the free controller
+    assert [o.u for o in capped] == pytest.approx([o.u for o in free])
+    # what it asked beyond the cap is dropped, not owed: it holds less grip once the load is steady
+    closed = lambda outs: max(o.position_ticks for o in outs) - 8000.0  # noqa: E731
+    assert closed(free) == pytest.approx(110.0 * 3.0, rel=0.01) and closed(capped) < 0.9 * closed(free)
+    # opening is not capped: the load's going opens the capped hand as fast as the free one
+    assert rate(capped).min() == pytest.approx(rate(free).min()) and rate(capped).min() < -300.0
+    assert capped[-1].position_ticks < 8000.0 - 0.5 * closed(free)  # it gave back all it took, and more
+    with pytest.raises(ValueError, match="max_closing_rate_ticks_per_s"):
+        ForceFeedbackConfig(max_closing_rate_ticks_per_s=0.0)
+
+
 def test_force_feedback_command_stays_within_the_hand_limits():
     ff = ForceFeedback(position_limits_ticks=(0, 8050))
     outs = _run(ff, lambda t: 10.0 * t, 300)  # a huge load: 1100 ticks/s
@@ -581,6 +604,19 @@ def test_pair_output_scales_apply_to_their_own_pid():
     up = _run_pair(GravityScaledPair(PAIR50), upright_rotation(), lambda t: 0.0, _fy_load)[-1].position_ticks
     up_scaled = _run_pair(GravityScaledPair(config), upright_rotation(), lambda t: 0.0, _fy_load)
     assert up_scaled[-1].position_ticks - 8000.0 == pytest.approx(2.0 * (up - 8000.0))  # PID_y's scale
+
+
+def test_pair_closing_rate_cap_bounds_both_pids_together():
+    side = rotate_about_grasp_z(upright_rotation(), -45 * DEG)  # both PIDs act on the same load
+    load = lambda t: 0.0 if t < 1.1 else 2.0  # noqa: E731
+    free = _run_pair(GravityScaledPair(PAIR50), side, load, load)
+    config = dataclasses.replace(PAIR50, max_closing_rate_ticks_per_s=150.0)
+    capped = _run_pair(GravityScaledPair(config), side, load, load)
+    rate = lambda outs: np.diff([o.position_ticks for o in outs]) / 0.02  # noqa: E731
+    assert rate(free).max() > 400.0 and rate(capped).max() == pytest.approx(150.0)
+    assert [o.u for o in capped] == pytest.approx([o.u for o in free])
+    with pytest.raises(ValueError, match="max_closing_rate_ticks_per_s"):
+        GravityScaledConfig(max_closing_rate_ticks_per_s=-5.0)
 
 
 def _unloading(t):
@@ -706,7 +742,11 @@ def test_gains_file_holds_the_papers_table():
     # of latency (docs/experiments.md)
     paper_kd = dataclasses.replace(gains.force_feedback.pid, kd=0.01)
     assert dataclasses.replace(gains.force_feedback, window_s=50 / 60, output_scale=1.0,
-                               pid=paper_kd, derivative_window_s=None) == defaults.force_feedback
+                               pid=paper_kd, derivative_window_s=None,
+                               max_closing_rate_ticks_per_s=None) == defaults.force_feedback
+    # ... and the command closes the hand at most 800 ticks/s (docs/robustness.md); the paper has no cap
+    assert gains.force_feedback.max_closing_rate_ticks_per_s == 800.0
+    assert defaults.force_feedback.max_closing_rate_ticks_per_s is None
     assert (gains.force_feedback.window_s, gains.force_feedback.output_scale) == (0.25, 3.0)
     # ... and its derivative differentiates the shear rate over 10 samples of 60 Hz, not 15
     assert gains.force_feedback.derivative_window_s == pytest.approx(10 / 60.0, abs=1e-4)

@@ -147,6 +147,8 @@ class ForceFeedbackConfig:
     # not the paper's: the derivative term differentiates the shear rate over this shorter window
     # (seconds) instead of the error's own; None: the error's (the paper's PID)
     derivative_window_s: Optional[float] = None
+    # not the paper's: the command closes the hand at most this fast (ticks/s; None: no cap)
+    max_closing_rate_ticks_per_s: Optional[float] = None
 
     def __post_init__(self) -> None:
         _positive("window_s", self.window_s)
@@ -155,6 +157,8 @@ class ForceFeedbackConfig:
         _positive("output_scale", self.output_scale)
         if self.derivative_window_s is not None:
             _positive("derivative_window_s", self.derivative_window_s)
+        if self.max_closing_rate_ticks_per_s is not None:
+            _positive("max_closing_rate_ticks_per_s", self.max_closing_rate_ticks_per_s)
 
 
 @dataclass(frozen=True)
@@ -175,12 +179,16 @@ class GravityScaledConfig:
     # lightest grasp that holds the empty object); false: only the hand's limits bound it (the paper)
     floor_at_start: bool = False
     gravity_scaling: bool = True  # false: S_x = S_y = 1 (the baseline that shows why it is there)
+    # not the paper's: the command closes the hand at most this fast (ticks/s; None: no cap)
+    max_closing_rate_ticks_per_s: Optional[float] = None
 
     def __post_init__(self) -> None:
         _positive("window_s", self.window_s)
         _check_rate(self.rate)
         _positive("output_scale", self.output_scale)
         _positive("output_scale_x", self.output_scale_x)
+        if self.max_closing_rate_ticks_per_s is not None:
+            _positive("max_closing_rate_ticks_per_s", self.max_closing_rate_ticks_per_s)
 
 
 @dataclass(frozen=True)

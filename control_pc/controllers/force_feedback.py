@@ -104,15 +104,22 @@ class ForceFeedback:
         d_of = None if fast is None else fast[1] + self.config.x_weight * fast[0]
         u = self.pid.step(error, dt, d_of)  # dt is set: a full window holds at least two samples
         self.command_ticks = integrate_position(self.command_ticks, u, dt, self.config.output_scale,
-                                       self.position_limits_ticks)
+                                                self.position_limits_ticks,
+                                                self.config.max_closing_rate_ticks_per_s)
         return ForceFeedbackOutput(float(time_s), self.command_ticks, True, delta_fx, delta_fy, error, u)
 
 
 def integrate_position(position_ticks: float, u: float, dt: float, output_scale: float,
-              limits_ticks: tuple[float, float]) -> float:
-    """``position + output_scale * u * dt``, clamped to ``limits_ticks`` (the velocity-form update)."""
+                       limits_ticks: tuple[float, float],
+                       max_closing_rate_ticks_per_s: Optional[float] = None) -> float:
+    """``position + output_scale * u * dt``, clamped to ``limits_ticks`` (the velocity-form update);
+    with ``max_closing_rate_ticks_per_s``, the rate ``output_scale * u`` closes no faster than that
+    (what it asks beyond is dropped, not owed later; opening is not capped)."""
+    rate_ticks_per_s = output_scale * u
+    if max_closing_rate_ticks_per_s is not None:
+        rate_ticks_per_s = min(rate_ticks_per_s, max_closing_rate_ticks_per_s)
     low, high = limits_ticks
-    return min(max(position_ticks + output_scale * u * dt, low), high)
+    return min(max(position_ticks + rate_ticks_per_s * dt, low), high)
 
 
 def clamp_position(position_ticks: float, limits_ticks: tuple[float, float]) -> float:

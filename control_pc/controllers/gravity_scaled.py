@@ -120,6 +120,7 @@ class GravityScaledPair:
                 self.floor_ticks = self.command_ticks
             low = max(low, self.floor_ticks)
         rate_ticks = self.config.output_scale_x * out_x + self.config.output_scale * out_y
-        self.command_ticks = integrate_position(self.command_ticks, rate_ticks, dt, 1.0, (low, high))
+        self.command_ticks = integrate_position(self.command_ticks, rate_ticks, dt, 1.0, (low, high),
+                                                self.config.max_closing_rate_ticks_per_s)
         return GravityScaledOutput(float(time_s), self.command_ticks, True, theta_x, theta_y, s_x, s_y,
                                    delta_fx, delta_fy, u_x, u_y, out_x, out_y, u)
