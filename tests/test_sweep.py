@@ -77,6 +77,30 @@ def test_pass_rates_per_axis_bin_by_hand():
     assert "- case 1: mass_g 120, input ramp," in md and "- case 4: mass_g 350, input step," in md
 
 
+def test_pass_rates_over_pairs_of_axes_by_hand():
+    rows = []
+    for i, (mass, kind, friction, ok) in enumerate([(60, "step", 0.8, True), (120, "ramp", 0.8, False),
+                                                    (200, "step", 1.2, True), (340, "step", 1.2, False),
+                                                    (350, "step", 0.8, True)]):
+        rows.append({"case": i, "mass_g": float(mass), "input": kind, "passed": ok, "shear_scale": 0.8,
+                     "latency_frames": 1 + i % 2, **{k: 1.0 for k in sweep.WORLD_AXES}, "friction": friction})
+    pairs = sweep.pair_pass_rates(rows, "exp1", bins=2)  # rice 50-200, 200-350; friction 0.75-1, 1-1.25
+    names = sweep.axes("exp1")
+    assert {(p["axis_a"], p["axis_b"]) for p in pairs} == {
+        (a, b) for i, a in enumerate(names) for b in names[i + 1:]}  # each pair once, in the axes' order
+    cell = {(p["bin_a"], p["bin_b"]): (p["cases"], p["passed"]) for p in pairs
+            if (p["axis_a"], p["axis_b"]) == ("mass_g", "friction")}
+    assert cell == {("50-200", "0.75-1"): (2, 1), ("50-200", "1-1.25"): (0, 0),
+                    ("200-350", "0.75-1"): (1, 1), ("200-350", "1-1.25"): (2, 1)}
+    kinds = {(p["bin_a"], p["bin_b"]): p["pass_rate"] for p in pairs
+             if (p["axis_a"], p["axis_b"]) == ("input", "latency_frames")}
+    assert kinds == {("ramp", "1"): None, ("ramp", "2"): 0.0, ("step", "1"): 1.0,
+                     ("step", "2"): 0.0}
+    # every pair's cells hold every case once
+    assert all(sum(p["cases"] for p in pairs if (p["axis_a"], p["axis_b"]) == (a, b)) == 5
+               for i, a in enumerate(names) for b in names[i + 1:])
+
+
 def _double_mass(case: dict) -> dict:
     return {**case, "mass_g": 2 * case["mass_g"], "pid": os.getpid()}
 
@@ -106,7 +130,8 @@ def test_a_tiny_sweep_writes_its_tables_and_heat_map(tmp_path):
     code = main(["sweep", "exp1", "--cases", "2", "--inputs", "step", "--workers", "2", "--seed", "5",
                  "--out", str(tmp_path)])
     (folder,) = (tmp_path / "sweep").iterdir()
-    for name in ("config.json", "cases.jsonl", "cases.csv", "pass_rates.csv", "pass_rates.png", "summary.md"):
+    for name in ("config.json", "cases.jsonl", "cases.csv", "pass_rates.csv", "pass_rates.png",
+                 "pass_rates_pairs.csv", "pass_rates_pairs.png", "summary.md"):
         assert (folder / name).is_file(), name
     with open(folder / "cases.csv") as fh:
         cases = list(csv.DictReader(fh))

@@ -1,6 +1,6 @@
 """``farm sweep exp1|exp2``: the paper's criteria over a seeded random sample of conditions and
 worlds, in lock-step, each case in its own process; a table of every case, the pass rate per axis
-(binned) and a heat map of it.
+(binned) and over every pair of axes, and heat maps of both.
 
 A case is one trial (exp1: a step or a ramp of some rice; exp2: a fill and a pour) on a world whose
 parameters are the defaults times a factor per axis, drawn uniformly (``AXES``):
@@ -201,28 +201,52 @@ class _Job:
 
 
 # ---- tables ------------------------------------------------------------------------------------
+def axis_bins(rows: list[dict], exp: str, axis: str, bins: int = 4,
+              spread: float = 0.25) -> list[tuple[str, float, float, list[int]]]:
+    """The bins of one axis: ``(label, lo, hi, indices of the rows in it)``; a world factor's bins
+    split 1 +- ``spread`` in ``bins`` equal parts (the last one holds its upper edge), a choice axis
+    (input, latency) has a bin per value that occurs."""
+    if bins < 1:
+        raise ConfigError(f"sweep: --bins must be >= 1, got {bins}")
+    if axis in ("input", "latency_frames"):
+        return [(str(v), v, v, [i for i, r in enumerate(rows) if r[axis] == v])
+                for v in sorted({r[axis] for r in rows})]
+    lo, hi = _range(exp, axis, spread)
+    edges = np.linspace(lo, hi, bins + 1)
+    return [(f"{edges[b]:.3g}-{edges[b + 1]:.3g}", float(edges[b]), float(edges[b + 1]),
+             [i for i, r in enumerate(rows)
+              if edges[b] <= r[axis] < edges[b + 1] or (b == bins - 1 and r[axis] == hi)])
+            for b in range(bins)]
+
+
 def binned_pass_rates(rows: list[dict], exp: str, bins: int = 4, spread: float = 0.25) -> list[dict]:
     """Per axis, the cases in each of ``bins`` equal bins of the range the axis is drawn from (a
     world factor: 1 +- ``spread``; a choice axis: each value), and how many passed."""
-    if bins < 1:
-        raise ConfigError(f"sweep: --bins must be >= 1, got {bins}")
     out = []
     for axis in axes(exp):
-        if axis in ("input", "latency_frames"):
-            for v in sorted({r[axis] for r in rows}):
-                sel = [r for r in rows if r[axis] == v]
-                out.append({"axis": axis, "bin": str(v), "lo": v, "hi": v, "cases": len(sel),
-                            "passed": sum(1 for r in sel if r["passed"])})
-            continue
-        lo, hi = _range(exp, axis, spread)
-        edges = np.linspace(lo, hi, bins + 1)
-        for b in range(bins):
-            sel = [r for r in rows if edges[b] <= r[axis] < edges[b + 1] or (b == bins - 1 and r[axis] == hi)]
-            out.append({"axis": axis, "bin": f"{edges[b]:.3g}-{edges[b + 1]:.3g}", "lo": float(edges[b]),
-                        "hi": float(edges[b + 1]), "cases": len(sel),
-                        "passed": sum(1 for r in sel if r["passed"])})
+        for label, lo, hi, sel in axis_bins(rows, exp, axis, bins, spread):
+            out.append({"axis": axis, "bin": label, "lo": lo, "hi": hi, "cases": len(sel),
+                        "passed": sum(1 for i in sel if rows[i]["passed"])})
     for row in out:
         row["pass_rate"] = row["passed"] / row["cases"] if row["cases"] else None
+    return out
+
+
+def pair_pass_rates(rows: list[dict], exp: str, bins: int = 4, spread: float = 0.25) -> list[dict]:
+    """For every pair of axes (in ``axes`` order, ``axis_a`` before ``axis_b``), the cases in each
+    pair of their bins (``binned_pass_rates``' bins) and how many passed."""
+    names = axes(exp)
+    binned = {a: axis_bins(rows, exp, a, bins, spread) for a in names}
+    out = []
+    for i, a in enumerate(names):
+        for b in names[i + 1:]:
+            for label_a, _, _, sel_a in binned[a]:
+                for label_b, _, _, sel_b in binned[b]:
+                    sel = set(sel_a) & set(sel_b)
+                    passed = sum(1 for k in sel if rows[k]["passed"])
+                    out.append({"axis_a": a, "bin_a": label_a, "axis_b": b, "bin_b": label_b,
+                                "cases": len(sel), "passed": passed,
+                                "pass_rate": passed / len(sel) if sel else None})
     return out
 
 
@@ -268,6 +292,52 @@ def plot_pass_rates(path: Path, bins: list[dict], exp: str, title: str) -> Path:
     fig.colorbar(image, ax=ax, label="pass rate")
     fig.tight_layout()
     fig.savefig(path, dpi=130)
+    plt.close(fig)
+    return path
+
+
+def plot_pair_pass_rates(path: Path, pairs: list[dict], exp: str, title: str) -> Path:
+    """The pass rate over every pair of axes: a lower-triangular grid of small heat maps, the
+    panel in row ``b`` and column ``a`` the pass rate in each pair of their bins (grey: no case),
+    each cell with passed / cases."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = axes(exp)
+    n = len(names)
+    fig, grid = plt.subplots(n - 1, n - 1, figsize=(1.9 * (n - 1), 1.7 * (n - 1)), squeeze=False)
+    image = None
+    for row in range(1, n):
+        for col in range(n - 1):
+            ax = grid[row - 1][col]
+            if col >= row:
+                ax.axis("off")
+                continue
+            a, b = names[col], names[row]
+            cells = [p for p in pairs if p["axis_a"] == a and p["axis_b"] == b]
+            labels_a = list(dict.fromkeys(p["bin_a"] for p in cells))
+            labels_b = list(dict.fromkeys(p["bin_b"] for p in cells))
+            rates = np.full((len(labels_b), len(labels_a)), np.nan)
+            for p in cells:
+                i, j = labels_b.index(p["bin_b"]), labels_a.index(p["bin_a"])
+                if p["cases"]:
+                    rates[i, j] = p["pass_rate"]
+                    ax.text(j, i, f"{p['passed']}/{p['cases']}", ha="center", va="center", fontsize=5)
+            ax.set_facecolor("0.85")
+            image = ax.imshow(rates, cmap="RdYlGn", vmin=0.0, vmax=1.0, aspect="auto", origin="lower")
+            ax.set_xticks(range(len(labels_a)), labels_a if row == n - 1 else [], fontsize=5, rotation=90)
+            ax.set_yticks(range(len(labels_b)), labels_b if col == 0 else [], fontsize=5)
+            if row == n - 1:
+                ax.set_xlabel(AXIS_LABELS.get(a, a), fontsize=7)
+            if col == 0:
+                ax.set_ylabel(AXIS_LABELS.get(b, b), fontsize=7)
+    fig.suptitle(title, fontsize=10)
+    fig.subplots_adjust(left=0.08, bottom=0.09, right=0.98, top=0.95, wspace=0.12, hspace=0.12)
+    if image is not None:
+        fig.colorbar(image, ax=grid[0][n - 2], label="pass rate", fraction=0.8)
+    fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
 
@@ -357,10 +427,15 @@ def run_sweep(args) -> int:
     passed = sum(1 for r in rows if r["passed"])
     plot_pass_rates(folder / "pass_rates.png", bins, args.exp,
                     f"sweep {args.exp}, seed {args.seed}: pass rate per axis ({passed}/{len(rows)} cases)")
+    pairs = pair_pass_rates(rows, args.exp, args.bins, args.spread)
+    write_csv(folder / "pass_rates_pairs.csv", pairs)
+    plot_pair_pass_rates(folder / "pass_rates_pairs.png", pairs, args.exp,
+                         f"sweep {args.exp}, seed {args.seed}: pass rate over pairs of axes"
+                         f" ({passed}/{len(rows)} cases)")
     (folder / "summary.md").write_text(to_markdown(args.exp, rows, bins, meta))
     print((folder / "summary.md").read_text())
     print(f"wrote {folder}/ (config.json, cases.jsonl, cases.csv, pass_rates.csv, pass_rates.png,"
-          " summary.md)")
+          " pass_rates_pairs.csv, pass_rates_pairs.png, summary.md)")
     return 0 if passed == len(rows) else 1
 
 
