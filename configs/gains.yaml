@@ -90,6 +90,8 @@ gravity_scaled:
   # the grip it took, and a slipping grasp reads "loosen"; without it the hand walks open past
   # contact as the last rice pours out (at about 104 deg, 20 g left) and drops the cup.
   floor_at_start: true
+  # Not in the paper: experiment 1's cap on the closing rate (the fill is experiment 1's step).
+  max_closing_rate_ticks_per_s: 800
 
 # Experiment 3, leader-follower (column "Experiment 3"): v = k0 |F| F / F_max.
 leader_follower:

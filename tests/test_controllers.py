@@ -757,8 +757,9 @@ def test_gains_file_holds_the_papers_table():
     # PID_y's ticks per newton, and the hand does not open past the gentle grasp (configs/gains.yaml)
     pair_tuned = gains.gravity_scaled
     assert dataclasses.replace(pair_tuned, window_s=50 / 60, output_scale=1.0, output_scale_x=1.0,
-                               floor_at_start=False, pid_y=dataclasses.replace(pair_tuned.pid_y, kd=0.01)
-                               ) == defaults.gravity_scaled
+                               floor_at_start=False, pid_y=dataclasses.replace(pair_tuned.pid_y, kd=0.01),
+                               max_closing_rate_ticks_per_s=None) == defaults.gravity_scaled
+    assert pair_tuned.max_closing_rate_ticks_per_s == gains.force_feedback.max_closing_rate_ticks_per_s
     assert (pair_tuned.window_s, pair_tuned.output_scale) == (0.25, 3.0)
     assert pair_tuned.pid_y == gains.force_feedback.pid
     assert pair_tuned.pid_x.kp * pair_tuned.output_scale_x == pytest.approx(
