@@ -52,10 +52,11 @@ force_feedback:
   # frames of latency (docs/experiments.md, "The derivative's window").
   derivative_window_s: 0.16667
   # Not in the paper: the command closes the hand at most 800 ticks/s (docs/robustness.md). A step
-  # of rice asks up to about 1300 ticks/s for a few frames, which drives the normal force ahead of
-  # the cup's crush force as it rises with the fill; ramps ask under 100 ticks/s and never meet it.
-  # What the PID asks beyond the cap is dropped: a step ends on a lighter grip (6.3-6.6 N for
-  # 270-340 g instead of 6.9-8.6 N). 500 drops too much (the heavy steps slip, settle late or drop).
+  # of 270-340 g asks 1200-2000 ticks/s for a few frames, which drives the normal force ahead of
+  # the cup's crush force as it rises with the fill; ramps ask at most 130-240 ticks/s, steps under
+  # 200 g at most 700. What the PID asks beyond the cap is dropped: a heavy step ends on a lighter
+  # grip (6.3-6.6 N for 270-340 g instead of 6.9-8.6 N). 500 drops too much (the heavy steps slip,
+  # settle late or drop), 1000 too little (a cup 16 % weak still crushes).
   max_closing_rate_ticks_per_s: 800
 
 # Experiment 2, moving robot (column "Experiment 2").
