@@ -51,13 +51,9 @@ force_feedback:
   # step, and 10 samples (first null at 6 Hz) settle the 300 g step in about 0.2 s with one or two
   # frames of latency (docs/experiments.md, "The derivative's window").
   derivative_window_s: 0.16667
-  # Not in the paper: the command closes the hand at most 800 ticks/s (docs/robustness.md). A step
-  # of 270-340 g asks 1200-2000 ticks/s for a few frames, which drives the normal force ahead of
-  # the cup's crush force as it rises with the fill; ramps ask at most 130-240 ticks/s, steps under
-  # 200 g at most 700. What the PID asks beyond the cap is dropped: a heavy step ends on a lighter
-  # grip (6.3-6.6 N for 270-340 g instead of 6.9-8.6 N). 500 drops too much (the heavy steps slip,
-  # settle late or drop), 1000 too little (a cup 16 % weak still crushes).
-  max_closing_rate_ticks_per_s: 800
+  # No cap on the closing rate here (max_closing_rate_ticks_per_s): 800 ticks/s, tuned on sweep
+  # seed 1, passed 31 of 40 on seed 3 against 32 without it, and settles the 300 g step later
+  # (docs/robustness.md).
 
 # Experiment 2, moving robot (column "Experiment 2").
 gravity_scaled:
@@ -91,7 +87,12 @@ gravity_scaled:
   # the grip it took, and a slipping grasp reads "loosen"; without it the hand walks open past
   # contact as the last rice pours out (at about 104 deg, 20 g left) and drops the cup.
   floor_at_start: true
-  # Not in the paper: experiment 1's cap on the closing rate (the fill is experiment 1's step).
+  # Not in the paper: the hand closes at most 800 ticks/s (docs/robustness.md). The fill is a step
+  # of rice; a step of 270-340 g asks 1200-2000 ticks/s for a few frames, which drives the normal
+  # force ahead of a weak cup's crush force as it rises with the fill. What the PID asks beyond the
+  # cap is dropped, so the pour starts from a lighter grip. Tuned on experiment 1's heavy steps
+  # (sweep seed 1: 500 slips, 1000 still crushes); on exp2's sweep seed 3, which no tuning used,
+  # 6 of 10 pours pass with it against 4 without.
   max_closing_rate_ticks_per_s: 800
 
 # Experiment 3, leader-follower (column "Experiment 3"): v = k0 |F| F / F_max.

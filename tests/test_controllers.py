@@ -744,9 +744,8 @@ def test_gains_file_holds_the_papers_table():
     assert dataclasses.replace(gains.force_feedback, window_s=50 / 60, output_scale=1.0,
                                pid=paper_kd, derivative_window_s=None,
                                max_closing_rate_ticks_per_s=None) == defaults.force_feedback
-    # ... and the command closes the hand at most 800 ticks/s (docs/robustness.md); the paper has no cap
-    assert gains.force_feedback.max_closing_rate_ticks_per_s == 800.0
-    assert defaults.force_feedback.max_closing_rate_ticks_per_s is None
+    # ... and no cap on the closing rate in exp1 (docs/robustness.md: it did not pass more on a fresh seed)
+    assert gains.force_feedback.max_closing_rate_ticks_per_s is None
     assert (gains.force_feedback.window_s, gains.force_feedback.output_scale) == (0.25, 3.0)
     # ... and its derivative differentiates the shear rate over 10 samples of 60 Hz, not 15
     assert gains.force_feedback.derivative_window_s == pytest.approx(10 / 60.0, abs=1e-4)
@@ -759,7 +758,9 @@ def test_gains_file_holds_the_papers_table():
     assert dataclasses.replace(pair_tuned, window_s=50 / 60, output_scale=1.0, output_scale_x=1.0,
                                floor_at_start=False, pid_y=dataclasses.replace(pair_tuned.pid_y, kd=0.01),
                                max_closing_rate_ticks_per_s=None) == defaults.gravity_scaled
-    assert pair_tuned.max_closing_rate_ticks_per_s == gains.force_feedback.max_closing_rate_ticks_per_s
+    # ... and the pair closes the hand at most 800 ticks/s (its fill is a step; docs/robustness.md)
+    assert pair_tuned.max_closing_rate_ticks_per_s == 800.0
+    assert defaults.gravity_scaled.max_closing_rate_ticks_per_s is None
     assert (pair_tuned.window_s, pair_tuned.output_scale) == (0.25, 3.0)
     assert pair_tuned.pid_y == gains.force_feedback.pid
     assert pair_tuned.pid_x.kp * pair_tuned.output_scale_x == pytest.approx(
