@@ -119,35 +119,17 @@ class NormalLaw:
         return ((both[:n] - both[n:]) / (2 * h) + 1e-6).reshape(t.shape)
 
 
-def balance_normal(law: NormalLaw, finger_travel_mm: np.ndarray, thumb_travel_mm: float,
-                   load_toward_fingers_n: float, shift_guess_mm: float = 0.0,
-                   max_shift_mm: float = 40.0) -> tuple[float, np.ndarray, float]:
-    """Where the object settles between thumb and fingers.
-
-    The object shifts by ``s`` towards the fingers until the fingers push back with what the thumb
-    pushes plus the external load: ``sum F_i(x_i + s) - F_t(x_t - s) = load``. Returns
-    ``(s, finger forces, thumb force)``. With no contact on either side and no load the object stays.
-    """
-
-    # the fingers' and the thumb's travels in one array, so each look-up of the law is one call
-    # (the world solves this every step): the thumb is the last element
-    finger_travel_mm = np.asarray(finger_travel_mm, dtype=float)
-    sign = np.append(np.ones(finger_travel_mm.size), -1.0)
-    travel = np.append(finger_travel_mm, float(thumb_travel_mm))
-
-    def residual(s: float) -> tuple[float, np.ndarray, float]:
-        f = law.force_n(travel + sign * s)
-        ff, ft = f[:-1], float(f[-1])
-        return float(ff.sum() - ft - load_toward_fingers_n), ff, ft
-
+def _settle_shift(residual, slope, shift_guess_mm: float, max_shift_mm: float):
+    """The shift ``s`` where ``residual(s)[0]`` (the fingers' push less the thumb's and the load,
+    rising in ``s``) is zero: Newton from the guess (the object moves little between steps),
+    bisection where Newton loses its way, the stop where neither side can hold the load. Returns
+    ``(s, *residual(s)[1:])``."""
     s = float(shift_guess_mm)
     r, ff, ft = residual(s)
     if abs(r) < 1e-6:
         return s, ff, ft
-    for _ in range(8):  # Newton from the last solution (the object moves little between steps)
-        k = law.stiffness_n_per_mm(travel + sign * s)
-        slope = float(k[:-1].sum() + k[-1])
-        s_new = min(max(s - r / slope, -max_shift_mm), max_shift_mm)
+    for _ in range(8):
+        s_new = min(max(s - r / slope(s), -max_shift_mm), max_shift_mm)
         r_new, ff, ft = residual(s_new)
         if abs(r_new) >= abs(r) and abs(r) > 1e-4:
             break  # Newton lost its way (a contact opened or closed): bisect instead
@@ -171,46 +153,50 @@ def balance_normal(law: NormalLaw, finger_travel_mm: np.ndarray, thumb_travel_mm
     return s, ff, ft
 
 
+def balance_normal(law: NormalLaw, finger_travel_mm: np.ndarray, thumb_travel_mm: float,
+                   load_toward_fingers_n: float, shift_guess_mm: float = 0.0,
+                   max_shift_mm: float = 40.0) -> tuple[float, np.ndarray, float]:
+    """Where the object settles between thumb and fingers.
+
+    The object shifts by ``s`` towards the fingers until the fingers push back with what the thumb
+    pushes plus the external load: ``sum F_i(x_i + s) - F_t(x_t - s) = load``. Returns
+    ``(s, finger forces, thumb force)``. With no contact on either side and no load the object stays.
+    """
+
+    # the fingers' and the thumb's travels in one array, so each look-up of the law is one call:
+    # the thumb is the last element
+    finger_travel_mm = np.asarray(finger_travel_mm, dtype=float)
+    sign = np.append(np.ones(finger_travel_mm.size), -1.0)
+    travel = np.append(finger_travel_mm, float(thumb_travel_mm))
+
+    def residual(s: float) -> tuple[float, np.ndarray, float]:
+        f = law.force_n(travel + sign * s)
+        ff, ft = f[:-1], float(f[-1])
+        return float(ff.sum() - ft - load_toward_fingers_n), ff, ft
+
+    def slope(s: float) -> float:
+        k = law.stiffness_n_per_mm(travel + sign * s)
+        return float(k[:-1].sum() + k[-1])
+
+    return _settle_shift(residual, slope, shift_guess_mm, max_shift_mm)
+
+
 def balance_normal_floats(law: NormalLaw, finger_travel_mm: list, thumb_travel_mm: float,
                           load_toward_fingers_n: float, shift_guess_mm: float = 0.0,
                           max_shift_mm: float = 40.0) -> tuple[float, list, float]:
-    """``balance_normal`` on plain floats: the same iterations and the same values;
-    returns ``(s, finger forces as a list, thumb force)``."""
+    """``balance_normal`` on plain floats (what the world steps on): the same iterations and the
+    same values; returns ``(s, finger forces as a list, thumb force)``."""
 
     def residual(s: float) -> tuple[float, list, float]:
         ff = [law.force_at(t + s) for t in finger_travel_mm]
         ft = law.force_at(thumb_travel_mm - s)
         return np_sum(ff) - ft - load_toward_fingers_n, ff, ft
 
-    s = float(shift_guess_mm)
-    r, ff, ft = residual(s)
-    if abs(r) < 1e-6:
-        return s, ff, ft
-    for _ in range(8):
-        slope = (np_sum([law.stiffness_at(t + s) for t in finger_travel_mm])
-                 + law.stiffness_at(thumb_travel_mm - s))
-        s_new = min(max(s - r / slope, -max_shift_mm), max_shift_mm)
-        r_new, ff, ft = residual(s_new)
-        if abs(r_new) >= abs(r) and abs(r) > 1e-4:
-            break
-        s, r = s_new, r_new
-        if abs(r) < 1e-5:
-            return s, ff, ft
-    lo, hi = -max_shift_mm, max_shift_mm
-    r_lo, r_hi = residual(lo)[0], residual(hi)[0]
-    if r_lo > 0 or r_hi < 0:
-        s = lo if r_lo > 0 else hi
-        _, ff, ft = residual(s)
-        return s, ff, ft
-    for _ in range(50):
-        mid = 0.5 * (lo + hi)
-        if residual(mid)[0] > 0:
-            hi = mid
-        else:
-            lo = mid
-    s = 0.5 * (lo + hi)
-    _, ff, ft = residual(s)
-    return s, ff, ft
+    def slope(s: float) -> float:
+        fingers = np_sum([law.stiffness_at(t + s) for t in finger_travel_mm])
+        return fingers + law.stiffness_at(thumb_travel_mm - s)
+
+    return _settle_shift(residual, slope, shift_guess_mm, max_shift_mm)
 
 
 def slip_distance_floats(fz_n: list, depth_mm: list, friction: float, k_t2: float) -> list:
