@@ -113,7 +113,7 @@ def cmd_sensor(args) -> int:
         log.info("sensor '%s': %s", config.finger, config.description)
     if config.model is None:
         log.info("sensor '%s' runs no model: its readings carry SSIM only, no forces", config.finger)
-    return run_node(config, standby=args.standby)
+    return run_node(config, standby=args.standby, ready_fd=args.ready_fd)
 
 
 def cmd_ping(args) -> int:
@@ -226,6 +226,8 @@ def build_parser(full: bool = True) -> argparse.ArgumentParser:
     s.add_argument("--standby", action="store_true",
                    help="load everything, bind nothing, serve once a line 'go' arrives on stdin"
                         " (a supervisor's ready replacement)")
+    s.add_argument("--ready-fd", type=int, metavar="FD",
+                   help="with --standby: write 'ready' to this open file descriptor once loaded")
     s.set_defaults(func=cmd_sensor)
 
     pg = sub.add_parser("ping", help="health check: does the node, world or name server at URI answer?")

@@ -205,6 +205,7 @@ class LocalFarm:
         self.events: list[ServiceEvent] = []
         self._services: dict[str, _Service] = {}
         self._logs: list = []
+        self._ready_fds: dict = {}  # standby pid -> the read end of its "ready" pipe
         self._lock = threading.RLock()
         self._halt = threading.Event()
         self._supervisor: Optional[threading.Thread] = None
@@ -243,6 +244,8 @@ class LocalFarm:
     def _spawn(self, name: str, args: list[str], standby: bool = False, nice: int = 0) -> subprocess.Popen:
         cmd = [sys.executable, "-m", "control_pc.cli", *args, *(["--standby"] if standby else [])]
         env = dict(os.environ, PYTHONUNBUFFERED="1", **{CONTROL_TOKEN_ENV: self.control_token})
+        if nice and os.name == "posix":  # a standby serves, once told, at the launcher's priority
+            env["MICROTAC_SERVE_NICE"] = str(os.getpriority(os.PRIO_PROCESS, 0))
         parent = os.getpid()
 
         def setup() -> None:
@@ -255,8 +258,58 @@ class LocalFarm:
         if self.log_dir:
             out = open(self.log_dir / f"{name}.log", "ab")  # noqa: SIM115 - closed in close()
             self._logs.append(out)
-        return subprocess.Popen(cmd, stdin=stdin, stdout=out, stderr=subprocess.STDOUT, env=env,
-                                preexec_fn=setup if os.name == "posix" else None)
+        ready_r = ready_w = None
+        if standby:  # it says "ready" on this pipe once loaded (``wait_standbys``)
+            ready_r, ready_w = os.pipe()
+            cmd += ["--ready-fd", str(ready_w)]
+        try:
+            proc = subprocess.Popen(cmd, stdin=stdin, stdout=out, stderr=subprocess.STDOUT, env=env,
+                                    preexec_fn=setup if os.name == "posix" else None,
+                                    pass_fds=(ready_w,) if standby else ())
+        except BaseException:
+            if standby:
+                os.close(ready_r)
+            raise
+        finally:
+            if standby:
+                os.close(ready_w)
+        if standby:
+            self._ready_fds[proc.pid] = ready_r
+        return proc
+
+    def _forget_ready(self, proc: subprocess.Popen) -> None:
+        fd = self._ready_fds.pop(proc.pid, None)
+        if fd is not None:
+            os.close(fd)
+
+    def wait_standbys(self, timeout_s: float = 60.0) -> int:
+        """Block until every standby has loaded (said "ready") or died, at most ``timeout_s``;
+        returns how many are ready. A run starts its trials after this: five standbys loading take
+        seconds of CPU, which would otherwise be taken from the nodes and the loop of the first
+        trial."""
+        import select
+
+        with self._lock:
+            waiting = {self._ready_fds[s.standby.pid]: s for s in self._services.values()
+                       if s.standby is not None and s.standby.pid in self._ready_fds}
+        ready, deadline = 0, time.monotonic() + timeout_s
+        buffers = {fd: b"" for fd in waiting}
+        while waiting and time.monotonic() < deadline:
+            readable, _, _ = select.select(list(waiting), [], [], max(0.0, deadline - time.monotonic()))
+            for fd in readable:
+                chunk = os.read(fd, 64)
+                buffers[fd] += chunk
+                if b"ready" in buffers[fd] or not chunk:
+                    svc = waiting.pop(fd)
+                    if b"ready" in buffers[fd]:
+                        ready += 1
+                    else:
+                        log.warning("%s: its standby (pid %d) ended before it was ready",
+                                    svc.label, svc.standby.pid)
+        for svc in waiting.values():
+            log.warning("%s: its standby (pid %d) not ready after %.0f s", svc.label, svc.standby.pid,
+                        timeout_s)
+        return ready
 
     def _add(self, key: str, label: str, log_name: str, args: list[str], port: int) -> subprocess.Popen:
         if self._closed:
@@ -324,7 +377,7 @@ class LocalFarm:
             for svc in self._services.values():
                 if svc.key.startswith("node:") and svc.standby is None:
                     with interrupts_deferred():
-                        svc.standby = self._spawn(_log_name(svc.key), svc.args, standby=True, nice=10)
+                        svc.standby = self._spawn(_log_name(svc.key), svc.args, standby=True, nice=standby_nice())
 
     def restart_node(self, finger: str, wait: bool = True) -> subprocess.Popen:
         """Start a (dead) node again by hand, on the same port."""
@@ -359,7 +412,7 @@ class LocalFarm:
             svc.pending = None
             if self.policy.standby_nodes and svc.key.startswith("node:") and svc.standby is None:
                 # the next one loads at a lower priority, not to slow the nodes that run
-                svc.standby = self._spawn(_log_name(svc.key), svc.args, standby=True, nice=10)
+                svc.standby = self._spawn(_log_name(svc.key), svc.args, standby=True, nice=standby_nice())
         if svc.restart_at_s is not None:
             if now_s >= svc.restart_at_s and not self._halt.is_set():
                 svc.restart_at_s = None
@@ -390,6 +443,8 @@ class LocalFarm:
 
     def _activate_standby(self, svc: _Service) -> Optional[subprocess.Popen]:
         standby, svc.standby = svc.standby, None
+        if standby is not None:
+            self._forget_ready(standby)
         if standby is None or standby.poll() is not None:
             return None
         try:
@@ -434,6 +489,9 @@ class LocalFarm:
                         p.wait(5)
                     except subprocess.TimeoutExpired:
                         log.error("process %d would not die", p.pid)
+        for fd in self._ready_fds.values():
+            os.close(fd)
+        self._ready_fds.clear()
         for fh in self._logs:
             try:
                 fh.close()
@@ -491,6 +549,21 @@ def _exit_text(code: int) -> str:
         except ValueError:
             return f"killed by signal {-code}"
     return f"exit code {code}"
+
+
+def standby_nice() -> int:
+    """The nice value a standby loads at: 10, not to slow the nodes that run, where a process may
+    set itself back to 0 when it takes over (root, or RLIMIT_NICE allowing it); else 0, since a
+    replacement that kept nice 10 would serve its finger at a lower priority for the rest of the run."""
+    if os.name != "posix":
+        return 0
+    if os.geteuid() == 0:
+        return 10
+    import resource
+
+    soft, _ = resource.getrlimit(resource.RLIMIT_NICE)
+    lowest = 20 - soft if soft != resource.RLIM_INFINITY else -20
+    return 10 if lowest <= os.getpriority(os.PRIO_PROCESS, 0) else 0
 
 
 def _log_name(key: str) -> str:

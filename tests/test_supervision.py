@@ -114,15 +114,36 @@ def test_a_standby_node_takes_over_from_a_killed_one_and_a_new_standby_loads(tmp
         local.start_standbys()
         standby = local._services["node:ring"].standby  # noqa: SLF001 - what the test is about
         assert standby is not None and standby.poll() is None
-        assert _wait(lambda: "on standby" in (tmp_path / "logs" / "sensor-ring.log").read_text(), 30)
+        assert local.wait_standbys(timeout_s=60) == 1  # it says so once loaded, not before
+        assert "on standby" in (tmp_path / "logs" / "sensor-ring.log").read_text()
         os.kill(local.nodes["ring"].pid, signal.SIGKILL)
         assert _wait(lambda: local.events and local.events[-1].up_at_s is not None, 30)
         assert local.nodes["ring"].pid == standby.pid == local.events[-1].new_pid
         assert farm.wait_for(["ring"], timeout_s=30)
+        # serving, every thread of it (those it started while loading too) is back at nice 0
+        assert _thread_nices(standby.pid) == {0}
         assert _wait(lambda: local._services["node:ring"].standby is not None, 5)  # noqa: SLF001
         replacement = local._services["node:ring"].standby  # noqa: SLF001
         assert replacement.pid != standby.pid and os.getpriority(os.PRIO_PROCESS, replacement.pid) >= 10
     assert standby.poll() is not None and replacement.poll() is not None  # both gone with the farm
+
+
+def _thread_nices(pid: int) -> set:
+    return {int((t / "stat").read_text().split(")")[-1].split()[16]) for t in Path(f"/proc/{pid}/task").iterdir()}
+
+
+@pytest.mark.slow
+def test_waiting_for_standbys_ends_when_one_dies_before_it_is_ready(tmp_path, recording):
+    ns_port, port = free_port(), free_port()
+    cfg = write_sensor_config(tmp_path / "ring.yaml", "ring", recording, port, ns_port)
+    with LocalFarm(ns_port=ns_port, log_dir=tmp_path / "logs", supervise=RestartPolicy(standby_nodes=True)) as local:
+        local.start_name_server()
+        local.start_node(str(cfg), port=port, finger="ring")
+        local.start_standbys()
+        local._services["node:ring"].standby.kill()  # noqa: SLF001 - dies while it loads
+        t0 = time.monotonic()
+        assert local.wait_standbys(timeout_s=60) == 0
+        assert time.monotonic() - t0 < 30  # told by the pipe's end, not by the timeout
 
 
 @pytest.mark.slow
@@ -297,3 +318,19 @@ def test_the_world_dying_for_good_ends_the_run_in_one_line_with_the_finished_tri
     assert summary["trials"] == 1 and summary["ended"] and summary["passed"] is False
     assert any(s.startswith("world died") for s in summary["services"])
     assert not any(_alive(c) for c in children)
+
+
+def test_a_standby_loads_at_nice_10_only_where_it_can_take_the_normal_priority_back(monkeypatch):
+    import resource
+
+    from control_pc.launcher import standby_nice
+
+    monkeypatch.setattr(os, "geteuid", lambda: 1000)
+    monkeypatch.setattr(os, "getpriority", lambda which, who: 0)
+    monkeypatch.setattr(resource, "getrlimit", lambda what: (0, 0))  # the usual user: may not lower
+    assert standby_nice() == 0
+    monkeypatch.setattr(resource, "getrlimit", lambda what: (20, 20))  # may go back to nice 0
+    assert standby_nice() == 10
+    monkeypatch.setattr(os, "geteuid", lambda: 0)
+    monkeypatch.setattr(resource, "getrlimit", lambda what: (0, 0))
+    assert standby_nice() == 10

@@ -108,7 +108,12 @@ class _Embedded:
         if not self.farm.wait_for(FINGERS, timeout_s=90):
             raise FarmError("the five sensor nodes did not all start: " + "; ".join(
                 f"{s.finger}: {s.reason}" for s in self.farm.status()))
-        self.local.start_standbys()  # they load while the first trial begins, at a lower priority
+        # the standbys load at a lower priority, and the trials wait for them: five loading take
+        # seconds of CPU that the first trial's nodes and loop would otherwise go without
+        self.local.start_standbys()
+        t0 = time.monotonic()
+        ready = self.local.wait_standbys(timeout_s=90)
+        log.info("%d of %d standby nodes loaded in %.1f s", ready, len(FINGERS), time.monotonic() - t0)
         self.world = WorldClient(find_world("127.0.0.1", self.local.ns_port), token=self.control_token)
         # one state call serves a tick's hand and arm queries (3 world calls a tick, not 5)
         self.hand, self.arm = mock_rig(self.world, state_max_age_s=0.005)

@@ -327,12 +327,13 @@ class SensorNode:
         self.daemon.close()
 
 
-def run_node(config: SensorConfig, standby: bool = False) -> int:
+def run_node(config: SensorConfig, standby: bool = False, ready_fd: Optional[int] = None) -> int:
     """Entry point of ``farm sensor``: serve until SIGINT or SIGTERM; returns an exit code.
 
     ``standby``: load everything (the model, the source, the imports) but bind nothing, and wait
     for a line ``go`` on stdin before serving: a supervisor keeps one ready per node and a dead
-    node's replacement then serves within a fraction of a second of being told (EOF: exit 0)."""
+    node's replacement then serves within a fraction of a second of being told (EOF: exit 0).
+    ``ready_fd``: a standby writes ``ready`` to this file descriptor once loaded, and closes it."""
     import sys
 
     try:
@@ -340,6 +341,8 @@ def run_node(config: SensorConfig, standby: bool = False) -> int:
         if standby:
             sensor = VirtualSensor(config)
             log.info("sensor '%s' on standby: waiting for 'go' on stdin", config.finger)
+            if ready_fd is not None:
+                _say_ready(ready_fd)
             if sys.stdin.readline().strip() != "go":
                 return 0
             _undo_nice(config.finger)
@@ -357,13 +360,33 @@ def run_node(config: SensorConfig, standby: bool = False) -> int:
     return SOURCE_FAILED_EXIT if node.serve() else 0
 
 
-def _undo_nice(finger: str) -> None:
-    """A standby may wait at a lower priority (not to slow the running nodes while it loads);
-    serving, it takes the normal one back where it is allowed to."""
+def _say_ready(fd: int) -> None:
     import os
 
     try:
-        if os.getpriority(os.PRIO_PROCESS, 0) > 0:
-            os.setpriority(os.PRIO_PROCESS, 0, 0)
+        os.write(fd, b"ready\n")
+        os.close(fd)
+    except OSError as exc:  # the supervisor stopped listening: it still sends the go or EOF
+        log.warning("could not say ready on fd %d: %s", fd, exc)
+
+
+def _undo_nice(finger: str) -> None:
+    """A standby may wait at a lower priority (not to slow the running nodes while it loads);
+    serving, it takes back the one its supervisor runs at (``$MICROTAC_SERVE_NICE``, else 0)
+    where it is allowed to."""
+    import os
+
+    target = int(os.environ.get("MICROTAC_SERVE_NICE", "0"))
+
+    # Linux keeps a nice value per thread: those started while it loaded (the model's, the
+    # source's) keep the lower priority unless each is set back
+    tasks = os.listdir("/proc/self/task") if os.path.isdir("/proc/self/task") else ["0"]
+    try:
+        for tid in tasks:
+            try:
+                if os.getpriority(os.PRIO_PROCESS, int(tid)) > target:
+                    os.setpriority(os.PRIO_PROCESS, int(tid), target)
+            except ProcessLookupError:  # a thread that has ended since
+                pass
     except (PermissionError, AttributeError) as exc:
         log.warning("sensor '%s' keeps its lower priority (%s)", finger, exc)
