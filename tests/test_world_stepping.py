@@ -9,6 +9,8 @@ bit; the tolerance leaves room for another machine's BLAS in the parts still don
 
 from __future__ import annotations
 
+import os
+import subprocess
 import sys
 from pathlib import Path
 
@@ -60,7 +62,7 @@ def test_the_balance_on_floats_is_the_arrays_balance():
         assert (s2, ff2, ft2) == (s, ff.tolist(), ft)
 
 
-def test_slip_distance_and_shear_force_on_floats_are_the_arrays():
+def _slip_and_shear_on_floats_and_arrays() -> None:
     rng = np.random.default_rng(3)
     for _ in range(300):
         fz = np.where(rng.random(5) < 0.2, 0.0, rng.uniform(0.0, 6.0, 5))
@@ -70,6 +72,22 @@ def test_slip_distance_and_shear_force_on_floats_are_the_arrays():
         assert s_star == slip_distance_mm(fz, depth, 0.6, 1.7).tolist()
         forces = mindlin_floats([tuple(r) for r in shear.tolist()], fz.tolist(), s_star, 0.6)
         assert [list(f) for f in forces] == mindlin_force_n(shear, fz, depth, 0.6, 1.7).tolist()
+
+
+def test_slip_distance_and_shear_force_on_floats_are_the_arrays():
+    # On a CPU with AVX-512 numpy's array power is its own SIMD code, an ulp or two from the C
+    # library's pow that the floats use (and numpy uses elsewhere): the comparison runs in a
+    # process with numpy's AVX-512 code turned off, so it is to the bit on every machine.
+    try:
+        from numpy._core._multiarray_umath import __cpu_features__ as features
+    except ImportError:  # numpy 1.x
+        from numpy.core._multiarray_umath import __cpu_features__ as features
+    avx512 = " ".join(k for k, on in features.items() if on and (k.startswith("AVX512") or k == "X86_V4"))
+    env = dict(os.environ, NPY_DISABLE_CPU_FEATURES=avx512) if avx512 else dict(os.environ)
+    code = "import test_world_stepping as t; t._slip_and_shear_on_floats_and_arrays()"
+    done = subprocess.run([sys.executable, "-c", code], cwd=Path(__file__).parent, env=env,
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr[-3000:]
 
 
 def _compare(name: str) -> None:
@@ -91,3 +109,23 @@ def test_the_worlds_trajectories_are_the_numpy_steppings(name):
 @pytest.mark.parametrize("name", ["ramp", "pour", "leader"])
 def test_the_worlds_longer_trajectories_are_the_numpy_steppings(name):
     _compare(name)
+
+
+def test_the_world_quaternions_are_scipys_rotations_to_the_bit():
+    from scipy.spatial.transform import Rotation
+
+    from microtac_farm.sim.world import quaternion as qt
+
+    rng = np.random.default_rng(11)
+    for _ in range(2000):
+        p, q = Rotation.random(random_state=rng), Rotation.random(random_state=rng)
+        pq, qq = tuple(p.as_quat().tolist()), tuple(q.as_quat().tolist())
+        assert qt.compose(pq, qq) == tuple((p * q).as_quat().tolist())
+        assert qt.inv(pq) == tuple(p.inv().as_quat().tolist())
+        assert qt.as_rotvec(pq) == tuple(p.as_rotvec().tolist())
+        assert qt.as_matrix(pq) == p.as_matrix().tolist()
+        for scale in (1e-6, 1e-4, 1.0):  # both sides of SciPy's small-angle series
+            v = (rng.normal(size=3) * scale).tolist()
+            small = Rotation.from_rotvec(v)
+            assert qt.from_rotvec(v) == tuple(small.as_quat().tolist())
+            assert qt.as_rotvec(qt.from_rotvec(v)) == tuple(small.as_rotvec().tolist())

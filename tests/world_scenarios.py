@@ -39,7 +39,7 @@ def _record(w: World, out: dict) -> None:
     vectors = {"fz_n": w.fz_n, "shear_force_n": w.shear_force_n, "relax_mm": w.relax_mm,
                "disp_mm": w.disp_mm, "vel_mm_s": w.vel_mm_s, "anchors_mm": w.anchors_mm, "com_mm": w.com_mm,
                "load_n": w.load_n, "arm_position_m": w.arm.position_m, "arm_velocity": w.arm.velocity,
-               "arm_rotvec": w.arm.rotation.as_rotvec(), "leader_force_n": w.leader_force_n,
+               "arm_rotvec": np.array(w.arm.rotvec()), "leader_force_n": w.leader_force_n,
                "contact_forces_n": np.array([[c[f].fx_n, c[f].fy_n, c[f].fz_n] for f in FINGERS]),
                "contact_depth_mm": np.array([c[f].depth_mm for f in FINGERS]),
                "contact_shear_mm": np.array([c[f].elastic_shear_mm for f in FINGERS])}

@@ -78,7 +78,7 @@ class WorldAPI:
     def arm_state(self) -> dict:
         with self.lock:
             a = self.world.arm
-            return {"pose": _floats([*a.position_m, *a.rotation.as_rotvec()]),
+            return {"pose": _floats([*a.position_m, *a.rotvec()]),
                     "velocity": _floats(a.velocity), "fault": a.fault,
                     "moving": bool(self.world.arm_moving())}
 

@@ -35,6 +35,7 @@ from scipy.spatial.transform import Rotation
 
 from microtac_farm import FINGERS
 from microtac_farm.sim.twin.contact import Contact, ContactParams, ContactPose, solve_contact
+from microtac_farm.sim.world import quaternion
 from microtac_farm.sim.world.params import WorldParams
 from microtac_farm.sim.world.physics import (
     NormalLaw,
@@ -77,13 +78,20 @@ class RiceInput:
 @dataclass
 class ArmState:
     position_m: np.ndarray
-    rotation: Rotation
+    quat: tuple  # the tool's orientation, (x, y, z, w): ``quaternion``, SciPy's to the bit
     velocity: np.ndarray = field(default_factory=lambda: np.zeros(6))  # base frame, m/s and rad/s
     velocity_command: np.ndarray = field(default_factory=lambda: np.zeros(6))
     command_until_s: float = 0.0  # a speed command lapses (as the UR's does) unless renewed
     acceleration: float = 0.5
-    move_target: Optional[tuple] = None  # (position, rotation, speed m/s, angular speed rad/s)
+    move_target: Optional[tuple] = None  # (position, quat, speed m/s, angular speed rad/s)
     fault: str = ""
+
+    @property
+    def rotation(self) -> Rotation:
+        return Rotation.from_quat(self.quat)
+
+    def rotvec(self) -> list:
+        return [float(v) for v in quaternion.as_rotvec(self.quat)]
 
 
 class World:
@@ -148,8 +156,8 @@ class World:
         self.load_n = np.zeros(3)
         # arm
         a = p.arm
-        self.arm = ArmState(np.array(a.start_position_m, dtype=float),
-                            Rotation.from_euler("xyz", a.start_euler_sxyz_deg, degrees=True))
+        self.arm = ArmState(np.array(a.start_position_m, dtype=float), tuple(
+            Rotation.from_euler("xyz", a.start_euler_sxyz_deg, degrees=True).as_quat().tolist()))
         # leader (experiment 3)
         self.leader_active = False
         self.leader_waypoints: list = []
@@ -201,7 +209,7 @@ class World:
     def command_arm_pose(self, position_m: Sequence[float], rotation: Rotation, speed_m_s: float = 0.1,
                          angular_speed_rad_s: float = 0.5) -> None:
         a = self.params.arm
-        self.arm.move_target = (np.asarray(position_m, dtype=float), rotation,
+        self.arm.move_target = (np.asarray(position_m, dtype=float), tuple(rotation.as_quat().tolist()),
                                 min(speed_m_s, a.max_speed_m_s),
                                 min(angular_speed_rad_s, a.max_angular_rad_s))
         self.arm.velocity_command = np.zeros(6)
@@ -230,9 +238,9 @@ class World:
 
     def grasp_axes(self) -> np.ndarray:
         """Rows x', y', n' (base frame) along which the grasp frame's forces are measured."""
-        rotation = self.arm.rotation
+        rotation = self.arm.quat
         if self._axes_of is None or self._axes_of[0] is not rotation:  # the arm turned
-            m = rotation.as_matrix()
+            m = np.array(quaternion.as_matrix(rotation))
             self._axes_of = (rotation, np.stack([m[:, 0], m @ _Y_SENSE, m[:, 2]]))
         return self._axes_of[1].copy()
 
@@ -242,7 +250,7 @@ class World:
 
     def _tilt(self) -> tuple[float, float]:
         """(tilt in degrees, gravity's share along x'), worked out again only when the arm turned."""
-        rotation = self.arm.rotation
+        rotation = self.arm.quat
         if self._tilt_of is None or self._tilt_of[0] is not rotation:
             axes = self.grasp_axes()
             y = axes[1]
@@ -343,7 +351,7 @@ class World:
         arm.velocity = arm.velocity + dv
         arm.position_m = arm.position_m + arm.velocity[:3] * h
         if np.any(arm.velocity[3:]):
-            arm.rotation = Rotation.from_rotvec(arm.velocity[3:] * h) * arm.rotation
+            arm.quat = quaternion.compose(quaternion.from_rotvec((arm.velocity[3:] * h).tolist()), arm.quat)
 
     def _move_velocity(self, h: float) -> Optional[np.ndarray]:
         """The velocity towards a pose target: both parts arrive together and brake into it; None
@@ -351,11 +359,11 @@ class World:
         arm, a = self.arm, self.params.arm
         pos, rot, speed, ang_speed = arm.move_target
         dpos = pos - arm.position_m
-        drot = (rot * arm.rotation.inv()).as_rotvec()
+        drot = np.array(quaternion.as_rotvec(quaternion.compose(rot, quaternion.inv(arm.quat))))
         dist, ang = float(np.linalg.norm(dpos)), float(np.linalg.norm(drot))
         t = max(dist / max(speed, 1e-9), ang / max(ang_speed, 1e-9))
         if t <= h or (dist < 1e-6 and ang < 1e-6):
-            arm.position_m, arm.rotation = pos.copy(), rot
+            arm.position_m, arm.quat = pos.copy(), rot
             arm.move_target, arm.velocity = None, np.zeros(6)
             self._arm_acc = np.zeros(3)
             return None
@@ -575,7 +583,7 @@ class World:
             "slid_mm": self.slid_mm, "gross_slip_mm": self.gross_slip_mm, "supported": self.supported,
             "dropped": self.dropped, "crushed": self.crushed, "tilt_deg": self.tilt_deg(),
             "arm_position_m": [float(v) for v in self.arm.position_m],
-            "arm_rotvec": [float(v) for v in self.arm.rotation.as_rotvec()],
+            "arm_rotvec": self.arm.rotvec(),
             "arm_velocity": [float(v) for v in self.arm.velocity],
             "leader_force_n": [float(v) for v in self.grasp_axes() @ self.leader_force_n],
             "ft_n": [float(v) for v in self.ft_reading_n()] if self.params.obj == "bar" else None,
