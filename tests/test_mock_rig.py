@@ -86,6 +86,18 @@ def test_a_command_makes_the_next_query_of_that_part_read_the_world_again():
     assert world.calls.count("rig_state") == 3
 
 
+def test_moving_is_answered_from_the_state_a_tick_just_read():
+    world = CountingWorld(WorldAPI(World(load_world_params())))
+    clock = [0.0]
+    state = WorldState(world, max_age_s=0.005, clock=lambda: clock[0])
+    arm = MockArm(world, state=state)
+    arm.tcp_pose()
+    assert arm.moving() is False and world.calls == ["rig_state"]  # the same state, no call
+    clock[0] = 0.01
+    arm.moving()
+    assert world.calls == ["rig_state", "rig_state"]
+
+
 def test_a_negative_state_age_is_refused():
     with pytest.raises(ValueError, match="state_max_age_s"):
         WorldState(WorldAPI(), max_age_s=-1.0)

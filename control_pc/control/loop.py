@@ -110,6 +110,8 @@ class ControlLoop:
         self._missing: dict = {}
         self._seen: set = set()  # the fingers that have had a fresh reading
         self.ticks = 0
+        self._ticks_logged = 0  # ticks whose on_tick has returned (``wait_tick``)
+        self._ticked = threading.Condition()
         self.done = threading.Event()
         self.error: Optional[BaseException] = None
         self._was_stale = False
@@ -186,7 +188,18 @@ class ControlLoop:
         record = TickRecord(now_s, stale, inputs, command, sent, (time.perf_counter() - t0) * 1e3, missing)
         if self.on_tick is not None:
             self.on_tick(record)
+        with self._ticked:
+            self._ticks_logged += 1
+            self._ticked.notify_all()
         return record
+
+    def wait_tick(self, after: int, timeout_s: float) -> int:
+        """Block until more than ``after`` ticks have run (their ``on_tick`` included) or
+        ``timeout_s`` has passed; returns the count. A procedure waiting on what the ticks log looks
+        once a tick, when there is something new to see."""
+        with self._ticked:
+            self._ticked.wait_for(lambda: self._ticks_logged > after, timeout_s)
+            return self._ticks_logged
 
     # ---- threaded ---------------------------------------------------------------------------
     def _run(self) -> None:

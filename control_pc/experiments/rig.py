@@ -261,14 +261,20 @@ class LiveExperimentRig(ExperimentRig):
         return self.time_scale * time.monotonic()
 
     def wait(self, seconds: float, until: Optional[Callable[[], bool]] = None) -> bool:
+        """Wait ``seconds`` of the experiment's time, or until ``until()`` is true: it is asked once
+        each control tick, after the tick is logged (asked more often it would find nothing new,
+        and take the loop's CPU for it)."""
         deadline = time.monotonic() + seconds / self.time_scale
-        while time.monotonic() < deadline:
+        seen = self.loop.wait_tick(-1, 0.0)
+        while True:
             if self.loop.error is not None:
                 raise self.loop.error
             if until is not None and until():
                 return True
-            time.sleep(0.005)
-        return until is None or until()
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return until is None
+            seen = self.loop.wait_tick(seen, min(left, 0.05))
 
     def _node_uris(self) -> dict:
         uris = dict(self.node_uris) or dict(getattr(self.farm, "pinned_uris", {}))

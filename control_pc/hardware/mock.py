@@ -152,7 +152,7 @@ class MockArm(Arm):
         return str(self.state.arm()["fault"])
 
     def moving(self) -> bool:
-        return bool(self.world.arm_state()["moving"])
+        return bool(self.state.arm()["moving"])
 
     def describe(self) -> dict:
         state = self.world.arm_state()
