@@ -245,3 +245,36 @@ def test_exp2_on_the_rig_reads_the_normal_force_from_the_fingertips(monkeypatch,
     # the paper: the normal force the fingertips read rises through the rotation
     assert trial["fz_max_during_rotation_n"] > trial["fz_before_rotation_n"]
     assert trial["passed"] is True and code == runner.EXIT_PASSED and "Dropped 0, crushed 0 of 1" in md
+
+
+class WorldOnItsOwnClock(WorldExperimenter):
+    """The world's truth stamped 1000 s from the loop's clock, as the embedded default's world service
+    stamps it (its clock starts with it; the loop's is the control PC's monotonic clock)."""
+
+    def truth(self):
+        out = dict(self.api.truth())
+        out["time_s"] += 1000.0
+        out["leader_reached"] = [[i, t + 1000.0] for i, t in out.get("leader_reached") or []]
+        if out.get("leader_released_s") is not None:
+            out["leader_released_s"] += 1000.0
+        return out
+
+
+@pytest.mark.slow
+def test_exp3_judges_the_worlds_times_on_the_loops_clock(monkeypatch, tmp_path):
+    real = runner.build_rig
+
+    def build(a, folder, ticklog, *more):
+        rig, owner = real(a, folder, ticklog, *more)
+        rig.experimenter = ticklog.experimenter = WorldOnItsOwnClock(rig.experimenter.api)
+        return rig, owner
+
+    monkeypatch.setattr(runner, "build_rig", build)
+    code = runner.run_experiment(runner_args("exp3", "--path", "[[0,0,0],[60,0,0],[0,0,0]]", "--rig",
+                                             "lockstep", "--oracle", "--no-baselines", "--out", str(tmp_path)))
+    folder = next((tmp_path / "exp3").iterdir())
+    (trial,) = [json.loads(line) for line in (folder / "trials.jsonl").read_text().splitlines()]
+    # the leader's dwells are found in the ticks (before: looked for 1000 s away, none, not judged)
+    assert trial["drift_while_stationary_mm"]["n"] >= 1 and trial["drift_while_stationary_mm"]["max"] < 2.0
+    assert abs(trial["true_release_s"] - trial["release_sensed_s"]) < 5.0
+    assert trial["passed"] is True and code == runner.EXIT_PASSED

@@ -7,6 +7,7 @@ Each trial returns its metrics; the rows it recorded are in the tick log.
 from __future__ import annotations
 
 import logging
+import math
 from typing import Optional
 
 import numpy as np
@@ -35,6 +36,13 @@ def _f(rows: list, key: str) -> np.ndarray:
 def _truth_flag(rows: list, key: str) -> Optional[bool]:
     values = [r.get(key) for r in rows if r.get(key) is not None]
     return bool(values[-1]) if values else None
+
+
+def _clock_offset_s(rows: list) -> float:
+    """The loop's clock less the world's, from the ticks that logged both (0 where none did)."""
+    d = [_num(r.get("time_s")) - _num(r.get("true_time_s")) for r in rows]
+    d = [x for x in d if math.isfinite(x)]
+    return float(np.median(d)) if d else 0.0
 
 
 def _relative(row: dict, baseline_n) -> list:
@@ -384,7 +392,10 @@ def exp3_trial(rig: ExperimentRig, ticklog: TickLog, cfg: Exp3Config, gains: Con
     speed = np.linalg.norm(np.stack([_f(lead, "arm_vx"), _f(lead, "arm_vy"), _f(lead, "arm_vz")], 1), axis=1)
     if not np.any(np.isfinite(speed)):  # the real rig logs no velocity: from the poses
         speed = m.speed_from_positions(t, pos)
-    reached = truth.get("leader_reached") or []
+    # the world stamps the leader's times on its own clock; the ticks are on the loop's (the same in
+    # lock-step, an offset apart in the embedded default): each tick logs both
+    offset_s = _clock_offset_s(lead)
+    reached = [(i, t_reach + offset_s) for i, t_reach in truth.get("leader_reached") or []]
     errors_mm = []
     for i, _t_reach in reached:
         target = origin + np.asarray(cfg.path_mm[i], float) / 1000.0
@@ -412,6 +423,7 @@ def exp3_trial(rig: ExperimentRig, ticklog: TickLog, cfg: Exp3Config, gains: Con
     ft = {k: _f(lead, f"ft_{k}_n") for k in ("x", "y", "z")}
     base_med = {k: np.nanmedian(v[:10]) for k, v in pred.items()}
     true_released_s = truth.get("leader_released_s")
+    true_released_s = None if true_released_s is None else true_released_s + offset_s
     said = outcome(rig, rows, trial, "bar")
     out = {"trial": trial, "gain_law": gain_law, "grip_settled_s": settled_s,
            "waypoints_reached": len(reached) if rig.experimenter.has_truth else None,
