@@ -344,8 +344,8 @@ def test_a_run_killed_part_way_keeps_every_tick_written(tmp_path):
 
 
 def test_the_embedded_default_slows_world_cameras_and_loop_together_on_a_small_machine(monkeypatch, tmp_path):
-    # Two cores cannot keep five 60 Hz cameras, their models, the world and the loop in real time;
-    # the embedded default then runs all of them on one slowed clock, and the procedures, the
+    # One core cannot keep five 60 Hz cameras, their models, the world and the loop in real time
+    # (two can: docs/performance.md); the embedded default then runs all of them on one slowed clock, and the procedures, the
     # controllers (the loop's clock) and the readings' ages all keep to it.
     import os
     import types
@@ -359,9 +359,9 @@ def test_the_embedded_default_slows_world_cameras_and_loop_together_on_a_small_m
     from microtac_farm.sim.world.api import WorldAPI
 
     args = types.SimpleNamespace(rig="embedded", farm=None, speed=None)
-    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1}, raising=False)
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0}, raising=False)
     assert _speed(args) == 0.5
-    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1, 2, 3}, raising=False)
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1}, raising=False)
     assert _speed(args) == 1.0
     assert _speed(types.SimpleNamespace(rig="embedded", farm=None, speed=0.25)) == 0.25
     with pytest.raises(ConfigError, match=r"in \(0, 1\]"):
@@ -388,6 +388,17 @@ def test_the_embedded_default_slows_world_cameras_and_loop_together_on_a_small_m
     assert records and all(0.5 * wall0 - 0.01 <= r.time_s <= 0.5 * wall1 + 0.01 for r in records)
     with pytest.raises(ValueError, match="time_scale"):
         LiveExperimentRig(NoReadings(), MockHand(WorldAPI()), None, None, LoopConfig(), time_scale=0.0)
+
+    # a wait asks its condition once a tick, each time after that tick's record is in
+    rig = LiveExperimentRig(NoReadings(), MockHand(WorldAPI()), None, None, LoopConfig(rate_hz=50.0),
+                            on_tick=records.append, time_scale=1.0)
+    asked = []
+    try:
+        start = len(records)
+        assert rig.wait(0.3, until=lambda: asked.append(len(records)) or len(records) - start >= 10)
+    finally:
+        rig.close()
+    assert len(asked) <= 12 and len(set(asked)) == len(asked)  # never twice on the same tick
 
     # a reading that reached the control PC 20 ms of wall clock before the tick (1 ms on its node)
     # is 10.5 ms old in the experiment's time

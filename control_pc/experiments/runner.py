@@ -225,7 +225,7 @@ def build_rig(args, folder: Path, ticklog: TickLog, recording=None):
 
 
 def _speed(args) -> float:
-    """The embedded default's time scale: as asked, or 1 on 4 cores or more and 0.5 on fewer. The
+    """The embedded default's time scale: as asked, or 1 on 2 cores or more and 0.5 on one. The
     lock-step rig has its own clock and a live farm or the real rig runs in real time: 1."""
     if args.rig == "lockstep" or args.farm is not None:
         if args.speed not in (None, 1.0):
@@ -235,7 +235,7 @@ def _speed(args) -> float:
         return 1.0
     if args.speed is None:
         cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-        speed = 1.0 if cores >= 4 else 0.5  # measured: docs/experiments.md, "On a slowed clock"
+        speed = 1.0 if cores >= 2 else 0.5  # measured on 2 cores: docs/performance.md
         log.info("embedded default on %d cores: world, cameras and loop at %gx real time%s", cores, speed,
                  "" if speed == 1 else " (--speed 1 for real time)")
         return speed
@@ -669,8 +669,8 @@ def register(subparsers) -> None:
                         " frame, 16.7 ms at 60 Hz, about the embedded default's p50; 0 = the ideal)")
     r.add_argument("--speed", type=float, default=None,
                    help="embedded default: simulated seconds per wall-clock second for the world, the"
-                        " cameras and the loop together (1: real time). None: 1 with 4 cores or"
-                        " more, else 0.5 (two cores cannot keep five 60 Hz cameras, their models, the"
+                        " cameras and the loop together (1: real time). None: 1 with 2 cores or"
+                        " more, else 0.5 (one core cannot keep five 60 Hz cameras, their models, the"
                         " world and the loop in real time)")
     r.add_argument("--view", nargs="?", const="spawn", default=None, choices=["spawn", "web", "rrd"],
                    help="stream the run to Rerun (needs .[view]): spawn a native viewer, serve the web"
