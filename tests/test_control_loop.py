@@ -267,3 +267,19 @@ def test_lockstep_fingertips_read_a_frame_as_the_node_does():
     assert no_model.latest("index").predictions is None and no_model.latest("index").ssim < 1.0
     with pytest.raises(ValueError, match="render=False"):
         LockstepFingertips(api, configs={"index": config}, render=False)
+
+
+def test_the_loops_jitter_statistics_cover_a_whole_run_not_its_last_seconds():
+    # a run's summary takes the loop's period and jitter from its timer: a late tick early in a
+    # 30-trial run (24,000 ticks) must still be in them
+    now = [0.0]
+    api = WorldAPI(World(load_world_params()))
+    loop = ControlLoop(FakeFarm(), MockHand(api), MockArm(api), HoldStep(1000), LoopConfig(rate_hz=60))
+    late = [0.0]  # how late the next tick wakes
+    loop.timer._clock = lambda: now[0]  # noqa: SLF001 - a simulated clock, no sleeping
+    loop.timer._sleep = lambda s: now.__setitem__(0, now[0] + s + late[0])  # noqa: SLF001
+    for i in range(24000):
+        late[0] = 0.005 if i < 600 and i % 2 else 0.0  # every other one of the first 600
+        loop.timer.wait()
+    stats = loop.timer.stats()
+    assert stats["jitter_p99_ms"] > 4.0

@@ -38,6 +38,8 @@ from microtac_farm.common.timing import CycleTimer
 
 log = logging.getLogger(__name__)
 
+PERIOD_HISTORY = 1 << 19  # the loop's periods kept for its period and jitter statistics
+
 
 @dataclass(frozen=True)
 class LoopConfig:
@@ -103,7 +105,8 @@ class ControlLoop:
         self.config = config or LoopConfig()
         self.on_tick = on_tick
         self.clock = clock
-        self.timer = CycleTimer(1.0 / self.config.rate_hz)
+        # every period of a run for its summary, up to 2.4 h at 60 Hz (the default 2048 is 34 s)
+        self.timer = CycleTimer(1.0 / self.config.rate_hz, history=PERIOD_HISTORY)
         self.stale_events: list[tuple[float, str]] = []
         # (time_s, finger, "out" or "back", why): each fingertip's drop-out and return
         self.finger_events: list[tuple[float, str, str, str]] = []
