@@ -59,6 +59,23 @@ def _image_params(size: str):
     return ProcessingConfig(size=(w, h), interpolation="area" if w < 240 else "bilinear")
 
 
+def _add_training_args(p, epochs: int) -> None:
+    """The network and the schedule, the same for `farm train` and `farm compare`."""
+    p.add_argument("--epochs", type=int, default=epochs,
+                   help="most epochs per stage (early stopping may end sooner)")
+    p.add_argument("--finetune-epochs", type=int, default=None,
+                   help="transfer: epochs per sensor (None: --epochs)")
+    p.add_argument("--filters", type=_ints, default=(32, 32, 32, 32), help="conv filters per layer")
+    p.add_argument("--dense", type=_ints, default=(512, 512), help="units of the dense layers")
+    p.add_argument("--size", default="240,135", help="network input width,height")
+    p.add_argument("--lr", type=float, default=1e-3, help="Adam's learning rate")
+    p.add_argument("--shift", type=int, default=3, help="random-shift augmentation, pixels")
+    p.add_argument("--seed", type=int, default=0,
+                   help="seeds the weights, the shuffling and the augmentation")
+    p.add_argument("--device", default="cpu", help="cpu or cuda")
+    p.add_argument("--threads", type=int, default=None, help="torch CPU threads (None: torch's choice)")
+
+
 def register(subparsers) -> None:
     from microtac_farm.helpformat import HelpFormatter as fmt
     t = subparsers.add_parser("train", help="train pose/force models by one of the paper's strategies",
@@ -72,19 +89,7 @@ def register(subparsers) -> None:
     t.add_argument("--sensors", default=",".join(FINGERS), help="comma-separated sensor folders")
     t.add_argument("--preset", default="microtac", help="microtac or tactip_real")
     t.add_argument("--out", default="weights", help="writes <out>/<strategy>/<sensor>/model.pt")
-    t.add_argument("--epochs", type=int, default=30,
-                   help="most epochs per stage (early stopping may end sooner)")
-    t.add_argument("--finetune-epochs", type=int, default=None,
-                   help="transfer: epochs per sensor (None: --epochs)")
-    t.add_argument("--filters", type=_ints, default=(32, 32, 32, 32), help="conv filters per layer")
-    t.add_argument("--dense", type=_ints, default=(512, 512), help="units of the dense layers")
-    t.add_argument("--size", default="240,135", help="network input width,height")
-    t.add_argument("--lr", type=float, default=1e-3, help="Adam's learning rate")
-    t.add_argument("--shift", type=int, default=3, help="random-shift augmentation, pixels")
-    t.add_argument("--seed", type=int, default=0,
-                   help="seeds the weights, the shuffling and the augmentation")
-    t.add_argument("--device", default="cpu", help="cpu or cuda")
-    t.add_argument("--threads", type=int, default=None, help="torch CPU threads (None: torch's choice)")
+    _add_training_args(t, epochs=30)
     t.add_argument("--pretrained", default=None, help="transfer: start from this model.pt")
     t.add_argument("--preset-ranges", action="store_true",
                    help="scale labels by the preset's ranges, not each dataset's (for sensors "
@@ -129,18 +134,7 @@ def register(subparsers) -> None:
     c.add_argument("--strategies", default="individual,aggregate,progressive,transfer",
                    help="comma-separated strategies to compare")
     c.add_argument("--preset", default="microtac", help="microtac or tactip_real")
-    c.add_argument("--epochs", type=int, default=12, help="most epochs per stage")
-    c.add_argument("--finetune-epochs", type=int, default=None,
-                   help="transfer: epochs per sensor (None: --epochs)")
-    c.add_argument("--filters", type=_ints, default=(32, 32, 32, 32), help="conv filters per layer")
-    c.add_argument("--dense", type=_ints, default=(512, 512), help="units of the dense layers")
-    c.add_argument("--size", default="240,135", help="network input width,height")
-    c.add_argument("--lr", type=float, default=1e-3, help="Adam's learning rate")
-    c.add_argument("--shift", type=int, default=3, help="random-shift augmentation, pixels")
-    c.add_argument("--seed", type=int, default=0,
-                   help="seeds the weights, the shuffling and the augmentation")
-    c.add_argument("--device", default="cpu", help="cpu or cuda")
-    c.add_argument("--threads", type=int, default=None, help="torch CPU threads (None: torch's choice)")
+    _add_training_args(c, epochs=12)
     c.add_argument("--out", default="outputs", help="writes <out>/compare/<timestamp>/")
     c.add_argument("--docs", default=None, help="also copy the tables and figures here")
     c.add_argument("--limit", type=int, default=None,
