@@ -66,3 +66,21 @@ def wait_until(predicate, timeout_s: float, step_s: float = 0.005) -> bool:
             return True
         time.sleep(step_s)
     return predicate()
+
+
+def apt_install(package: str) -> None:
+    """Install a Debian package the test needs (a browser, a compose binary) with apt-get, as root;
+    the test skips, naming the package, where it cannot (not root, no apt-get, no registry)."""
+    import shutil
+    import subprocess
+
+    if os.geteuid() != 0 or shutil.which("apt-get") is None:
+        pytest.skip(f"{package} is not installed, and apt-get cannot install it here (not root or no"
+                    f" apt-get): apt-get install {package}")
+    env = dict(os.environ, DEBIAN_FRONTEND="noninteractive")
+    install = ["apt-get", "install", "-y", "-qq", "--no-install-recommends", package]
+    if subprocess.run(install, env=env, capture_output=True, timeout=600).returncode != 0:
+        subprocess.run(["apt-get", "update", "-qq"], env=env, capture_output=True, timeout=600)
+        done = subprocess.run(install, env=env, capture_output=True, text=True, timeout=600)
+        if done.returncode != 0:
+            pytest.skip(f"apt-get could not install {package}: {done.stderr.strip()[-300:]}")

@@ -5,7 +5,6 @@ separate processes on distinct loopback addresses (no container engine runs here
 from __future__ import annotations
 
 import os
-import shutil
 import subprocess
 from pathlib import Path
 
@@ -15,7 +14,7 @@ import yaml
 from control_pc.cli import build_parser, sensor_config
 from microtac_farm import FINGERS
 from microtac_farm.node.config import load_sensor_config
-from tests.helpers import REPO
+from tests.helpers import REPO, apt_install
 
 COMPOSE = REPO / "docker" / "compose.yaml"
 RIG = REPO / "docker" / "compose.rig.yaml"
@@ -122,16 +121,7 @@ def _compose_v1() -> list:
         return None
 
     if found() is None:
-        if os.geteuid() != 0 or shutil.which("apt-get") is None:
-            pytest.skip("docker-compose 1.x is not installed, and apt-get cannot install it here (not root"
-                        " or no apt-get): apt-get install docker-compose")
-        env = dict(os.environ, DEBIAN_FRONTEND="noninteractive")
-        install = ["apt-get", "install", "-y", "-qq", "--no-install-recommends", "docker-compose"]
-        if subprocess.run(install, env=env, capture_output=True, timeout=600).returncode != 0:
-            subprocess.run(["apt-get", "update", "-qq"], env=env, capture_output=True, timeout=600)
-            done = subprocess.run(install, env=env, capture_output=True, text=True, timeout=600)
-            if done.returncode != 0:
-                pytest.skip(f"apt-get could not install docker-compose: {done.stderr.strip()[-300:]}")
+        apt_install("docker-compose")
     command = found()
     assert command is not None, "apt-get installed docker-compose, but no docker-compose 1.x runs"
     return command

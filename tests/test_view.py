@@ -19,6 +19,7 @@ from rerun.chunk import RrdReader  # noqa: E402
 
 from control_pc.view.live import SCALARS, RunView  # noqa: E402
 from microtac_farm import FINGERS  # noqa: E402
+from tests.helpers import apt_install  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -101,7 +102,8 @@ def test_web_viewer_shows_the_five_fingertip_images(tmp_path):
     from tests.cdp import HeadlessChromium, chromium
 
     if chromium() is None:
-        pytest.skip("no chromium on PATH (Debian: apt-get install chromium)")
+        apt_install("chromium")
+    assert chromium() is not None, "apt-get installed chromium, but it is not on PATH"
     frames = _twin_frames()
     view = RunView(tmp_path, "web-check", mode="rrd", image_hz=20.0, flush_s=0.02)
     for f in FINGERS:
