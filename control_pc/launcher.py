@@ -377,7 +377,8 @@ class LocalFarm:
             for svc in self._services.values():
                 if svc.key.startswith("node:") and svc.standby is None:
                     with interrupts_deferred():
-                        svc.standby = self._spawn(_log_name(svc.key), svc.args, standby=True, nice=standby_nice())
+                        svc.standby = self._spawn(_log_name(svc.key), svc.args, standby=True,
+                                                  nice=standby_nice())
 
     def restart_node(self, finger: str, wait: bool = True) -> subprocess.Popen:
         """Start a (dead) node again by hand, on the same port."""

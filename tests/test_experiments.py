@@ -345,8 +345,9 @@ def test_a_run_killed_part_way_keeps_every_tick_written(tmp_path):
 
 def test_the_embedded_default_slows_world_cameras_and_loop_together_on_a_small_machine(monkeypatch, tmp_path):
     # One core cannot keep five 60 Hz cameras, their models, the world and the loop in real time
-    # (two can: docs/performance.md); the embedded default then runs all of them on one slowed clock, and the procedures, the
-    # controllers (the loop's clock) and the readings' ages all keep to it.
+    # (two can: docs/performance.md); the embedded default then runs all of them on one slowed
+    # clock, and the procedures, the controllers (the loop's clock) and the readings' ages all keep
+    # to it.
     import os
     import types
 

@@ -270,8 +270,9 @@ def test_exp3_judges_the_worlds_times_on_the_loops_clock(monkeypatch, tmp_path):
         return rig, owner
 
     monkeypatch.setattr(runner, "build_rig", build)
-    code = runner.run_experiment(runner_args("exp3", "--path", "[[0,0,0],[60,0,0],[0,0,0]]", "--rig",
-                                             "lockstep", "--oracle", "--no-baselines", "--out", str(tmp_path)))
+    args = runner_args("exp3", "--path", "[[0,0,0],[60,0,0],[0,0,0]]", "--rig", "lockstep", "--oracle",
+                       "--no-baselines", "--out", str(tmp_path))
+    code = runner.run_experiment(args)
     folder = next((tmp_path / "exp3").iterdir())
     (trial,) = [json.loads(line) for line in (folder / "trials.jsonl").read_text().splitlines()]
     # the leader's dwells are found in the ticks (before: looked for 1000 s away, none, not judged)

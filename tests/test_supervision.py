@@ -129,14 +129,16 @@ def test_a_standby_node_takes_over_from_a_killed_one_and_a_new_standby_loads(tmp
 
 
 def _thread_nices(pid: int) -> set:
-    return {int((t / "stat").read_text().split(")")[-1].split()[16]) for t in Path(f"/proc/{pid}/task").iterdir()}
+    tasks = Path(f"/proc/{pid}/task").iterdir()
+    return {int((t / "stat").read_text().split(")")[-1].split()[16]) for t in tasks}
 
 
 @pytest.mark.slow
 def test_waiting_for_standbys_ends_when_one_dies_before_it_is_ready(tmp_path, recording):
     ns_port, port = free_port(), free_port()
     cfg = write_sensor_config(tmp_path / "ring.yaml", "ring", recording, port, ns_port)
-    with LocalFarm(ns_port=ns_port, log_dir=tmp_path / "logs", supervise=RestartPolicy(standby_nodes=True)) as local:
+    policy = RestartPolicy(standby_nodes=True)
+    with LocalFarm(ns_port=ns_port, log_dir=tmp_path / "logs", supervise=policy) as local:
         local.start_name_server()
         local.start_node(str(cfg), port=port, finger="ring")
         local.start_standbys()

@@ -23,7 +23,8 @@ from microtac_farm import FINGERS
 PRED_KEYS = ("fx_n", "fy_n", "fz_n", "z_mm", "alpha_deg", "beta_deg")
 CONTROL_KEYS = ("ssim_mean", "fx_sum_n", "fy_sum_n", "fz_sum_n", "delta_fx_n_per_s", "delta_fy_n_per_s",
                 "u_x", "u_y", "theta_x_deg", "theta_y_deg", "u")
-TRUTH_KEYS = ("time_s", "fx_sum_n", "fy_sum_n", "fz_sum_n", "mass_kg", "rice_kg", "poured_out_kg", "crush_force_n",
+TRUTH_KEYS = ("time_s", "fx_sum_n", "fy_sum_n", "fz_sum_n", "mass_kg", "rice_kg", "poured_out_kg",
+              "crush_force_n",
               "slid_mm", "gross_slip_mm", "dropped", "crushed", "tilt_deg", "leader_waypoint",
               *(f"{f}_{k}" for f in FINGERS for k in ("fy_n", "fz_n")))  # each fingertip's true forces
 
