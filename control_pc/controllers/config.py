@@ -135,6 +135,45 @@ def _check_rate(rate: str) -> None:
 
 
 @dataclass(frozen=True)
+class GripCeilingConfig:
+    """The held object's calibration for the grip ceiling (``control_pc.controllers.grip_ceiling``):
+    its crush line (the summed normal force that buckles it, empty and full), the fill that is full,
+    its own mass, the wedge that lets the normal force carry part of the load, and the share of the
+    crush force the grasp may use. The defaults are the paper's cup as the simulated world models it
+    (docs/world.md); a real cup's come from pressing it empty and full on a force gauge."""
+
+    crush_empty_n: float = 1.8
+    crush_full_n: float = 9.0
+    capacity_kg: float = 0.3
+    object_mass_kg: float = 0.01
+    wedge_deg: float = 12.0
+    fraction: float = 1.0  # the share of the crush force the grasp may use
+    # while the shear rate has been over fast_rate_n_per_s within the last fast_hold_s, the lower
+    # fast_fraction applies (None: fraction throughout)
+    fast_fraction: Optional[float] = None
+    fast_rate_n_per_s: float = 1.0
+    fast_hold_s: float = 1.5
+    gain_ticks_per_s_per_n: float = 500.0  # closing rate per newton of margin left under the ceiling
+
+    def __post_init__(self) -> None:
+        _positive("crush_empty_n", self.crush_empty_n)
+        _positive("capacity_kg", self.capacity_kg)
+        _non_negative("object_mass_kg", self.object_mass_kg)
+        _positive("gain_ticks_per_s_per_n", self.gain_ticks_per_s_per_n)
+        if self.crush_full_n < self.crush_empty_n:
+            raise ValueError(f"crush_full_n ({self.crush_full_n:g}) must be at least crush_empty_n"
+                             f" ({self.crush_empty_n:g})")
+        if not 0 <= self.wedge_deg < 90:
+            raise ValueError(f"wedge_deg must be in [0, 90), got {self.wedge_deg!r}")
+        for name in ("fraction", "fast_fraction"):
+            value = getattr(self, name)
+            if value is not None and not 0 < value <= 1:
+                raise ValueError(f"{name} must be in (0, 1], got {value!r}")
+        _positive("fast_rate_n_per_s", self.fast_rate_n_per_s)
+        _non_negative("fast_hold_s", self.fast_hold_s)
+
+
+@dataclass(frozen=True)
 class ForceFeedbackConfig:
     """Experiment 1 (static robot): PID on the rate of change of summed y-shear (Appendix C)."""
 
@@ -149,6 +188,8 @@ class ForceFeedbackConfig:
     derivative_window_s: Optional[float] = None
     # not the paper's: the command closes the hand at most this fast (ticks/s; None: no cap)
     max_closing_rate_ticks_per_s: Optional[float] = None
+    # not the paper's: a ceiling on the normal force from the object's crush line (None: none)
+    grip_ceiling: Optional[GripCeilingConfig] = None
 
     def __post_init__(self) -> None:
         _positive("window_s", self.window_s)
@@ -181,6 +222,8 @@ class GravityScaledConfig:
     gravity_scaling: bool = True  # false: S_x = S_y = 1 (the baseline that shows why it is there)
     # not the paper's: the command closes the hand at most this fast (ticks/s; None: no cap)
     max_closing_rate_ticks_per_s: Optional[float] = None
+    # not the paper's: a ceiling on the normal force from the object's crush line (None: none)
+    grip_ceiling: Optional[GripCeilingConfig] = None
 
     def __post_init__(self) -> None:
         _positive("window_s", self.window_s)

@@ -51,6 +51,7 @@ from typing import Optional
 
 from control_pc.controllers.config import DEFAULT_POSITION_LIMITS_TICKS, ForceFeedbackConfig
 from control_pc.controllers.grasp_frame import GraspFrame, ShearRate
+from control_pc.controllers.grip_ceiling import GripCeiling
 from control_pc.controllers.pid import PID
 
 
@@ -76,6 +77,8 @@ class ForceFeedback:
         self.shear_rate = ShearRate(method=self.config.rate, window_s=self.config.window_s)
         d_window_s = self.config.derivative_window_s
         self.derivative_rate = None if d_window_s is None else ShearRate(1, self.config.rate, d_window_s)
+        ceiling = self.config.grip_ceiling
+        self.ceiling = None if ceiling is None else GripCeiling(ceiling)
         self.reset()
 
     def reset(self) -> None:
@@ -83,6 +86,8 @@ class ForceFeedback:
         self.shear_rate.reset()
         if self.derivative_rate is not None:
             self.derivative_rate.reset()
+        if self.ceiling is not None:
+            self.ceiling.reset()
         self.command_ticks: Optional[float] = None
         self._previous_time_s: Optional[float] = None
 
@@ -105,7 +110,9 @@ class ForceFeedback:
         u = self.pid.step(error, dt, d_of)  # dt is set: a full window holds at least two samples
         self.command_ticks = integrate_position(self.command_ticks, u, dt, self.config.output_scale,
                                                 self.position_limits_ticks,
-                                                self.config.max_closing_rate_ticks_per_s)
+                                                closing_cap(self.config.max_closing_rate_ticks_per_s,
+                                                            self.ceiling, time_s, frame,
+                                                            math.hypot(delta_fx, delta_fy)))
         return ForceFeedbackOutput(float(time_s), self.command_ticks, True, delta_fx, delta_fy, error, u)
 
 
@@ -114,12 +121,25 @@ def integrate_position(position_ticks: float, u: float, dt: float, output_scale:
                        max_closing_rate_ticks_per_s: Optional[float] = None) -> float:
     """``position + output_scale * u * dt``, clamped to ``limits_ticks`` (the velocity-form update);
     with ``max_closing_rate_ticks_per_s``, the rate ``output_scale * u`` closes no faster than that
-    (what it asks beyond is dropped, not owed later; opening is not capped)."""
+    (what it asks beyond is dropped, not owed later; opening is not capped; a negative one opens the
+    hand at least that fast, the grip ceiling's answer to a grasp above it)."""
     rate_ticks_per_s = output_scale * u
     if max_closing_rate_ticks_per_s is not None:
         rate_ticks_per_s = min(rate_ticks_per_s, max_closing_rate_ticks_per_s)
     low, high = limits_ticks
     return min(max(position_ticks + rate_ticks_per_s * dt, low), high)
+
+
+def closing_cap(max_closing_rate_ticks_per_s: Optional[float], ceiling: Optional[GripCeiling],
+                time_s: float, frame: GraspFrame, rate_n_per_s: Optional[float]) -> Optional[float]:
+    """The fastest the command may close this tick: the fixed cap, the grip ceiling's limit
+    (negative above the ceiling), the lower of the two, or None for neither."""
+    caps = [c for c in (max_closing_rate_ticks_per_s,
+                        None if ceiling is None else
+                        ceiling.closing_limit_ticks_per_s(time_s, math.hypot(frame.fx_n, frame.fy_n),
+                                                          frame.fz_n, rate_n_per_s))
+            if c is not None]
+    return min(caps) if caps else None
 
 
 def clamp_position(position_ticks: float, limits_ticks: tuple[float, float]) -> float:

@@ -40,6 +40,7 @@ Example:
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Optional
 
@@ -47,10 +48,12 @@ from control_pc.controllers.config import DEFAULT_POSITION_LIMITS_TICKS, Gravity
 from control_pc.controllers.force_feedback import (
     check_position_limits,
     clamp_position,
+    closing_cap,
     integrate_position,
 )
 from control_pc.controllers.grasp_frame import GraspFrame, ShearRate
 from control_pc.controllers.gravity import Orientation, gravity_angles, scale
+from control_pc.controllers.grip_ceiling import GripCeiling
 from control_pc.controllers.pid import PID
 
 
@@ -86,12 +89,16 @@ class GravityScaledPair:
         self.pid_x = PID.from_gains(self.config.pid_x)
         self.pid_y = PID.from_gains(self.config.pid_y)
         self.shear_rate = ShearRate(method=self.config.rate, window_s=self.config.window_s)
+        ceiling = self.config.grip_ceiling
+        self.ceiling = None if ceiling is None else GripCeiling(ceiling)
         self.reset()
 
     def reset(self) -> None:
         self.pid_x.reset()
         self.pid_y.reset()
         self.shear_rate.reset()
+        if self.ceiling is not None:
+            self.ceiling.reset()
         self.command_ticks: Optional[float] = None
         self.floor_ticks: Optional[float] = None  # the position the pair started from (floor_at_start)
         self._previous_time_s: Optional[float] = None
@@ -121,6 +128,8 @@ class GravityScaledPair:
             low = max(low, self.floor_ticks)
         rate_ticks = self.config.output_scale_x * out_x + self.config.output_scale * out_y
         self.command_ticks = integrate_position(self.command_ticks, rate_ticks, dt, 1.0, (low, high),
-                                                self.config.max_closing_rate_ticks_per_s)
+                                                closing_cap(self.config.max_closing_rate_ticks_per_s,
+                                                            self.ceiling, time_s, frame,
+                                                            math.hypot(delta_fx, delta_fy)))
         return GravityScaledOutput(float(time_s), self.command_ticks, True, theta_x, theta_y, s_x, s_y,
                                    delta_fx, delta_fy, u_x, u_y, out_x, out_y, u)
