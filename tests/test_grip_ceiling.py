@@ -27,19 +27,25 @@ TAN = math.tan(math.radians(CUP.wedge_deg))
 
 def test_the_ceiling_follows_the_crush_line_through_the_fill_the_load_says():
     empty_load = CUP.object_mass_kg * G_M_S2
-    assert ceiling_n(CUP, empty_load, 0.0) == pytest.approx(CUP.fraction * CUP.crush_empty_n)
+    assert ceiling_n(CUP, empty_load) == pytest.approx(CUP.fraction * CUP.crush_empty_n)
     full_load = (CUP.object_mass_kg + CUP.capacity_kg) * G_M_S2
-    assert ceiling_n(CUP, full_load, 0.0) == pytest.approx(CUP.fraction * CUP.crush_full_n)
-    assert ceiling_n(CUP, 5 * full_load, 0.0) == pytest.approx(CUP.fraction * CUP.crush_full_n)  # overfull
+    assert ceiling_n(CUP, full_load) == pytest.approx(CUP.fraction * CUP.crush_full_n)
+    assert ceiling_n(CUP, 5 * full_load) == pytest.approx(CUP.fraction * CUP.crush_full_n)  # overfull
     half = (CUP.object_mass_kg + CUP.capacity_kg / 2) * G_M_S2
     mid_n = (CUP.crush_empty_n + CUP.crush_full_n) / 2
-    assert ceiling_n(CUP, half, 0.0) == pytest.approx(CUP.fraction * mid_n)
-    # the wedge's share of the normal force is load too; the shear's sign is not
-    assert load_n(CUP, -1.0, 4.0) == pytest.approx(1.0 + 4.0 * TAN)
-    # under the ceiling the command may close in proportion to the margin, above it must open
-    c, limit = ceiling_n(CUP, 1.0, 3.0), GripCeiling(CUP).closing_limit_ticks_per_s
-    assert limit(0.0, 1.0, 3.0, None) == pytest.approx(CUP.gain_ticks_per_s_per_n * (c - 3.0))
-    assert limit(0.0, 0.1, 6.0, None) < 0 < limit(0.0, 2.0, 2.0, None)
+    assert ceiling_n(CUP, half) == pytest.approx(CUP.fraction * mid_n)
+    # the load: upright, the shear along y and the wedge's share of the normal force; a wedge that
+    # more than carries the empty cup (the shear pointing up) is not more load
+    assert load_n(CUP, 0.3, 1.0, 4.0) == pytest.approx(1.0 + 4.0 * TAN)
+    assert load_n(CUP, 0.0, -0.43, 2.5) == pytest.approx(2.5 * TAN - 0.43)
+    assert load_n(CUP, 0.0, -2.0, 1.0) == 0.0
+    # on its side (gravity along x) the shear along x carries it all and the wedge's axis is level
+    assert load_n(CUP, 1.2, 0.4, 4.0, g_x=1.0, g_y=0.0) == pytest.approx(1.2)
+    # the command may close as far as the margin left under the ceiling buys at the grasp's
+    # stiffness, from where the motor is (its lead over that position is grip still to come)
+    c, bound = ceiling_n(CUP, 2.0), GripCeiling(CUP).max_command_ticks
+    assert bound(0.0, 2.0, 3.0, None, 7400.0) == pytest.approx(7400.0 + (c - 3.0) / CUP.stiffness_n_per_tick)
+    assert bound(0.0, 0.5, 6.0, None, 7400.0) < 7400.0 < bound(0.0, 3.0, 2.0, None, 7400.0)  # over it: open
 
 
 def test_a_fast_shear_rate_lowers_the_share_for_the_hold_that_follows():
@@ -59,7 +65,7 @@ def test_a_fast_shear_rate_lowers_the_share_for_the_hold_that_follows():
     ({"fast_fraction": 0.0}, "fast_fraction"),
     ({"fast_rate_n_per_s": 0.0}, "fast_rate_n_per_s"), ({"fast_hold_s": -1.0}, "fast_hold_s"),
     ({"crush_full_n": 1.0}, "crush_full_n"), ({"wedge_deg": 90.0}, "wedge_deg"),
-    ({"capacity_kg": 0.0}, "capacity_kg"), ({"gain_ticks_per_s_per_n": -1.0}, "gain_ticks_per_s_per_n")])
+    ({"capacity_kg": 0.0}, "capacity_kg"), ({"stiffness_n_per_tick": 0.0}, "stiffness_n_per_tick")])
 def test_a_bad_calibration_is_refused_by_name(bad, match):
     with pytest.raises(ValueError, match=match):
         GripCeilingConfig(**bad)
@@ -75,19 +81,22 @@ def test_the_gains_file_reads_a_ceiling_and_names_a_wrong_key(tmp_path):
 
 
 class _Grasp:
-    """A hand squeezing a wedged cup: 0.02 N of normal force a tick past contact; the shear is the
-    load less tan(wedge) of the normal force (docs/world.md), read one tick late."""
+    """A hand squeezing a wedged cup: its motor follows the command with a 60 ms lag, the grasp
+    gains 0.025 N of normal force a tick past contact, and the shear is the load less tan(wedge) of
+    the normal force (docs/world.md)."""
+
+    STIFFNESS_N_PER_TICK, LAG = 0.025, 1 - math.exp(-(1 / 60) / 0.06)
 
     def __init__(self, load_of_t):
-        self.load_of_t, self.position = load_of_t, 7300.0
-        self.fz_n = 0.02 * (self.position - 7200.0)
+        self.load_of_t, self.position, self.fz_n = load_of_t, 7220.0, 0.0  # a gentle 0.5 N
+        self.move(self.position)
 
     def frame(self, t):
         return GraspFrame(0.0, self.load_of_t(t) - TAN * self.fz_n, self.fz_n)
 
     def move(self, command_ticks):
-        self.position = command_ticks
-        self.fz_n = 0.02 * max(self.position - 7200.0, 0.0)
+        self.position += self.LAG * (command_ticks - self.position)
+        self.fz_n = self.STIFFNESS_N_PER_TICK * max(self.position - 7200.0, 0.0)
 
 
 def _step_of_rice(t):  # a 300 g step of rice into the 10 g cup over 0.5 s
@@ -102,7 +111,7 @@ def _grasp(controller, n=300, dt=1 / 60, step=None):
                else step(controller, i * dt, frame, grasp.position))
         grasp.move(out.position_ticks)
         fz.append(grasp.fz_n)
-        ceilings.append(ceiling_n(CUP, frame.fy_n, frame.fz_n))
+        ceilings.append(ceiling_n(CUP, load_n(CUP, frame.fx_n, frame.fy_n, frame.fz_n)))
     return fz, ceilings
 
 

@@ -3,17 +3,24 @@
 Not in the paper. Force feedback closes the hand for every newton of shear it feels, however hard
 the grasp already squeezes: on a weaker cup than the one it was tuned on, a heavy step of rice drives
 the summed normal force over the crush force before the fill has raised it (docs/robustness.md).
-The ceiling closes the hand no faster than ``gain_ticks_per_s_per_n`` times the margin left under
-a share of the crush force, and opens it by as much above it:
+The ceiling bounds the hand command so that the grip it leads to stays under a share of the crush
+force at the fill the grasp's load says:
 
-    load_n    = |(Fx, Fy)| + tan(wedge) Fz          what the grasp carries (shear and wedge)
-    fill      = (load_n / g - object_mass_kg) / capacity_kg, in [0, 1]
-    ceiling_n = share * (crush_empty_n + (crush_full_n - crush_empty_n) * fill)
-    closing   = gain_ticks_per_s_per_n * (ceiling_n - Fz)      ticks/s, the most the command may close
+    load_n     = g_x Fx + g_y (Fy + tan(wedge) Fz)   what the grasp carries against gravity
+    fill       = (load_n / g - object_mass_kg) / capacity_kg, in [0, 1]
+    ceiling_n  = share * (crush_empty_n + (crush_full_n - crush_empty_n) * fill)
+    command   <= position_ticks + (ceiling_n - Fz) / stiffness_n_per_tick
 
-The crush line, capacity and wedge are the object's calibration (``GripCeilingConfig``); the
-fingertips' forces are what they read, so a fingertip that under-reads the shear under-estimates
-the fill and lowers the ceiling, never raises it.
+``g_x, g_y`` are gravity's direction cosines along the grasp frame's x and y (upright 0 and 1: the
+shear along y and the wedge, the cup's taper along its axis, carry the weight).
+``position_ticks`` is the motor's measured position: the command's lead over it (the motor's lag
+while it closes, the servo's droop under load that its integral winds back) is grip still to come,
+so the bound is on where the command takes the grasp, not on where it is now. Above the ceiling
+the bound is under the position and the hand opens; nothing the PID asked beyond it is owed later.
+
+The crush line, capacity, wedge and stiffness are the object's and the hand's calibration
+(``GripCeilingConfig``); the fingertips' forces are what they read, so a fingertip that under-reads
+the shear under-estimates the fill and lowers the ceiling, never raises it.
 
 **The share.** ``fraction`` throughout; with ``fast_fraction``, that lower share while the shear
 rate has been over ``fast_rate_n_per_s`` within the last ``fast_hold_s``. A load that arrives at
@@ -25,10 +32,10 @@ Example:
 
 >>> from control_pc.controllers.config import GripCeilingConfig
 >>> c = GripCeilingConfig(fraction=0.7)
->>> round(ceiling_n(c, shear_n=1.5, fz_n=7.0), 2)   # about 300 g carried: the full cup's line
+>>> load = load_n(c, fx_n=0.0, fy_n=1.5, fz_n=7.0)   # upright: about 300 g carried
+>>> round(ceiling_n(c, load), 2)                     # 0.7 of the full cup's crush force
 6.21
->>> limit = GripCeiling(c).closing_limit_ticks_per_s
->>> limit(0.0, shear_n=1.5, fz_n=7.0, rate_n_per_s=0.1) < 0   # over it: open
+>>> GripCeiling(c).max_command_ticks(0.0, load, fz_n=7.0, rate_n_per_s=0.1, position_ticks=7500) < 7500
 True
 """
 
@@ -42,23 +49,25 @@ from control_pc.controllers.config import GripCeilingConfig
 G_M_S2 = 9.81
 
 
-def load_n(config: GripCeilingConfig, shear_n: float, fz_n: float) -> float:
-    """What the grasp carries: the summed shear's magnitude and the wedge's share of the normal force."""
-    return abs(float(shear_n)) + math.tan(math.radians(config.wedge_deg)) * max(float(fz_n), 0.0)
+def load_n(config: GripCeilingConfig, fx_n: float, fy_n: float, fz_n: float, g_x: float = 0.0,
+           g_y: float = 1.0) -> float:
+    """What the grasp carries against gravity (N, at least 0): the shear along it and the wedge's
+    share of the normal force along the object's axis (the grasp frame's y)."""
+    wedge = math.tan(math.radians(config.wedge_deg)) * max(float(fz_n), 0.0)
+    return max(g_x * float(fx_n) + g_y * (float(fy_n) + wedge), 0.0)
 
 
-def ceiling_n(config: GripCeilingConfig, shear_n: float, fz_n: float,
-              fraction: Optional[float] = None) -> float:
-    """``fraction`` (default the config's) of the crush force at the fill the grasp's load says."""
-    fill = (load_n(config, shear_n, fz_n) / G_M_S2 - config.object_mass_kg) / config.capacity_kg
+def ceiling_n(config: GripCeilingConfig, load_n: float, fraction: Optional[float] = None) -> float:
+    """``fraction`` (default the config's) of the crush force at the fill ``load_n`` says."""
+    fill = (float(load_n) / G_M_S2 - config.object_mass_kg) / config.capacity_kg
     fill = min(max(fill, 0.0), 1.0)
     share = config.fraction if fraction is None else fraction
     return share * (config.crush_empty_n + (config.crush_full_n - config.crush_empty_n) * fill)
 
 
 class GripCeiling:
-    """``closing_limit_ticks_per_s(time_s, shear_n, fz_n, rate_n_per_s)`` each tick; keeps when the
-    shear rate was last fast (for ``fast_fraction``)."""
+    """``max_command_ticks(time_s, load_n, fz_n, rate_n_per_s, position_ticks)`` each tick; keeps
+    when the shear rate was last fast (for ``fast_fraction``)."""
 
     def __init__(self, config: GripCeilingConfig) -> None:
         self.config = config
@@ -75,9 +84,10 @@ class GripCeiling:
             self._fast_until_s = float(time_s) + c.fast_hold_s
         return min(c.fast_fraction, c.fraction) if time_s <= self._fast_until_s else c.fraction
 
-    def closing_limit_ticks_per_s(self, time_s: float, shear_n: float, fz_n: float,
-                                  rate_n_per_s: Optional[float]) -> float:
-        """The fastest the command may close (ticks/s; negative: it must open that fast)."""
+    def max_command_ticks(self, time_s: float, load_n: float, fz_n: float, rate_n_per_s: Optional[float],
+                          position_ticks: float) -> float:
+        """The most closed command that keeps the grip under the ceiling (under ``position_ticks``
+        when the grasp is already above it: open)."""
         share = self.fraction(time_s, rate_n_per_s)
-        margin_n = ceiling_n(self.config, shear_n, fz_n, share) - float(fz_n)
-        return self.config.gain_ticks_per_s_per_n * margin_n
+        margin_n = ceiling_n(self.config, load_n, share) - float(fz_n)
+        return float(position_ticks) + margin_n / self.config.stiffness_n_per_tick
