@@ -41,11 +41,10 @@ def test_the_ceiling_follows_the_crush_line_through_the_fill_the_load_says():
     assert load_n(CUP, 0.0, -2.0, 1.0) == 0.0
     # on its side (gravity along x) the shear along x carries it all and the wedge's axis is level
     assert load_n(CUP, 1.2, 0.4, 4.0, g_x=1.0, g_y=0.0) == pytest.approx(1.2)
-    # the command may close as far as the margin left under the ceiling buys at the grasp's
-    # stiffness, from where the motor is (its lead over that position is grip still to come)
-    c, bound = ceiling_n(CUP, 2.0), GripCeiling(CUP).max_command_ticks
-    assert bound(0.0, 2.0, 3.0, None, 7400.0) == pytest.approx(7400.0 + (c - 3.0) / CUP.stiffness_n_per_tick)
-    assert bound(0.0, 0.5, 6.0, None, 7400.0) < 7400.0 < bound(0.0, 3.0, 2.0, None, 7400.0)  # over it: open
+    # under the ceiling the command may close in proportion to the margin, above it must open
+    c, limit = ceiling_n(CUP, 2.0), GripCeiling(CUP).closing_limit_ticks_per_s
+    assert limit(0.0, 2.0, 3.0, None) == pytest.approx(CUP.gain_ticks_per_s_per_n * (c - 3.0))
+    assert limit(0.0, 0.5, 6.0, None) < 0 < limit(0.0, 3.0, 2.0, None)
 
 
 def test_a_fast_shear_rate_lowers_the_share_for_the_hold_that_follows():
@@ -65,7 +64,7 @@ def test_a_fast_shear_rate_lowers_the_share_for_the_hold_that_follows():
     ({"fast_fraction": 0.0}, "fast_fraction"),
     ({"fast_rate_n_per_s": 0.0}, "fast_rate_n_per_s"), ({"fast_hold_s": -1.0}, "fast_hold_s"),
     ({"crush_full_n": 1.0}, "crush_full_n"), ({"wedge_deg": 90.0}, "wedge_deg"),
-    ({"capacity_kg": 0.0}, "capacity_kg"), ({"stiffness_n_per_tick": 0.0}, "stiffness_n_per_tick")])
+    ({"capacity_kg": 0.0}, "capacity_kg"), ({"gain_ticks_per_s_per_n": -1.0}, "gain_ticks_per_s_per_n")])
 def test_a_bad_calibration_is_refused_by_name(bad, match):
     with pytest.raises(ValueError, match=match):
         GripCeilingConfig(**bad)
@@ -123,7 +122,7 @@ def test_force_feedback_under_a_ceiling_keeps_the_normal_force_under_it():
     capped, ceilings = _grasp(ForceFeedback(dataclasses.replace(FF, grip_ceiling=CUP)))
     full_ceiling = CUP.fraction * CUP.crush_full_n
     assert max(free) > full_ceiling + 1.0  # the PID alone squeezes past 0.7 of the full cup's crush force
-    assert max(capped) < full_ceiling + 0.1  # the ceiling holds it there
+    assert max(capped) < full_ceiling + 0.25  # the ceiling holds it there, less the motor lag's overshoot
     assert all(f <= c + 0.25 for f, c in zip(capped, ceilings))  # ... at every fill on the way
     # and it still grips: the load needs W / (mu + tan(wedge)) = 3.7 N at a friction of 0.6
     assert capped[-1] > 0.9 * full_ceiling
@@ -138,4 +137,4 @@ def test_the_pair_under_a_ceiling_keeps_the_normal_force_under_it():
     free, _ = _grasp(GravityScaledPair(pair), step=run)
     capped, _ = _grasp(GravityScaledPair(dataclasses.replace(pair, grip_ceiling=CUP)), step=run)
     assert max(free) > CUP.fraction * CUP.crush_full_n + 1.0
-    assert max(capped) < CUP.fraction * CUP.crush_full_n + 0.1
+    assert max(capped) < CUP.fraction * CUP.crush_full_n + 0.25

@@ -153,15 +153,13 @@ class GripCeilingConfig:
     fast_fraction: Optional[float] = None
     fast_rate_n_per_s: float = 1.0
     fast_hold_s: float = 1.5
-    # the grasp's summed normal force per tick of closing past contact: the command's lead over the
-    # measured position (motor lag, the servo's droop) is grip still to come
-    stiffness_n_per_tick: float = 0.025
+    gain_ticks_per_s_per_n: float = 500.0  # closing rate per newton of margin left under the ceiling
 
     def __post_init__(self) -> None:
         _positive("crush_empty_n", self.crush_empty_n)
         _positive("capacity_kg", self.capacity_kg)
         _non_negative("object_mass_kg", self.object_mass_kg)
-        _positive("stiffness_n_per_tick", self.stiffness_n_per_tick)
+        _positive("gain_ticks_per_s_per_n", self.gain_ticks_per_s_per_n)
         if self.crush_full_n < self.crush_empty_n:
             raise ValueError(f"crush_full_n ({self.crush_full_n:g}) must be at least crush_empty_n"
                              f" ({self.crush_empty_n:g})")

@@ -108,10 +108,10 @@ class ForceFeedback:
         error = delta_fy + self.config.x_weight * delta_fx
         d_of = None if fast is None else fast[1] + self.config.x_weight * fast[0]
         u = self.pid.step(error, dt, d_of)  # dt is set: a full window holds at least two samples
-        limits = ceiling_limits(self.position_limits_ticks, self.ceiling, time_s, frame,
-                                math.hypot(delta_fx, delta_fy), position_ticks)
-        self.command_ticks = integrate_position(self.command_ticks, u, dt, self.config.output_scale, limits,
-                                                self.config.max_closing_rate_ticks_per_s)
+        cap = closing_cap(self.config.max_closing_rate_ticks_per_s, self.ceiling, time_s, frame,
+                          math.hypot(delta_fx, delta_fy))
+        self.command_ticks = integrate_position(self.command_ticks, u, dt, self.config.output_scale,
+                                                self.position_limits_ticks, cap)
         return ForceFeedbackOutput(float(time_s), self.command_ticks, True, delta_fx, delta_fy, error, u)
 
 
@@ -120,7 +120,8 @@ def integrate_position(position_ticks: float, u: float, dt: float, output_scale:
                        max_closing_rate_ticks_per_s: Optional[float] = None) -> float:
     """``position + output_scale * u * dt``, clamped to ``limits_ticks`` (the velocity-form update);
     with ``max_closing_rate_ticks_per_s``, the rate ``output_scale * u`` closes no faster than that
-    (what it asks beyond is dropped, not owed later; opening is not capped)."""
+    (what it asks beyond is dropped, not owed later; opening is not capped; a negative one opens the
+    hand at least that fast: the grip ceiling's answer to a grasp above it)."""
     rate_ticks_per_s = output_scale * u
     if max_closing_rate_ticks_per_s is not None:
         rate_ticks_per_s = min(rate_ticks_per_s, max_closing_rate_ticks_per_s)
@@ -128,17 +129,18 @@ def integrate_position(position_ticks: float, u: float, dt: float, output_scale:
     return min(max(position_ticks + rate_ticks_per_s * dt, low), high)
 
 
-def ceiling_limits(limits_ticks: tuple[float, float], ceiling: Optional[GripCeiling], time_s: float,
-                   frame: GraspFrame, rate_n_per_s: Optional[float], position_ticks: float,
-                   g_x: float = 0.0, g_y: float = 1.0) -> tuple[float, float]:
-    """The hand's limits with the grip ceiling's bound on the closed side (never past the open one);
-    ``g_x, g_y``: gravity's direction cosines in the grasp frame (upright 0, 1)."""
-    if ceiling is None:
-        return limits_ticks
-    low, high = limits_ticks
-    load = load_n(ceiling.config, frame.fx_n, frame.fy_n, frame.fz_n, g_x, g_y)
-    bound = ceiling.max_command_ticks(time_s, load, frame.fz_n, rate_n_per_s, position_ticks)
-    return low, max(low, min(high, bound))
+def closing_cap(max_closing_rate_ticks_per_s: Optional[float], ceiling: Optional[GripCeiling],
+                time_s: float, frame: GraspFrame, rate_n_per_s: Optional[float],
+                g_x: float = 0.0, g_y: float = 1.0) -> Optional[float]:
+    """The fastest the command may close this tick (ticks/s): the fixed cap, the grip ceiling's limit
+    (negative above the ceiling), the lower of the two, or None for neither. ``g_x, g_y``: gravity's
+    direction cosines in the grasp frame (upright 0, 1)."""
+    caps = [max_closing_rate_ticks_per_s]
+    if ceiling is not None:
+        load = load_n(ceiling.config, frame.fx_n, frame.fy_n, frame.fz_n, g_x, g_y)
+        caps.append(ceiling.closing_limit_ticks_per_s(time_s, load, frame.fz_n, rate_n_per_s))
+    caps = [c for c in caps if c is not None]
+    return min(caps) if caps else None
 
 
 def clamp_position(position_ticks: float, limits_ticks: tuple[float, float]) -> float:

@@ -46,9 +46,9 @@ from typing import Optional
 
 from control_pc.controllers.config import DEFAULT_POSITION_LIMITS_TICKS, GravityScaledConfig
 from control_pc.controllers.force_feedback import (
-    ceiling_limits,
     check_position_limits,
     clamp_position,
+    closing_cap,
     integrate_position,
 )
 from control_pc.controllers.grasp_frame import GraspFrame, ShearRate
@@ -127,9 +127,8 @@ class GravityScaledPair:
                 self.floor_ticks = self.command_ticks
             low = max(low, self.floor_ticks)
         rate_ticks = self.config.output_scale_x * out_x + self.config.output_scale * out_y
-        limits = ceiling_limits((low, high), self.ceiling, time_s, frame, math.hypot(delta_fx, delta_fy),
-                                position_ticks, math.cos(theta_x), math.cos(theta_y))
-        self.command_ticks = integrate_position(self.command_ticks, rate_ticks, dt, 1.0, limits,
-                                                self.config.max_closing_rate_ticks_per_s)
+        cap = closing_cap(self.config.max_closing_rate_ticks_per_s, self.ceiling, time_s, frame,
+                          math.hypot(delta_fx, delta_fy), math.cos(theta_x), math.cos(theta_y))
+        self.command_ticks = integrate_position(self.command_ticks, rate_ticks, dt, 1.0, (low, high), cap)
         return GravityScaledOutput(float(time_s), self.command_ticks, True, theta_x, theta_y, s_x, s_y,
                                    delta_fx, delta_fy, u_x, u_y, out_x, out_y, u)

@@ -3,20 +3,21 @@
 Not in the paper. Force feedback closes the hand for every newton of shear it feels, however hard
 the grasp already squeezes: on a weaker cup than the one it was tuned on, a heavy step of rice drives
 the summed normal force over the crush force before the fill has raised it (docs/robustness.md).
-The ceiling bounds the hand command so that the grip it leads to stays under a share of the crush
-force at the fill the grasp's load says:
+The ceiling slows the hand's closing as the grasp nears a share of the crush force at the fill
+the grasp's load says, and opens it above that:
 
     load_n     = g_x Fx + g_y (Fy + tan(wedge) Fz)   what the grasp carries against gravity
     fill       = (load_n / g - object_mass_kg) / capacity_kg, in [0, 1]
     ceiling_n  = share * (crush_empty_n + (crush_full_n - crush_empty_n) * fill)
-    command   <= position_ticks + (ceiling_n - Fz) / stiffness_n_per_tick
+    closing   <= gain_ticks_per_s_per_n * (ceiling_n - Fz)      ticks/s (negative: open)
 
 ``g_x, g_y`` are gravity's direction cosines along the grasp frame's x and y (upright 0 and 1: the
-shear along y and the wedge, the cup's taper along its axis, carry the weight).
-``position_ticks`` is the motor's measured position: the command's lead over it (the motor's lag
-while it closes, the servo's droop under load that its integral winds back) is grip still to come,
-so the bound is on where the command takes the grasp, not on where it is now. Above the ceiling
-the bound is under the position and the hand opens; nothing the PID asked beyond it is owed later.
+shear along y and the wedge, the cup's taper along its axis, carry the weight). What the PID asks
+beyond the bound is dropped, not owed later, as under ``max_closing_rate_ticks_per_s``.
+
+(A bound on the command itself, the measured position plus the margin over the grasp's stiffness,
+counts the servo's droop as grip to come and binds 1-1.5 N lower on a full cup: it settled 5 more of
+40 heavy steps late on sweep seed 1, docs/robustness.md.)
 
 The crush line, capacity, wedge and stiffness are the object's and the hand's calibration
 (``GripCeilingConfig``); the fingertips' forces are what they read, so a fingertip that under-reads
@@ -35,7 +36,7 @@ Example:
 >>> load = load_n(c, fx_n=0.0, fy_n=1.5, fz_n=7.0)   # upright: about 300 g carried
 >>> round(ceiling_n(c, load), 2)                     # 0.7 of the full cup's crush force
 6.21
->>> GripCeiling(c).max_command_ticks(0.0, load, fz_n=7.0, rate_n_per_s=0.1, position_ticks=7500) < 7500
+>>> GripCeiling(c).closing_limit_ticks_per_s(0.0, load, fz_n=7.0, rate_n_per_s=0.1) < 0   # over it: open
 True
 """
 
@@ -66,7 +67,7 @@ def ceiling_n(config: GripCeilingConfig, load_n: float, fraction: Optional[float
 
 
 class GripCeiling:
-    """``max_command_ticks(time_s, load_n, fz_n, rate_n_per_s, position_ticks)`` each tick; keeps
+    """``closing_limit_ticks_per_s(time_s, load_n, fz_n, rate_n_per_s)`` each tick; keeps
     when the shear rate was last fast (for ``fast_fraction``)."""
 
     def __init__(self, config: GripCeilingConfig) -> None:
@@ -84,10 +85,9 @@ class GripCeiling:
             self._fast_until_s = float(time_s) + c.fast_hold_s
         return min(c.fast_fraction, c.fraction) if time_s <= self._fast_until_s else c.fraction
 
-    def max_command_ticks(self, time_s: float, load_n: float, fz_n: float, rate_n_per_s: Optional[float],
-                          position_ticks: float) -> float:
-        """The most closed command that keeps the grip under the ceiling (under ``position_ticks``
-        when the grasp is already above it: open)."""
+    def closing_limit_ticks_per_s(self, time_s: float, load_n: float, fz_n: float,
+                                  rate_n_per_s: Optional[float]) -> float:
+        """The fastest the command may close (ticks/s; negative: it must open that fast)."""
         share = self.fraction(time_s, rate_n_per_s)
         margin_n = ceiling_n(self.config, load_n, share) - float(fz_n)
-        return float(position_ticks) + margin_n / self.config.stiffness_n_per_tick
+        return self.config.gain_ticks_per_s_per_n * margin_n
