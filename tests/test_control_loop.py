@@ -38,16 +38,16 @@ def test_a_loop_waiting_for_its_first_readings_holds_without_a_warning(caplog):
     api = WorldAPI(World(load_world_params()))
     tips = LockstepFingertips(api, oracle=True, render=False, latency_ticks=2)
     rig = LockstepRig(api, tips, Ramp(), LoopConfig(max_reading_age_s=0.05))
-    with caplog.at_level("INFO", logger="control_pc.control.loop"):
+    with caplog.at_level("DEBUG", logger="control_pc.control.loop"):
         records = rig.run(0.2)
     assert records[0].stale and not records[-1].stale  # held until the first readings came
     start = [r for r in caplog.records if "readings refused" in r.getMessage()]
-    assert len(start) == 1 and start[0].levelname == "INFO"  # starting, not losing its sensors
+    assert len(start) == 1 and start[0].levelname == "DEBUG"  # starting, not losing its sensors
     assert len(rig.loop.stale_events) == 1  # ... and still recorded
     tips.kill("ring")
     tips.kill("little")
     caplog.clear()
-    with caplog.at_level("INFO", logger="control_pc.control.loop"):
+    with caplog.at_level("DEBUG", logger="control_pc.control.loop"):
         rig.run(0.2)
     lost = [r for r in caplog.records if "readings refused" in r.getMessage()]
     assert len(lost) == 1 and lost[0].levelname == "WARNING"  # once they came, losing them warns

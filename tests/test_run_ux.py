@@ -38,7 +38,7 @@ def test_stale_events_are_grouped_into_one_line_with_the_time_in_the_trial(caplo
     loop_log = logging.getLogger("control_pc.control.loop")
     loop_log.addFilter(digest)
     try:
-        with caplog.at_level(logging.INFO):
+        with caplog.at_level(logging.DEBUG):
             for i in range(26):
                 clock[0] = i * 0.9
                 context["t"] = 1.0 + i * 0.3
@@ -47,14 +47,17 @@ def test_stale_events_are_grouped_into_one_line_with_the_time_in_the_trial(caplo
                                  1000.0 + i, why)
                 loop_log.info("readings fresh again at t=%.3f s; control resumes", 1000.1 + i)
             loop_log.info("something else")
+            loop_log.debug("readings refused at t=%.3f s: %s; holding the hand, stopping the arm", 0.017,
+                           "sensor 'index' (x): no reading yet")  # a loop's start: passed on, not counted
             digest.flush()
     finally:
         loop_log.removeFilter(digest)
-    lines = [r.getMessage() for r in caplog.records]
+    lines = [r.getMessage() for r in caplog.records if r.levelno >= logging.INFO]
     assert not any(line.startswith(("readings refused", "readings fresh")) for line in lines)
     grouped = [line for line in lines if "readings refused" in line]
     assert len(grouped) == 3  # at 10 s, at 20 s of the wall clock, and the rest at flush()
     assert grouped[0].startswith("step-100g-1: readings refused")
+    assert [r.levelno for r in caplog.records if "no reading yet" in r.getMessage()] == [logging.DEBUG]
     counts = [int(line.split("refused ")[1].split(" time")[0]) for line in grouped]
     assert counts == [13, 12, 1]
     assert "between 1.0 and 4.6 s into the trial" in grouped[0] and "at 8.5 s into" in grouped[2]

@@ -151,7 +151,7 @@ class ControlLoop:
     def _hold(self, why: str, now_s: float) -> None:
         if not self._was_stale:
             # before any fingertip's first reading the loop is starting, not losing its sensors
-            log.log(logging.WARNING if self._seen else logging.INFO,
+            log.log(logging.WARNING if self._seen else logging.DEBUG,
                     "readings refused at t=%.3f s: %s; holding the hand, stopping the arm", now_s, why)
             self.stale_events.append((now_s, why))
         self._was_stale = True

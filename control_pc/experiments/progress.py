@@ -110,8 +110,8 @@ class StaleDigest(logging.Filter):
         msg = record.getMessage()
         if msg.startswith(RESUMED):
             return False
-        if not msg.startswith(REFUSED):
-            return True
+        if not msg.startswith(REFUSED) or record.levelno < logging.WARNING:
+            return True  # a loop's hold before its first readings is its start, not a loss
         trial, t_s = self.context()
         if self.count and trial != self.trial:
             self.flush()
