@@ -12,13 +12,21 @@ from control_pc.controllers.config import (
     GravityScaledConfig,
     GripCeilingConfig,
     PIDGains,
+    SlipFloorConfig,
     load_gains,
 )
 from control_pc.controllers.force_feedback import ForceFeedback
 from control_pc.controllers.grasp_frame import GraspFrame
 from control_pc.controllers.gravity import upright_rotation
 from control_pc.controllers.gravity_scaled import GravityScaledPair
-from control_pc.controllers.grip_ceiling import G_M_S2, GripCeiling, ceiling_n, load_n
+from control_pc.controllers.grip_ceiling import (
+    G_M_S2,
+    GripCeiling,
+    ceiling_n,
+    load_n,
+    opening_limit_ticks_per_s,
+    slip_floor_n,
+)
 from microtac_farm.common.errors import ConfigError
 
 CUP = GripCeilingConfig(fraction=0.7)
@@ -138,3 +146,39 @@ def test_the_pair_under_a_ceiling_keeps_the_normal_force_under_it():
     capped, _ = _grasp(GravityScaledPair(dataclasses.replace(pair, grip_ceiling=CUP)), step=run)
     assert max(free) > CUP.fraction * CUP.crush_full_n + 1.0
     assert max(capped) < CUP.fraction * CUP.crush_full_n + 0.25
+
+
+def test_the_slip_floor_holds_the_shear_felt_at_the_lowest_friction():
+    floor = SlipFloorConfig(friction=0.4, margin=1.25)
+    assert slip_floor_n(floor, 0.3, -0.4) == pytest.approx(1.25 * 0.5 / 0.4)  # any direction of shear
+    assert opening_limit_ticks_per_s(floor, 0.0, 1.0, 5.0) == pytest.approx(500.0 * (3.125 - 5.0))
+    assert opening_limit_ticks_per_s(floor, 0.0, 1.0, 2.0) > 0  # under the floor: close
+    with pytest.raises(ValueError, match="margin"):
+        SlipFloorConfig(margin=0.9)
+    with pytest.raises(ValueError, match="friction"):
+        SlipFloorConfig(friction=0.0)
+
+
+def _rice_poured_out(t):  # 300 g in the cup, 200 g of it poured out over 1 s
+    return G_M_S2 * (0.31 - 0.2 * min(max((t - 1.0) / 1.0, 0.0), 1.0))
+
+
+def test_force_feedback_over_a_slip_floor_gives_back_no_grip_the_shear_still_needs():
+    floor = SlipFloorConfig(friction=0.4, margin=1.25)
+
+    def run(config):
+        grasp, fz, floors = _Grasp(_rice_poured_out), [], []
+        grasp.position = 7200.0 + 6.5 / grasp.STIFFNESS_N_PER_TICK  # the full cup's grip
+        grasp.move(grasp.position)
+        ff = ForceFeedback(config)
+        for i in range(240):
+            frame = grasp.frame(i / 60)
+            grasp.move(ff.step(i / 60, frame, grasp.position).position_ticks)
+            fz.append(grasp.fz_n)
+            floors.append(slip_floor_n(floor, frame.fx_n, frame.fy_n))
+        return fz, floors
+
+    free, floors = run(FF)
+    assert free[-1] < floors[-1] - 1.0  # the PID gives back the grip as the shear goes, past the floor
+    held, floors = run(dataclasses.replace(FF, slip_floor=floor))
+    assert held[-1] > floors[-1] - 0.25 and held[-1] > free[-1] + 1.0

@@ -174,6 +174,23 @@ class GripCeilingConfig:
 
 
 @dataclass(frozen=True)
+class SlipFloorConfig:
+    """The slip floor (``control_pc.controllers.grip_ceiling.slip_floor_n``): the grasp opens no
+    further than the normal force that holds the shear it feels at the lowest friction it may meet,
+    times a margin."""
+
+    friction: float = 0.4  # the lowest fingertip-object friction coefficient expected
+    margin: float = 1.25
+    gain_ticks_per_s_per_n: float = 500.0  # opening rate per newton of grip left over the floor
+
+    def __post_init__(self) -> None:
+        _positive("friction", self.friction)
+        _positive("gain_ticks_per_s_per_n", self.gain_ticks_per_s_per_n)
+        if self.margin < 1:
+            raise ValueError(f"margin must be at least 1, got {self.margin!r}")
+
+
+@dataclass(frozen=True)
 class ForceFeedbackConfig:
     """Experiment 1 (static robot): PID on the rate of change of summed y-shear (Appendix C)."""
 
@@ -190,6 +207,8 @@ class ForceFeedbackConfig:
     max_closing_rate_ticks_per_s: Optional[float] = None
     # not the paper's: a ceiling on the normal force from the object's crush line (None: none)
     grip_ceiling: Optional[GripCeilingConfig] = None
+    # not the paper's: a floor on the normal force from the shear felt and the lowest friction (None: none)
+    slip_floor: Optional[SlipFloorConfig] = None
 
     def __post_init__(self) -> None:
         _positive("window_s", self.window_s)
@@ -224,6 +243,8 @@ class GravityScaledConfig:
     max_closing_rate_ticks_per_s: Optional[float] = None
     # not the paper's: a ceiling on the normal force from the object's crush line (None: none)
     grip_ceiling: Optional[GripCeilingConfig] = None
+    # not the paper's: a floor on the normal force from the shear felt and the lowest friction (None: none)
+    slip_floor: Optional[SlipFloorConfig] = None
 
     def __post_init__(self) -> None:
         _positive("window_s", self.window_s)

@@ -49,9 +49,9 @@ import math
 from dataclasses import dataclass
 from typing import Optional
 
-from control_pc.controllers.config import DEFAULT_POSITION_LIMITS_TICKS, ForceFeedbackConfig
+from control_pc.controllers.config import DEFAULT_POSITION_LIMITS_TICKS, ForceFeedbackConfig, SlipFloorConfig
 from control_pc.controllers.grasp_frame import GraspFrame, ShearRate
-from control_pc.controllers.grip_ceiling import GripCeiling, load_n
+from control_pc.controllers.grip_ceiling import GripCeiling, load_n, opening_limit_ticks_per_s
 from control_pc.controllers.pid import PID
 
 
@@ -111,18 +111,24 @@ class ForceFeedback:
         cap = closing_cap(self.config.max_closing_rate_ticks_per_s, self.ceiling, time_s, frame,
                           math.hypot(delta_fx, delta_fy))
         self.command_ticks = integrate_position(self.command_ticks, u, dt, self.config.output_scale,
-                                                self.position_limits_ticks, cap)
+                                                self.position_limits_ticks, cap,
+                                                slip_floor_rate(self.config.slip_floor, frame))
         return ForceFeedbackOutput(float(time_s), self.command_ticks, True, delta_fx, delta_fy, error, u)
 
 
 def integrate_position(position_ticks: float, u: float, dt: float, output_scale: float,
                        limits_ticks: tuple[float, float],
-                       max_closing_rate_ticks_per_s: Optional[float] = None) -> float:
+                       max_closing_rate_ticks_per_s: Optional[float] = None,
+                       min_rate_ticks_per_s: Optional[float] = None) -> float:
     """``position + output_scale * u * dt``, clamped to ``limits_ticks`` (the velocity-form update);
     with ``max_closing_rate_ticks_per_s``, the rate ``output_scale * u`` closes no faster than that
     (what it asks beyond is dropped, not owed later; opening is not capped; a negative one opens the
-    hand at least that fast: the grip ceiling's answer to a grasp above it)."""
+    hand at least that fast: the grip ceiling's answer to a grasp above it). ``min_rate_ticks_per_s``
+    bounds the rate from below (the slip floor's: open no faster, or close at least that fast);
+    the closing cap wins where the two cross."""
     rate_ticks_per_s = output_scale * u
+    if min_rate_ticks_per_s is not None:
+        rate_ticks_per_s = max(rate_ticks_per_s, min_rate_ticks_per_s)
     if max_closing_rate_ticks_per_s is not None:
         rate_ticks_per_s = min(rate_ticks_per_s, max_closing_rate_ticks_per_s)
     low, high = limits_ticks
@@ -141,6 +147,11 @@ def closing_cap(max_closing_rate_ticks_per_s: Optional[float], ceiling: Optional
         caps.append(ceiling.closing_limit_ticks_per_s(time_s, load, frame.fz_n, rate_n_per_s))
     caps = [c for c in caps if c is not None]
     return min(caps) if caps else None
+
+
+def slip_floor_rate(floor: Optional[SlipFloorConfig], frame: GraspFrame) -> Optional[float]:
+    """The slip floor's lower bound on the command's rate this tick (ticks/s), or None without one."""
+    return None if floor is None else opening_limit_ticks_per_s(floor, frame.fx_n, frame.fy_n, frame.fz_n)
 
 
 def clamp_position(position_ticks: float, limits_ticks: tuple[float, float]) -> float:

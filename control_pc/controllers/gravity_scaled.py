@@ -50,6 +50,7 @@ from control_pc.controllers.force_feedback import (
     clamp_position,
     closing_cap,
     integrate_position,
+    slip_floor_rate,
 )
 from control_pc.controllers.grasp_frame import GraspFrame, ShearRate
 from control_pc.controllers.gravity import Orientation, gravity_angles, scale
@@ -129,6 +130,7 @@ class GravityScaledPair:
         rate_ticks = self.config.output_scale_x * out_x + self.config.output_scale * out_y
         cap = closing_cap(self.config.max_closing_rate_ticks_per_s, self.ceiling, time_s, frame,
                           math.hypot(delta_fx, delta_fy), math.cos(theta_x), math.cos(theta_y))
-        self.command_ticks = integrate_position(self.command_ticks, rate_ticks, dt, 1.0, (low, high), cap)
+        self.command_ticks = integrate_position(self.command_ticks, rate_ticks, dt, 1.0, (low, high), cap,
+                                                slip_floor_rate(self.config.slip_floor, frame))
         return GravityScaledOutput(float(time_s), self.command_ticks, True, theta_x, theta_y, s_x, s_y,
                                    delta_fx, delta_fy, u_x, u_y, out_x, out_y, u)

@@ -29,9 +29,21 @@ once (a step of rice: 2-6 N/s of shear) drives the normal force by the PID's ove
 what holds the load, so its ceiling can sit low; a load that arrives slowly (a ramp: under 0.5 N/s)
 is held to the paper's 0.25 N/s by the grip itself, which rises with the load and needs the room.
 
+**The slip floor** (``SlipFloorConfig``, its own key) is the ceiling's counterpart: the hand opens no
+faster than ``gain_ticks_per_s_per_n`` times the grip left over
+
+    floor_n = margin * |(Fx, Fy)| / friction
+
+the normal force that holds the shear the fingertips feel at the lowest friction expected, and
+closes by as much under it. Tilted, the cup's wedge no longer carries its weight and the shear
+carries it all: as the rice pours out the pair gives back grip for the shear that goes, faster than
+the load on friction falls, and the cup slides out. While it slides the shear is the friction,
+``mu Fz``, so the floor is ``margin mu / friction`` of Fz: over it on any surface rougher than
+``friction / margin``, and the hand closes. Where floor and ceiling cross, the ceiling wins.
+
 Example:
 
->>> from control_pc.controllers.config import GripCeilingConfig
+>>> from control_pc.controllers.config import GripCeilingConfig, SlipFloorConfig
 >>> c = GripCeilingConfig(fraction=0.7)
 >>> load = load_n(c, fx_n=0.0, fy_n=1.5, fz_n=7.0)   # upright: about 300 g carried
 >>> round(ceiling_n(c, load), 2)                     # 0.7 of the full cup's crush force
@@ -45,7 +57,7 @@ from __future__ import annotations
 import math
 from typing import Optional
 
-from control_pc.controllers.config import GripCeilingConfig
+from control_pc.controllers.config import GripCeilingConfig, SlipFloorConfig
 
 G_M_S2 = 9.81
 
@@ -91,3 +103,13 @@ class GripCeiling:
         share = self.fraction(time_s, rate_n_per_s)
         margin_n = ceiling_n(self.config, load_n, share) - float(fz_n)
         return self.config.gain_ticks_per_s_per_n * margin_n
+
+
+def slip_floor_n(config: SlipFloorConfig, fx_n: float, fy_n: float) -> float:
+    """The normal force that holds the shear felt at the config's friction, times its margin."""
+    return config.margin * math.hypot(float(fx_n), float(fy_n)) / config.friction
+
+
+def opening_limit_ticks_per_s(config: SlipFloorConfig, fx_n: float, fy_n: float, fz_n: float) -> float:
+    """The fastest the command may open (a negative rate, ticks/s; positive: it must close that fast)."""
+    return config.gain_ticks_per_s_per_n * (slip_floor_n(config, fx_n, fy_n) - float(fz_n))
