@@ -54,6 +54,16 @@ force_feedback:
   # No cap on the closing rate here (max_closing_rate_ticks_per_s): 800 ticks/s, tuned on sweep
   # seed 1, passed 31 of 40 on seed 3 against 32 without it, and settles the 300 g step later
   # (docs/robustness.md).
+  # Not in the paper: a ceiling on the normal force from the cup's crush line (docs/robustness.md,
+  # control_pc/controllers/grip_ceiling.py). The cup's calibration is the world's nominal cup (crush
+  # 1.8 N empty, 9.0 N full at 300 g of rice, 10 g, a 12 deg wedge); a real cup's comes from a force
+  # gauge. The grasp may use 0.9 of the crush force, and 0.75 for 1.5 s after a shear rate over
+  # 1 N/s: a step of rice drives the grip by the PID's overshoot far past what holds it, and a cup
+  # 25 % weaker than calibrated crushes there; a ramp needs its grip to stay under 0.25 N/s. Tuned on
+  # sweep seeds 1-3 (0.7, 0.75, 0.8 throughout; 0.9 / 0.75).
+  grip_ceiling:
+    fraction: 0.9
+    fast_fraction: 0.75
 
 # Experiment 2, moving robot (column "Experiment 2").
 gravity_scaled:
@@ -94,6 +104,16 @@ gravity_scaled:
   # (sweep seed 1: 500 slips, 1000 still crushes); on exp2's sweep seed 3, which no tuning used,
   # 6 of 10 pours pass with it against 4 without.
   max_closing_rate_ticks_per_s: 800
+  # Not in the paper: the same ceiling (docs/robustness.md), 0.75 of the crush force throughout: as
+  # the pour empties the cup the crush force falls with the fill faster than the pair gives the grip
+  # back. And a slip floor: the hand opens no further than 1.25 x the grip that holds the shear felt
+  # at a friction of 0.4 (the world's 0.6, 25 % less, and some): tilted, the wedge no longer carries
+  # the cup and the shear carries it all. Tuned on sweep seed 1 (ceilings 0.75, 0.8, 0.9 / 0.75,
+  # with and without the floor).
+  grip_ceiling:
+    fraction: 0.75
+  slip_floor:
+    friction: 0.4
 
 # Experiment 3, leader-follower (column "Experiment 3"): v = k0 |F| F / F_max.
 leader_follower:

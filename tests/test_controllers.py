@@ -24,10 +24,12 @@ from control_pc.controllers import (
     GraspFrame,
     GravityScaledConfig,
     GravityScaledPair,
+    GripCeilingConfig,
     LeaderFollower,
     LeaderFollowerConfig,
     PIDGains,
     ShearRate,
+    SlipFloorConfig,
     default_gains_path,
     gravity_angles,
     load_gains,
@@ -743,7 +745,14 @@ def test_gains_file_holds_the_papers_table():
     paper_kd = dataclasses.replace(gains.force_feedback.pid, kd=0.01)
     assert dataclasses.replace(gains.force_feedback, window_s=50 / 60, output_scale=1.0,
                                pid=paper_kd, derivative_window_s=None,
-                               max_closing_rate_ticks_per_s=None) == defaults.force_feedback
+                               max_closing_rate_ticks_per_s=None,
+                               grip_ceiling=None) == defaults.force_feedback
+    # ... a ceiling from the nominal cup's crush line: 0.9 of it, 0.75 after a fast shear rate
+    ceiling = gains.force_feedback.grip_ceiling
+    assert (ceiling.fraction, ceiling.fast_fraction) == (0.9, 0.75)
+    assert dataclasses.replace(ceiling, fraction=1.0, fast_fraction=None) == GripCeilingConfig()
+    assert (ceiling.crush_empty_n, ceiling.crush_full_n) == (1.8, 9.0)
+    assert gains.force_feedback.slip_floor is None
     # ... and no cap on the closing rate in exp1 (docs/robustness.md: it did not pass more on a fresh seed)
     assert gains.force_feedback.max_closing_rate_ticks_per_s is None
     assert (gains.force_feedback.window_s, gains.force_feedback.output_scale) == (0.25, 3.0)
@@ -757,7 +766,11 @@ def test_gains_file_holds_the_papers_table():
     pair_tuned = gains.gravity_scaled
     assert dataclasses.replace(pair_tuned, window_s=50 / 60, output_scale=1.0, output_scale_x=1.0,
                                floor_at_start=False, pid_y=dataclasses.replace(pair_tuned.pid_y, kd=0.01),
-                               max_closing_rate_ticks_per_s=None) == defaults.gravity_scaled
+                               max_closing_rate_ticks_per_s=None, grip_ceiling=None,
+                               slip_floor=None) == defaults.gravity_scaled
+    # ... with the same cup's ceiling at 0.75 throughout and a slip floor at a friction of 0.4
+    assert pair_tuned.grip_ceiling == GripCeilingConfig(fraction=0.75)
+    assert pair_tuned.slip_floor == SlipFloorConfig(friction=0.4)
     # ... and the pair closes the hand at most 800 ticks/s (its fill is a step; docs/robustness.md)
     assert pair_tuned.max_closing_rate_ticks_per_s == 800.0
     assert defaults.gravity_scaled.max_closing_rate_ticks_per_s is None

@@ -26,8 +26,10 @@ from control_pc.controllers.config import (
     ForceFeedbackConfig,
     GentleGraspConfig,
     GravityScaledConfig,
+    GripCeilingConfig,
     LeaderFollowerConfig,
     PIDGains,
+    SlipFloorConfig,
     default_gains_path,
     load_gains,
 )
@@ -44,6 +46,7 @@ from control_pc.controllers.gravity import (
     upright_rotation,
 )
 from control_pc.controllers.gravity_scaled import GravityScaledOutput, GravityScaledPair
+from control_pc.controllers.grip_ceiling import GripCeiling
 from control_pc.controllers.leader_follower import (
     LeaderFollower,
     LeaderFollowerOutput,
@@ -69,11 +72,14 @@ __all__ = [
     "GravityScaledConfig",
     "GravityScaledOutput",
     "GravityScaledPair",
+    "GripCeiling",
+    "GripCeilingConfig",
     "LeaderFollower",
     "LeaderFollowerConfig",
     "LeaderFollowerOutput",
     "PIDGains",
     "ShearRate",
+    "SlipFloorConfig",
     "as_rotation",
     "default_gains_path",
     "follow_velocity",
