@@ -6,6 +6,9 @@ from __future__ import annotations
 import csv
 import json
 import os
+import signal
+import subprocess
+import time
 
 import pytest
 
@@ -13,6 +16,7 @@ from control_pc.cli import main
 from control_pc.experiments import sweep
 from microtac_farm.common.errors import ConfigError
 from microtac_farm.sim.world.params import WorldParams, load_world_params
+from tests.helpers import PYTHON
 
 
 def test_the_sample_is_seeded_and_within_its_ranges():
@@ -147,3 +151,54 @@ def test_a_tiny_sweep_writes_its_tables_and_heat_map(tmp_path):
     passed = sum(c["passed"] == "True" for c in cases)
     assert (code == 0) == (passed == 2)
     assert json.loads((folder / "config.json").read_text())["seed"] == 5
+
+
+def _processes_with(marker: str) -> list[int]:
+    found = []
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry}/environ", "rb") as fh:
+                if f"MICROTAC_TEST_MARK={marker}".encode() in fh.read().split(b"\0"):
+                    found.append(int(entry))
+        except OSError:
+            continue
+    return found
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_a_terminated_sweep_stops_its_workers_and_keeps_the_cases_it_finished(tmp_path):
+    marker = f"sweep-{os.getpid()}-{time.monotonic_ns()}"
+    env = dict(os.environ, MICROTAC_TEST_MARK=marker)
+    proc = subprocess.Popen([PYTHON, "-m", "control_pc.cli", "sweep", "exp1", "--cases", "8", "--inputs",
+                             "step", "--workers", "2", "--seed", "5", "--out", str(tmp_path)],
+                            env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        _terminate_and_check(proc, marker, tmp_path)
+    finally:  # whatever failed, leave no process behind
+        for pid in _processes_with(marker):
+            os.kill(pid, signal.SIGKILL)
+
+
+def _terminate_and_check(proc, marker, tmp_path):
+    deadline = time.monotonic() + 240
+    jsonl = None
+    while time.monotonic() < deadline:  # until a case has finished and written its line
+        found = list(tmp_path.glob("sweep/*/cases.jsonl"))
+        if found and found[0].read_text().strip():
+            jsonl = found[0]
+            break
+        time.sleep(0.2)
+    assert jsonl is not None, "no case finished"
+    assert len(_processes_with(marker)) >= 3  # the sweep and its two workers
+    proc.terminate()
+    out, _ = proc.communicate(timeout=60)
+    assert proc.returncode == 130, out
+    assert "interrupted after" in out
+    time.sleep(1.0)
+    assert _processes_with(marker) == []  # no worker outlives it
+    finished = [json.loads(line) for line in jsonl.read_text().splitlines()]
+    assert 1 <= len(finished) < 8 and all("passed" in r for r in finished)
+    assert (jsonl.parent / "summary.md").is_file()  # the finished cases are summarised

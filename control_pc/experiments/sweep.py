@@ -155,10 +155,17 @@ def _local(job: Callable, cases: list[dict], workers: int) -> Iterable[dict]:
     import multiprocessing
 
     # spawn: each case a fresh interpreter, none inheriting another's threads (ONNX Runtime's)
-    with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
+    try:
         futures = [pool.submit(job, c) for c in cases]
         for f in as_completed(futures):
             yield f.result()
+    except BaseException:  # interrupted, or the caller stopped early: stop the cases under way too
+        for process in multiprocessing.active_children():
+            process.terminate()
+        raise
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
 
 
 def _dask(job: Callable, cases: list[dict], address: Optional[str]) -> Iterable[dict]:
@@ -411,15 +418,30 @@ def run_sweep(args) -> int:
         results = _dask(job, cases, args.address)
     else:
         results = _ray(job, cases, args.address)
-    rows = []
-    with open(folder / "cases.jsonl", "w") as out, tqdm(total=len(cases), desc=f"sweep {args.exp}",
-                                                         unit="case") as bar:
-        for r in results:
-            rows.append(r)
-            out.write(json.dumps(r, default=_plain) + "\n")
-            out.flush()
-            bar.update()
-            bar.set_postfix_str(f"{sum(1 for x in rows if x['passed'])}/{len(rows)} passed")
+    from control_pc.experiments.runner import _interrupts_raise
+
+    rows, interrupted = [], False
+    restore = _interrupts_raise()  # SIGTERM ends the sweep as Ctrl-C does: the cases under way stop
+    try:
+        with open(folder / "cases.jsonl", "w") as out, tqdm(total=len(cases), desc=f"sweep {args.exp}",
+                                                             unit="case") as bar:
+            for r in results:
+                rows.append(r)
+                out.write(json.dumps(r, default=_plain) + "\n")
+                out.flush()
+                bar.update()
+                bar.set_postfix_str(f"{sum(1 for x in rows if x['passed'])}/{len(rows)} passed")
+    except KeyboardInterrupt:
+        interrupted = True
+        if hasattr(results, "close"):
+            results.close()  # the local backend's workers are stopped, not waited for
+    finally:
+        restore()
+    if interrupted:
+        print(f"sweep {args.exp}: interrupted after {len(rows)} of {len(cases)} cases; the finished ones"
+              f" are in {folder}/")
+        if not rows:
+            return 130
     rows.sort(key=lambda r: r["case"])
     bins = binned_pass_rates(rows, args.exp, args.bins, args.spread)
     write_csv(folder / "cases.csv", rows)
@@ -436,6 +458,8 @@ def run_sweep(args) -> int:
     print((folder / "summary.md").read_text())
     print(f"wrote {folder}/ (config.json, cases.jsonl, cases.csv, pass_rates.csv, pass_rates.png,"
           " pass_rates_pairs.csv, pass_rates_pairs.png, summary.md)")
+    if interrupted:
+        return 130
     return 0 if passed == len(rows) else 1
 
 
