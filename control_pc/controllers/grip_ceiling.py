@@ -15,13 +15,9 @@ the grasp's load says, and opens it above that:
 shear along y and the wedge, the cup's taper along its axis, carry the weight). What the PID asks
 beyond the bound is dropped, not owed later, as under ``max_closing_rate_ticks_per_s``.
 
-(A bound on the command itself, the measured position plus the margin over the grasp's stiffness,
-counts the servo's droop as grip to come and binds 1-1.5 N lower on a full cup: it settled 5 more of
-40 heavy steps late on sweep seed 1, docs/robustness.md.)
-
-The crush line, capacity, wedge and stiffness are the object's and the hand's calibration
-(``GripCeilingConfig``); the fingertips' forces are what they read, so a fingertip that under-reads
-the shear under-estimates the fill and lowers the ceiling, never raises it.
+The crush line, capacity and wedge are the object's calibration (``GripCeilingConfig``); the
+fingertips' forces are what they read, so a fingertip that under-reads the shear under-estimates
+the fill and lowers the ceiling, never raises it.
 
 **The share.** ``fraction`` throughout; with ``fast_fraction``, that lower share while the shear
 rate has been over ``fast_rate_n_per_s`` within the last ``fast_hold_s``. A load that arrives at
