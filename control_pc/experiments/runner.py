@@ -360,7 +360,7 @@ def run_experiment(args) -> int:
     loop_log = logging.getLogger("control_pc.control.loop")
     loop_log.addFilter(digest)
     interrupted = rig_closed = False
-    restore = _interrupts_raise()
+    restore = interrupts_raise()
     try:
         if args.record:
             from control_pc.replay.record import RunRecording, save_references
@@ -489,7 +489,7 @@ def _since(rig, start_s: float) -> float:
         return float("nan")
 
 
-def _interrupts_raise():
+def interrupts_raise():
     """SIGTERM to the run ends it as Ctrl-C does (KeyboardInterrupt in the main thread: the finished
     trials are summarised, every child stopped). Returns what restores the previous handlers."""
     if threading.current_thread() is not threading.main_thread():

@@ -418,10 +418,10 @@ def run_sweep(args) -> int:
         results = _dask(job, cases, args.address)
     else:
         results = _ray(job, cases, args.address)
-    from control_pc.experiments.runner import _interrupts_raise
+    from control_pc.experiments.runner import interrupts_raise
 
     rows, interrupted = [], False
-    restore = _interrupts_raise()  # SIGTERM ends the sweep as Ctrl-C does: the cases under way stop
+    restore = interrupts_raise()  # SIGTERM ends the sweep as Ctrl-C does: the cases under way stop
     try:
         with open(folder / "cases.jsonl", "w") as out, tqdm(total=len(cases), desc=f"sweep {args.exp}",
                                                              unit="case") as bar:
