@@ -191,6 +191,31 @@ class SlipFloorConfig:
 
 
 @dataclass(frozen=True)
+class RateAllowanceConfig:
+    """The rate allowance (``control_pc.controllers.rate_allowance``): under slow loading the hand
+    closes for the shear rate above an allowance that adapts until the rate sits at ``target_n_per_s``,
+    instead of for all of it: a ramp of load spends the rate it may have (the paper's 0.25 N/s) before
+    it spends grip."""
+
+    target_n_per_s: float = 0.18  # the shear rate a slow load is let to rise at (the paper's limit: 0.25)
+    on_n_per_s: float = 0.05  # the allowance adapts while the rate is over this (the settling band)...
+    fast_n_per_s: float = 1.0  # ... and under this; a faster rate (a step) clears it for hold_s
+    hold_s: float = 1.5
+    adapt_s: float = 0.5  # the allowance moves by (target - rate) / adapt_s per second
+    decay_s: float = 0.3  # time constant of its fall while the rate is under on_n_per_s
+
+    def __post_init__(self) -> None:
+        _positive("target_n_per_s", self.target_n_per_s)
+        _non_negative("on_n_per_s", self.on_n_per_s)
+        if not self.on_n_per_s < self.target_n_per_s < self.fast_n_per_s:
+            raise ValueError(f"rate allowance: on_n_per_s ({self.on_n_per_s:g}) < target_n_per_s"
+                             f" ({self.target_n_per_s:g}) < fast_n_per_s ({self.fast_n_per_s:g}) is required")
+        _non_negative("hold_s", self.hold_s)
+        _positive("adapt_s", self.adapt_s)
+        _positive("decay_s", self.decay_s)
+
+
+@dataclass(frozen=True)
 class ForceFeedbackConfig:
     """Experiment 1 (static robot): PID on the rate of change of summed y-shear (Appendix C)."""
 
@@ -209,6 +234,9 @@ class ForceFeedbackConfig:
     grip_ceiling: Optional[GripCeilingConfig] = None
     # not the paper's: a floor on the normal force from the shear felt and the lowest friction (None: none)
     slip_floor: Optional[SlipFloorConfig] = None
+    # not the paper's: under slow loading, close only for the shear rate over an adaptive allowance
+    # (None: for all of it)
+    rate_allowance: Optional[RateAllowanceConfig] = None
 
     def __post_init__(self) -> None:
         _positive("window_s", self.window_s)

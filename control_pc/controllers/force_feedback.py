@@ -53,6 +53,7 @@ from control_pc.controllers.config import DEFAULT_POSITION_LIMITS_TICKS, ForceFe
 from control_pc.controllers.grasp_frame import GraspFrame, ShearRate
 from control_pc.controllers.grip_ceiling import GripCeiling, load_n, opening_limit_ticks_per_s
 from control_pc.controllers.pid import PID
+from control_pc.controllers.rate_allowance import RateAllowance, reduced_request
 
 
 @dataclass(frozen=True)
@@ -79,6 +80,8 @@ class ForceFeedback:
         self.derivative_rate = None if d_window_s is None else ShearRate(1, self.config.rate, d_window_s)
         ceiling = self.config.grip_ceiling
         self.ceiling = None if ceiling is None else GripCeiling(ceiling)
+        allowance = self.config.rate_allowance
+        self.allowance = None if allowance is None else RateAllowance(allowance)
         self.reset()
 
     def reset(self) -> None:
@@ -88,6 +91,8 @@ class ForceFeedback:
             self.derivative_rate.reset()
         if self.ceiling is not None:
             self.ceiling.reset()
+        if self.allowance is not None:
+            self.allowance.reset()
         self.command_ticks: Optional[float] = None
         self._previous_time_s: Optional[float] = None
 
@@ -108,6 +113,8 @@ class ForceFeedback:
         error = delta_fy + self.config.x_weight * delta_fx
         d_of = None if fast is None else fast[1] + self.config.x_weight * fast[0]
         u = self.pid.step(error, dt, d_of)  # dt is set: a full window holds at least two samples
+        if self.allowance is not None:
+            u = reduced_request(u, self.config.pid.kp, self.allowance.update(time_s, error))
         cap = closing_cap(self.config.max_closing_rate_ticks_per_s, self.ceiling, time_s, frame,
                           math.hypot(delta_fx, delta_fy))
         self.command_ticks = integrate_position(self.command_ticks, u, dt, self.config.output_scale,
