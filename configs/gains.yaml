@@ -57,13 +57,23 @@ force_feedback:
   # Not in the paper: a ceiling on the normal force from the cup's crush line (docs/robustness.md,
   # control_pc/controllers/grip_ceiling.py). The cup's calibration is the world's nominal cup (crush
   # 1.8 N empty, 9.0 N full at 300 g of rice, 10 g, a 12 deg wedge); a real cup's comes from a force
-  # gauge. The grasp may use 0.9 of the crush force, and 0.75 for 1.5 s after a shear rate over
+  # gauge. The grasp may use the crush force, and 0.75 of it for 1.5 s after a shear rate over
   # 1 N/s: a step of rice drives the grip by the PID's overshoot far past what holds it, and a cup
-  # 25 % weaker than calibrated crushes there; a ramp needs its grip to stay under 0.25 N/s. Tuned on
-  # sweep seeds 1-3 (0.7, 0.75, 0.8 throughout; 0.9 / 0.75).
+  # 25 % weaker than calibrated crushes there. Tuned on sweep seeds 1-3.
   grip_ceiling:
-    fraction: 0.9
+    fraction: 1.0
     fast_fraction: 0.75
+  # Not in the paper: under slow loading (a shear rate of 0.05-1 N/s) the hand closes only for the
+  # rate over an allowance that adapts until the rate sits at 0.18 N/s (the paper's limit: 0.25), so
+  # a ramp of rice spends its rate before it spends grip (control_pc/controllers/rate_allowance.py):
+  # the paper's PID holds a ramp at 0.1-0.2 N/s on 2.7 N of grip per newton of load, and that grip
+  # crushes a cup 20-25 % weaker than calibrated. The grip it saves is bounded below by a slip floor,
+  # 1.25 x the grip that holds the shear felt at a friction of 0.4 (without it light ramps slip out:
+  # 29 of 40 on sweep seed 1). Tuned on sweep seeds 1-3 (docs/robustness.md).
+  rate_allowance:
+    target_n_per_s: 0.18
+  slip_floor:
+    friction: 0.4
 
 # Experiment 2, moving robot (column "Experiment 2").
 gravity_scaled:

@@ -28,6 +28,7 @@ from control_pc.controllers import (
     LeaderFollower,
     LeaderFollowerConfig,
     PIDGains,
+    RateAllowanceConfig,
     ShearRate,
     SlipFloorConfig,
     default_gains_path,
@@ -745,14 +746,16 @@ def test_gains_file_holds_the_papers_table():
     paper_kd = dataclasses.replace(gains.force_feedback.pid, kd=0.01)
     assert dataclasses.replace(gains.force_feedback, window_s=50 / 60, output_scale=1.0,
                                pid=paper_kd, derivative_window_s=None,
-                               max_closing_rate_ticks_per_s=None,
-                               grip_ceiling=None) == defaults.force_feedback
-    # ... a ceiling from the nominal cup's crush line: 0.9 of it, 0.75 after a fast shear rate
+                               max_closing_rate_ticks_per_s=None, grip_ceiling=None, slip_floor=None,
+                               rate_allowance=None) == defaults.force_feedback
+    # ... a ceiling from the nominal cup's crush line: all of it, 0.75 after a fast shear rate
     ceiling = gains.force_feedback.grip_ceiling
-    assert (ceiling.fraction, ceiling.fast_fraction) == (0.9, 0.75)
-    assert dataclasses.replace(ceiling, fraction=1.0, fast_fraction=None) == GripCeilingConfig()
+    assert (ceiling.fraction, ceiling.fast_fraction) == (1.0, 0.75)
+    assert dataclasses.replace(ceiling, fast_fraction=None) == GripCeilingConfig()
     assert (ceiling.crush_empty_n, ceiling.crush_full_n) == (1.8, 9.0)
-    assert gains.force_feedback.slip_floor is None
+    # ... a rate allowance that lets a slow load's shear rise at 0.18 N/s, over a slip floor
+    assert gains.force_feedback.rate_allowance == RateAllowanceConfig()
+    assert gains.force_feedback.slip_floor == SlipFloorConfig(friction=0.4)
     # ... and no cap on the closing rate in exp1 (docs/robustness.md: it did not pass more on a fresh seed)
     assert gains.force_feedback.max_closing_rate_ticks_per_s is None
     assert (gains.force_feedback.window_s, gains.force_feedback.output_scale) == (0.25, 3.0)
