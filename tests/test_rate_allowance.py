@@ -16,12 +16,11 @@ from control_pc.controllers.config import (
     load_gains,
 )
 from control_pc.controllers.force_feedback import ForceFeedback
-from control_pc.controllers.grasp_frame import GraspFrame
 from control_pc.controllers.grip_ceiling import G_M_S2
 from control_pc.controllers.rate_allowance import RateAllowance, reduced_request
 from microtac_farm.common.errors import ConfigError
+from tests.test_grip_ceiling import TAN, _Grasp  # the same wedged cup in a lagging hand
 
-TAN = math.tan(math.radians(12.0))
 CONFIG = RateAllowanceConfig(target_n_per_s=0.18, on_n_per_s=0.05, fast_n_per_s=1.0, hold_s=1.5,
                              adapt_s=0.5, decay_s=0.3)
 
@@ -75,24 +74,6 @@ def test_the_gains_file_reads_an_allowance_and_names_a_wrong_key(tmp_path):
     path.write_text("force_feedback:\n  rate_allowance:\n    target: 0.2\n")
     with pytest.raises(ConfigError, match="target"):
         load_gains(path)
-
-
-class _Grasp:
-    """A hand squeezing a wedged cup (as in test_grip_ceiling): the motor follows the command with a
-    60 ms lag, 0.025 N of normal force a tick past contact, the shear the load less tan(wedge) Fz."""
-
-    STIFFNESS_N_PER_TICK, LAG = 0.025, 1 - math.exp(-(1 / 60) / 0.06)
-
-    def __init__(self, load_of_t):
-        self.load_of_t, self.position, self.fz_n = load_of_t, 7220.0, 0.0
-        self.move(self.position)
-
-    def frame(self, t):
-        return GraspFrame(0.0, self.load_of_t(t) - TAN * self.fz_n, self.fz_n)
-
-    def move(self, command_ticks):
-        self.position += self.LAG * (command_ticks - self.position)
-        self.fz_n = self.STIFFNESS_N_PER_TICK * max(self.position - 7200.0, 0.0)
 
 
 def _ramp_of_rice(t):  # 250 g poured over 8 s from t = 1 s into the 10 g cup
