@@ -64,7 +64,7 @@ class ForceFeedbackOutput:
     delta_fx_n_per_s: Optional[float]
     delta_fy_n_per_s: Optional[float]
     error_n_per_s: Optional[float]  # the PID's input
-    u: float  # PID output: position rate in ticks/s (before output_scale); 0 while not ready
+    u: float  # PID output after the rate allowance: ticks/s before output_scale; 0 while not ready
 
 
 class ForceFeedback:
