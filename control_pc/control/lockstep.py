@@ -152,7 +152,10 @@ class LockstepFingertips:
         for tip in self.tips.values():
             if tip.twin is not None:
                 frame = tip.twin.reference_frame(add_noise=True)
-                tip.ssim = SSIMReference(process(tip.finger, frame, tip.processing))
+                processed = process(tip.finger, frame, tip.processing)
+                tip.ssim = SSIMReference(processed)
+                if tip.sensor is not None and tip.sensor.predictor is not None:
+                    tip.sensor.predictor.set_reference(processed)
 
     def image(self, finger: str) -> Optional[tuple]:
         """``(frame_index, processed frame)`` of the fingertip's newest rendered frame, or None."""

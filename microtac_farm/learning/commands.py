@@ -111,6 +111,13 @@ def register(subparsers) -> None:
                         "draw, log-uniform in [exp(-g), exp(g)] (0: off)")
     t.add_argument("--limit", type=int, default=None,
                    help="read only the first N frames of each set in collection order (a reduced run)")
+    t.add_argument("--input", choices=["frame", "reference-difference"], default="frame",
+                   help="what the network reads: the processed frame, or its difference from the "
+                        "sensor's no-contact reference frame (128 + (frame - reference) / 2), which "
+                        "the node then takes from capture_reference() or its config's reference:")
+    t.add_argument("--reference", default=None,
+                   help="--input reference-difference: the no-contact reference image (default: "
+                        "<data>/<sensor>/train/processed_images/image_0.png, the lab layout's)")
     t.add_argument("--no-channels-last", dest="channels_last", action="store_false",
                    help="train in the standard NCHW memory layout (channels-last is faster on a CPU)")
     t.set_defaults(func=run_train)
@@ -121,6 +128,10 @@ def register(subparsers) -> None:
     e.add_argument("--data", required=True, help="a labelled lab-layout folder")
     e.add_argument("--preset", default=None, help="label preset (None: from the weights)")
     e.add_argument("--out", default="outputs", help="writes <out>/eval/<timestamp>/")
+    e.add_argument("--reference", default=None,
+                   help="a model that reads the reference difference: the no-contact reference image"
+                        " (default: the sensor folder's train/processed_images/image_0.png, or"
+                        " --data's own processed_images/image_0.png)")
     e.add_argument("--late-fraction", type=_fraction, default=0.2,
                    help="also score the late and random validation sets `farm train` holds out "
                         "(when --data has train/ and val/), or the last fraction of --data's frames "
@@ -143,6 +154,15 @@ def register(subparsers) -> None:
                    help="write the standard-transfer models as <dir>/<sensor>/model.pt (+ .onnx)")
     c.set_defaults(func=run_compare)
 
+    n = subparsers.add_parser("ensemble", help="one model of several trained apart (their mean)",
+                              formatter_class=fmt, epilog=ENSEMBLE_EXAMPLES,
+                              description="Write one weights file (and its ONNX export) whose output "
+                                          "is the mean of the members'; they must read the same input "
+                                          "the same way and predict the same labels.")
+    n.add_argument("--members", nargs="+", required=True, help="two or more model.pt files")
+    n.add_argument("--out", required=True, help="the ensemble's model.pt")
+    n.set_defaults(func=run_ensemble)
+
     x = subparsers.add_parser("export-onnx", help="write <weights>.onnx for the ONNX Runtime option",
                               formatter_class=fmt,
                               epilog="example:\n  farm export-onnx --weights weights/*/model.pt")
@@ -155,6 +175,10 @@ TRAIN_EXAMPLES = """examples:
   farm train --strategy individual --data datasets --sensors index --limit 200 --epochs 2   # a quick check"""
 EVAL_EXAMPLES = """example:
   farm eval --weights weights/index/model.pt --data datasets/index/test"""
+ENSEMBLE_EXAMPLES = """example:
+  farm train --strategy individual ... --seed 0 --out /tmp/s0; farm train ... --seed 1 --out /tmp/s1
+  farm ensemble --members /tmp/s0/individual/cr_tactip/model.pt /tmp/s1/individual/cr_tactip/model.pt \\
+      --out weights/tactip_real/cr_tactip/model.pt"""
 COMPARE_EXAMPLES = """examples:
   farm compare --data datasets --epochs 12
   farm compare --data datasets --sensors index,ring --limit 300 --epochs 2   # a reduced run"""
@@ -233,6 +257,16 @@ def run_compare(args) -> int:
     return 0
 
 
+def run_ensemble(args) -> int:
+    from microtac_farm.node.model.onnx_runtime import export_onnx
+    from microtac_farm.node.model.weights import ensemble_weights
+
+    path = ensemble_weights(args.members, args.out)
+    export_onnx(path)
+    print(f"{path} (+ .onnx): the mean of {len(args.members)} models")
+    return 0
+
+
 def run_export(args) -> int:
     import numpy as np
 
@@ -243,12 +277,34 @@ def run_export(args) -> int:
         out = export_onnx(weights)
         torch_pred, onnx_pred = TorchPredictor(weights), OnnxPredictor(out)
         h, w = torch_pred.input_shape
-        images = np.random.default_rng(0).integers(0, 256, (16, h, w), dtype=np.uint8)
+        rng = np.random.default_rng(0)
+        images = rng.integers(0, 256, (16, h, w), dtype=np.uint8)
+        if torch_pred.needs_reference:  # any frame will do as the reference for the comparison
+            reference = rng.integers(0, 256, (h, w), dtype=np.uint8)
+            torch_pred.set_reference(reference)
+            onnx_pred.set_reference(reference)
         diff = float(np.abs(torch_pred.predict_batch(images) - onnx_pred.predict_batch(images)).max())
         if diff > 1e-4:
             raise FarmError(f"{out}: ONNX predictions differ from PyTorch's by {diff:.2e} (> 1e-4)")
         print(f"{out} (max difference from PyTorch over 16 frames: {diff:.1e})")
     return 0
+
+
+def _reference_image(path, folder: Path, params):
+    """The no-contact reference frame through the model's processing: ``path``, or the lab layout's
+    ``train/processed_images/image_0.png`` of ``folder``."""
+    from microtac_farm.common.errors import FrameError
+    from microtac_farm.common.recordings import load_frame
+    from microtac_farm.node.processing import process_frame
+
+    ref = Path(path) if path else folder / "train" / "processed_images" / "image_0.png"
+    if not ref.is_file():
+        raise FarmError(f"{ref}: no such reference frame; --input reference-difference needs the "
+                        f"sensor's no-contact frame (--reference PATH)")
+    try:
+        return process_frame(load_frame(ref), params)
+    except (FrameError, ValueError) as exc:
+        raise FarmError(f"reference frame {ref}: {exc}") from exc
 
 
 def run_train(args) -> int:
@@ -258,11 +314,12 @@ def run_train(args) -> int:
     from microtac_farm.node.model.cnn import CNNArchitecture
     from microtac_farm.node.model.onnx_runtime import export_onnx
     from microtac_farm.node.model.weights import WeightsMetadata, load_weights, save_weights
+    from microtac_farm.node.processing import reference_difference
 
     root = Path(args.data)
     sensors = [s for s in args.sensors.split(",") if s]
     params = _image_params(args.size)
-    data, monitor, splits = {}, {}, {}
+    data, monitor, splits, references = {}, {}, {}, {}
     for s in sensors:
         folder = root / s
         if not (folder / "train").is_dir() or not (folder / "val").is_dir():
@@ -274,6 +331,11 @@ def run_train(args) -> int:
                                 collection_ranges=own)
         val_ds = load_dataset(folder / "val", args.preset, params, limit=args.limit, progress=True,
                               collection_ranges=own)
+        if args.input == "reference-difference":
+            reference = _reference_image(args.reference, folder, params)
+            for ds in (train_ds, val_ds):
+                ds.images = reference_difference(ds.images, reference)
+            references[s] = str(args.reference or folder / "train" / "processed_images" / "image_0.png")
         if args.late_fraction > 0:
             try:
                 sp = (blocked_split if args.held_out == "blocked" else collection_split)(
@@ -329,8 +391,10 @@ def run_train(args) -> int:
                     f"{args.late_fraction:.0%} in stretches along the collection")
             print(f"{s}: MAE per target on the two validation sets (late: {held}, as another run)")
             print(_mae_table(maes, {"random": len(sp.random), "late": len(sp.late)}))
+        if s in references:
+            training["reference"] = references[s]
         meta = WeightsMetadata(architecture=arch, image=params, labels=labels, finger=finger,
-                               sensor=s, training=training)
+                               sensor=s, training=training, input=args.input.replace("-", "_"))
         path = save_weights(Path(args.out) / args.strategy / s / "model.pt", m.state, meta)
         export_onnx(path)  # what a node without torch runs
         best = min((h["val_loss"] for h in m.history), default=float("nan"))
@@ -352,6 +416,7 @@ def _save_interrupted(args, stop, arch, params, labels, cfg, root: Path, sensors
         return 130
     finger = stage if stage in FINGERS else None
     meta = WeightsMetadata(architecture=arch, image=params, labels=labels, finger=finger, sensor=stage,
+                           input=args.input.replace("-", "_"),
                            training={"strategy": args.strategy, "stages": [stop.label], "interrupted": True,
                                      "best_epoch": r.best_epoch, "seconds": r.seconds,
                                      "config": cfg.to_dict(), "data": str(root), "history": r.history})
@@ -375,6 +440,13 @@ def run_eval(args) -> int:
     if not Path(args.data).is_dir():
         raise FarmError(f"--data {args.data}: no such folder (a labelled lab-layout folder)")
     pred = TorchPredictor(weights)
+    if pred.needs_reference:  # the sensor's own no-contact frame, where the lab layout keeps it
+        data_dir = Path(args.data)
+        found = [p for p in (data_dir / "train", data_dir, data_dir.parent / "train")
+                 if (p / "processed_images" / "image_0.png").is_file()]
+        reference = args.reference or (found[0] / "processed_images" / "image_0.png" if found
+                                       else data_dir / "train" / "processed_images" / "image_0.png")
+        pred.set_reference(_reference_image(reference, data_dir, pred.metadata.processing()))
     preset = args.preset or ("microtac" if pred.output_keys[-1] == "fz_n" else "tactip_real")
     data = Path(args.data)
     sets: dict = {}
@@ -388,6 +460,9 @@ def run_eval(args) -> int:
             except ValueError as exc:
                 raise FarmError(f"--late-fraction {args.late_fraction}: {exc}") from exc
             sets["random"], sets["late"] = sp.random, sp.late
+            if sp.one_numbering:  # the late set's validation frames: unseen by a model trained on all
+                random_names = set(sp.random.names)
+                sets["late_val"] = ds.subset([i for i, n in enumerate(ds.names) if n not in random_names])
     else:
         ds = load_dataset(data, preset, pred.metadata.processing(), progress=True)
         sets["all"] = ds

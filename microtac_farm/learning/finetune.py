@@ -24,7 +24,7 @@ from microtac_farm import FINGERS
 from microtac_farm.learning.datasets import concat, load_dataset, split
 from microtac_farm.learning.evaluate import evaluate
 from microtac_farm.learning.training import TrainConfig, train
-from microtac_farm.node.model.cnn import PoseForceCNN
+from microtac_farm.node.model.cnn import build_network
 from microtac_farm.node.model.onnx_runtime import export_onnx
 from microtac_farm.node.model.predictor import TorchPredictor
 from microtac_farm.node.model.weights import load_weights, save_weights
@@ -50,7 +50,7 @@ def finetune_sensor(weights: Path, grasp, base_train: Path, base_val: Path, out:
     if train_ds.labels != tuple(meta.labels):
         raise ValueError(f"{weights}: the model's labels {meta.labels} differ from the data's"
                          f" {train_ds.labels}")
-    model = PoseForceCNN(meta.architecture)
+    model = build_network(meta.architecture)
     model.load_state_dict(state)
 
     def mae(path: Path) -> dict:

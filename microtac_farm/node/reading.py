@@ -44,14 +44,14 @@ def process(finger: str, image: np.ndarray, processing: ProcessingConfig) -> np.
 def read_frame(finger: str, image: np.ndarray, processing: ProcessingConfig,
                reference: Optional[SSIMReference], predictor) -> FrameReading:
     """Process ``image``, score it against ``reference`` and predict with ``predictor`` (either may
-    be None)."""
+    be None; a predictor that reads the reference difference predicts nothing until it has one)."""
     t0 = time.perf_counter()
     processed = process(finger, image, processing)
     t1 = time.perf_counter()
     ssim = None if reference is None else float(reference.score(processed))
     t2 = time.perf_counter()
     predictions = None
-    if predictor is not None:
+    if predictor is not None and predictor.ready:
         predictions = {k: float(v) for k, v in predictor.predict(processed).items()}
     t3 = time.perf_counter()
     return FrameReading(processed, ssim, predictions,

@@ -73,6 +73,8 @@ class VirtualSensor:
         if self.predictor is not None:
             self._check_model_matches(self.predictor.metadata)
         self._reference_image = self._load_reference(config)
+        if self.predictor is not None and self._reference_image is not None:
+            self.predictor.set_reference(self._reference_image)
         self._ssim = SSIMReference(self._reference_image) if self._reference_image is not None else None
         self.source = source if source is not None else build_source(config.finger, config.source)
         self._cond = threading.Condition()
@@ -228,6 +230,8 @@ class VirtualSensor:
         with self._cond:
             self._reference_image = processed
             self._ssim = SSIMReference(processed)
+            if self.predictor is not None:
+                self.predictor.set_reference(processed)
         return processed
 
     # -- the control loop's call --------------------------------------------------------------

@@ -33,6 +33,7 @@ class CNNArchitecture:
     dropout: float = 0.0
     input_shape: tuple[int, int] = (135, 240)  # (height, width) in pixels
     n_outputs: int = 6
+    members: int = 1  # more than one: an ensemble of that many such nets, their outputs averaged
 
     def __post_init__(self) -> None:
         for name in ("conv_filters", "dense_units", "input_shape"):
@@ -49,6 +50,7 @@ class CNNArchitecture:
             raise ValueError(f"input_shape {list(self.input_shape)} must be [height, width]")
         _check_ints("kernel_size", (self.kernel_size,))
         _check_ints("n_outputs", (self.n_outputs,))
+        _check_ints("members", (self.members,))
         if isinstance(self.dropout, bool) or not isinstance(self.dropout, (int, float)):
             raise ValueError(f"dropout must be a number in [0, 1), got {self.dropout!r}")
         if not 0.0 <= self.dropout < 1.0:
@@ -125,10 +127,10 @@ def flattened_size(arch: CNNArchitecture) -> int:
 
 
 def parameter_count(arch: CNNArchitecture) -> int:
-    """Number of trainable parameters, computed without building the net.
+    """Number of trainable parameters (of all members), computed without building the net.
 
-    >>> parameter_count(CNNArchitecture())
-    1572518
+    >>> parameter_count(CNNArchitecture()), parameter_count(CNNArchitecture(members=2))
+    (1572518, 3145036)
     """
     k2 = arch.kernel_size**2
     total, c_in = 0, 1
@@ -140,7 +142,7 @@ def parameter_count(arch: CNNArchitecture) -> int:
     for units in (*arch.dense_units, arch.n_outputs):
         total += n_in * units + units
         n_in = units
-    return total
+    return total * arch.members
 
 
 #: The default: 32 filters in each of the 4 conv layers.

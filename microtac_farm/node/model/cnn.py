@@ -31,6 +31,7 @@ Example::
 
 from __future__ import annotations
 
+import dataclasses
 from collections import OrderedDict
 
 import torch
@@ -61,6 +62,9 @@ class PoseForceCNN(nn.Module):
     def __init__(self, architecture: CNNArchitecture | None = None) -> None:
         super().__init__()
         arch = architecture if architecture is not None else CNNArchitecture()
+        if arch.members != 1:
+            raise ValueError(f"PoseForceCNN is one net; an architecture of {arch.members} members is a"
+                             " PoseForceEnsemble (build_network builds either)")
         self.architecture = arch
         blocks: OrderedDict[str, nn.Module] = OrderedDict()
         c_in = 1
@@ -94,3 +98,30 @@ class PoseForceCNN(nn.Module):
                 f"(N, {', '.join(map(str, expected))}) (batch, channel, height, width)"
             )
         return self.head(self.features(x))
+
+
+class PoseForceEnsemble(nn.Module):
+    """``architecture.members`` nets of the same architecture, trained apart, as one graph whose
+    output is the mean of theirs (one ONNX model on a node). State-dict keys are the members' own
+    under ``members.<i>.``.
+
+    >>> arch = CNNArchitecture(conv_filters=(8, 8), input_shape=(32, 32), members=2)
+    >>> net = build_network(arch).eval()
+    >>> net(torch.zeros(2, 1, 32, 32)).shape, sorted(net.state_dict())[0]
+    (torch.Size([2, 6]), 'members.0.features.block1.bn.bias')
+    """
+
+    def __init__(self, architecture: CNNArchitecture) -> None:
+        super().__init__()
+        self.architecture = architecture
+        single = dataclasses.replace(architecture, members=1)
+        self.members = nn.ModuleList(PoseForceCNN(single) for _ in range(architecture.members))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.stack([member(x) for member in self.members]).mean(dim=0)
+
+
+def build_network(architecture: CNNArchitecture | None = None) -> nn.Module:
+    """``PoseForceCNN`` for one member, ``PoseForceEnsemble`` for several."""
+    arch = architecture if architecture is not None else CNNArchitecture()
+    return PoseForceCNN(arch) if arch.members == 1 else PoseForceEnsemble(arch)

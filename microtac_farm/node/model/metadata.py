@@ -19,6 +19,7 @@ from microtac_farm import FINGERS
 from microtac_farm.node.config import ProcessingConfig
 from microtac_farm.node.model.architecture import CNNArchitecture
 from microtac_farm.node.model.labels import LabelSpec, output_keys
+from microtac_farm.node.processing.reference import INPUTS
 
 
 def _now() -> str:
@@ -56,7 +57,9 @@ class WeightsMetadata:
     ``image`` is the processing the training images went through (the fields of
     ``ProcessingConfig``; a ``ProcessingConfig`` is accepted too); ``finger`` is None for a model
     trained on several fingers; ``sensor`` is free text ("microtac-index", "tactip_real/cr_tactip");
-    ``training`` is free, JSON-ready data (epochs, losses, data set names).
+    ``training`` is free, JSON-ready data (epochs, losses, data set names); ``input`` is what the
+    network reads (``microtac_farm.node.processing.reference.INPUTS``): the processed frame, or its
+    difference from the sensor's no-contact reference frame.
 
     >>> from microtac_farm.node.model.labels import MICROTAC_LABELS
     >>> m = WeightsMetadata(CNNArchitecture(), ProcessingConfig(), MICROTAC_LABELS, finger="index")
@@ -71,8 +74,11 @@ class WeightsMetadata:
     sensor: str = ""
     created: str = field(default_factory=_now)
     training: dict[str, Any] = field(default_factory=dict)
+    input: str = "frame"
 
     def __post_init__(self) -> None:
+        if self.input not in INPUTS:
+            raise ValueError(f"input {self.input!r} is not one of {list(INPUTS)}")
         if not isinstance(self.architecture, CNNArchitecture):
             raise ValueError(f"architecture must be a CNNArchitecture, got {self.architecture!r}")
         object.__setattr__(self, "image", _image_dict(self.image))
@@ -123,6 +129,7 @@ class WeightsMetadata:
             "sensor": self.sensor,
             "created": self.created,
             "training": _plain(self.training),
+            "input": self.input,
         }
 
     @classmethod

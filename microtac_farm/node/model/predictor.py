@@ -2,7 +2,9 @@
 
 ``Predictor`` is the runtime-independent front: it checks images, and turns the network's
 [-1, 1] outputs into physical units keyed ``z_mm, alpha_deg, beta_deg, fx_n, fy_n, fz_n``.
-A runtime only implements ``_run`` (uint8 batch -> scaled outputs): ``OnnxPredictor``
+A model whose metadata's ``input`` is ``reference_difference`` reads each frame's difference from the
+no-contact reference frame it is given (``set_reference``); until then ``ready`` is False and it
+refuses to predict. A runtime only implements ``_run`` (uint8 batch -> scaled outputs): ``OnnxPredictor``
 (``microtac_farm.node.model.onnx_runtime``, a sensor node's default, no torch) or ``TorchPredictor``
 (``microtac_farm.node.model.torch_runtime``). ``load_predictor`` picks the runtime a ``ModelConfig`` names
 and imports only that one, so importing this module never imports torch.
@@ -25,10 +27,11 @@ from typing import Callable
 
 import numpy as np
 
-from microtac_farm.common.errors import WeightsError
+from microtac_farm.common.errors import FrameError, WeightsError
 from microtac_farm.node.config import ModelConfig
 from microtac_farm.node.model.labels import from_unit_range, output_keys
 from microtac_farm.node.model.metadata import WeightsMetadata
+from microtac_farm.node.processing.reference import model_input
 
 
 class Predictor(abc.ABC):
@@ -38,6 +41,22 @@ class Predictor(abc.ABC):
         self.metadata = metadata
         self.source = source  # where the model came from (the weights path), for messages
         self._keys = output_keys(metadata.labels)
+        self._reference: np.ndarray | None = None
+
+    @property
+    def needs_reference(self) -> bool:
+        """True for a model that reads the difference from the no-contact reference frame."""
+        return self.metadata.input != "frame"
+
+    @property
+    def ready(self) -> bool:
+        """False while a model that needs the reference frame has none."""
+        return not self.needs_reference or self._reference is not None
+
+    def set_reference(self, reference: np.ndarray) -> None:
+        """The processed no-contact frame (uint8, the model's input shape) later frames are read
+        against; a model that reads frames alone ignores it."""
+        self._reference = self._check(reference, batch=False).copy()
 
     @property
     def output_keys(self) -> tuple[str, ...]:
@@ -72,9 +91,19 @@ class Predictor(abc.ABC):
             )
         return images
 
+    def _input(self, images: np.ndarray) -> np.ndarray:
+        if not self.needs_reference:
+            return images
+        reference = self._reference
+        if reference is None:
+            raise FrameError(f"{self.source} reads each frame's difference from the no-contact "
+                             "reference frame, and it has none: capture_reference() with the "
+                             "fingertip out of contact (or give the sensor config a reference:)")
+        return model_input(images, self.metadata.input, reference)
+
     def predict_scaled(self, images: np.ndarray) -> np.ndarray:
         """Raw network outputs (label scale, about [-1, 1]) for ``N x H x W`` uint8 images."""
-        return self._run(self._check(images, batch=True))
+        return self._run(self._input(self._check(images, batch=True)))
 
     def predict_batch(self, images: np.ndarray) -> np.ndarray:
         """``N x H x W`` uint8 images -> ``N x n_outputs`` float64 in physical units."""
@@ -82,7 +111,7 @@ class Predictor(abc.ABC):
 
     def predict(self, image: np.ndarray) -> dict[str, float]:
         """One ``H x W`` uint8 image -> ``{"z_mm": ..., "fz_n": ...}`` of Python floats."""
-        scaled = self._run(self._check(image, batch=False)[None])
+        scaled = self._run(self._input(self._check(image, batch=False)[None]))
         values = from_unit_range(scaled[0], self.metadata.labels)
         return dict(zip(self._keys, values.tolist()))
 

@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from microtac_farm.common.errors import ConfigError, WeightsError
-from microtac_farm.node.model.cnn import PoseForceCNN
+from microtac_farm.node.model.cnn import build_network
 from microtac_farm.node.model.predictor import Predictor
 from microtac_farm.node.model.weights import load_weights
 
@@ -40,7 +40,7 @@ class TorchPredictor(Predictor):
         except RuntimeError as exc:
             raise ConfigError(f"model device {device!r} is not a torch device ({exc}); "
                               "use cpu, cuda or cuda:N") from exc
-        net = PoseForceCNN(metadata.architecture)
+        net = build_network(metadata.architecture)
         try:
             net.load_state_dict(state_dict, strict=True)
         except RuntimeError as exc:  # load_weights checked keys and shapes; this is a backstop

@@ -21,6 +21,7 @@ Example::
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import hashlib
 import json
@@ -35,9 +36,9 @@ import torch
 
 from microtac_farm.common.errors import WeightsError
 from microtac_farm.node.config import ProcessingConfig
-from microtac_farm.node.model.cnn import CNNArchitecture, PoseForceCNN, parameter_count
+from microtac_farm.node.model.cnn import CNNArchitecture, build_network, parameter_count
 from microtac_farm.node.model.labels import MICROTAC_LABELS, LabelSpec
-from microtac_farm.node.model.metadata import WeightsMetadata  # noqa: F401  (re-exported)
+from microtac_farm.node.model.metadata import WeightsMetadata, _now  # noqa: F401  (re-exported)
 
 FORMAT = "microtac-farm/weights"
 FORMAT_VERSION = 1
@@ -49,7 +50,7 @@ PathLike = Union[str, "os.PathLike[str]"]
 
 
 def expected_state_shapes(arch: CNNArchitecture) -> dict[str, tuple[int, ...]]:
-    """Key -> shape of ``PoseForceCNN(arch).state_dict()`` (built on the meta device: no memory).
+    """Key -> shape of ``build_network(arch).state_dict()`` (built on the meta device: no memory).
 
     >>> expected_state_shapes(CNNArchitecture())["head.dense1.weight"]
     (512, 2496)
@@ -60,7 +61,7 @@ def expected_state_shapes(arch: CNNArchitecture) -> dict[str, tuple[int, ...]]:
 @functools.lru_cache(maxsize=16)
 def _expected_state_shapes(arch: CNNArchitecture) -> tuple[tuple[str, tuple[int, ...]], ...]:
     with torch.device("meta"):
-        net = PoseForceCNN(arch)
+        net = build_network(arch)
     return tuple((k, tuple(v.shape)) for k, v in net.state_dict().items())
 
 
@@ -220,10 +221,10 @@ def load_weights(path: PathLike) -> tuple[WeightsMetadata, dict[str, torch.Tenso
     return metadata, state_dict
 
 
-def load_model(path: PathLike) -> tuple[WeightsMetadata, PoseForceCNN]:
+def load_model(path: PathLike) -> tuple[WeightsMetadata, torch.nn.Module]:
     """``load_weights`` then build the net on the CPU, in eval mode (for tools and fine-tuning)."""
     metadata, state_dict = load_weights(path)
-    net = PoseForceCNN(metadata.architecture)
+    net = build_network(metadata.architecture)
     net.load_state_dict(state_dict, strict=True)
     return metadata, net.eval()
 
@@ -232,7 +233,7 @@ def make_untrained_weights(path: PathLike, finger: str | None = None,
                            architecture: CNNArchitecture | None = None,
                            labels: Sequence[LabelSpec] = MICROTAC_LABELS,
                            image: ProcessingConfig | Mapping[str, Any] | None = None,
-                           seed: int = 0) -> Path:
+                           seed: int = 0, input: str = "frame") -> Path:
     """Save a randomly initialised (seeded) net with ``training={"untrained": True, ...}``.
 
     For tests and tools. ``architecture`` defaults to ``CNNArchitecture(n_outputs=len(labels))``
@@ -252,11 +253,36 @@ def make_untrained_weights(path: PathLike, finger: str | None = None,
         metadata = WeightsMetadata(
             architecture=arch, image=image, labels=tuple(labels), finger=finger,
             sensor=f"microtac-{finger}" if finger else "microtac",
-            training={"untrained": True, "seed": int(seed)},
+            training={"untrained": True, "seed": int(seed)}, input=input,
         )
     except ValueError as exc:
         raise WeightsError(f"weights file {path}: not saved: {exc}") from exc
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
-        net = PoseForceCNN(arch)
+        net = build_network(arch)
     return save_weights(path, net.state_dict(), metadata)
+
+
+def ensemble_weights(members: Sequence[PathLike], out: PathLike) -> Path:
+    """One weights file of several models trained apart (``farm ensemble``): the ensemble's
+    output is the mean of theirs. They must share the architecture, the image processing, the
+    labels (ranges included), the input, the fingertip and the sensor; each one's training record
+    is kept under ``training.members``."""
+    if len(members) < 2:
+        raise WeightsError(f"an ensemble needs at least two weights files, got {len(members)}")
+    loaded = [load_weights(p) for p in members]
+    first_path, (first, _) = members[0], loaded[0]
+    if first.architecture.members != 1:
+        raise WeightsError(f"weights file {first_path} is already an ensemble")
+    for path, (meta, _) in zip(members[1:], loaded[1:]):
+        for name in ("architecture", "image", "labels", "input", "finger", "sensor"):
+            if getattr(meta, name) != getattr(first, name):
+                raise WeightsError(f"weights file {path}: its {name} differs from {first_path}'s "
+                                   f"({getattr(meta, name)!r} against {getattr(first, name)!r}); "
+                                   "the members of an ensemble read the same input the same way")
+    state = {f"members.{i}.{k}": v for i, (_, sd) in enumerate(loaded) for k, v in sd.items()}
+    arch = dataclasses.replace(first.architecture, members=len(members))
+    training = {"strategy": "ensemble",
+                "members": [{"weights": str(p), **meta.training} for p, (meta, _) in zip(members, loaded)]}
+    meta = dataclasses.replace(first, architecture=arch, training=training, created=_now())
+    return save_weights(out, state, meta)
