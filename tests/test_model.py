@@ -192,6 +192,7 @@ def test_an_onnx_model_predicts_where_torch_cannot_be_imported():
             "from microtac_farm.node.model.predictor import load_predictor\n"
             f"p = load_predictor(ModelConfig(weights={str(onnx_model)!r}, runtime='onnx'))\n"
             "h, w = p.metadata.architecture.input_shape\n"
+            "p.set_reference(np.full((h, w), 80, np.uint8))  # read by a reference-difference model\n"
             "out = p.predict(np.full((h, w), 90, np.uint8))\n"
             "assert set(out) == set(p.output_keys) and all(np.isfinite(v) for v in out.values()), out\n"
             "try:\n"

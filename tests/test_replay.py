@@ -70,6 +70,7 @@ def test_a_changed_controller_fails_the_replay(recorded_run, tmp_path):
 
 # ---- real TacTip frames through a node ----------------------------------------------------------
 CR_VAL = TACTIP_REAL / "cr_tactip" / "val"
+CR_REFERENCE = TACTIP_REAL / "cr_tactip" / "train" / "processed_images" / "image_0.png"  # no contact
 N_FRAMES = 90
 
 
@@ -106,7 +107,7 @@ def test_a_node_serving_real_tactip_frames_predicts_what_farm_eval_scores(tmp_pa
     local = LocalFarm(ns_port=ns_port, log_dir=tmp_path / "logs")
     local.start_name_server()
     cfg = write_sensor_config(
-        tmp_path / "cr.yaml", "index", recording, port, ns_port, reference=None,
+        tmp_path / "cr.yaml", "index", recording, port, ns_port, reference=str(CR_REFERENCE),
         source={"type": "replay", "path": str(subset), "rate_hz": 20.0, "loop": False, "preload": True},
         processing={"gray": True, "bbox": None, "size": list(processing.size),
                     "interpolation": processing.interpolation},
@@ -129,7 +130,8 @@ def test_a_node_serving_real_tactip_frames_predicts_what_farm_eval_scores(tmp_pa
     served = [rows[i] for i in sorted(got)]
     scored = _lab_subset(tmp_path / "served", served, header)
     done = subprocess.run([sys.executable, "-m", "control_pc.cli", "eval", "--weights", str(weights),
-                           "--data", str(scored), "--out", str(tmp_path / "eval")],
+                           "--data", str(scored), "--reference", str(CR_REFERENCE),
+                           "--out", str(tmp_path / "eval")],
                           capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
     (summary,) = (tmp_path / "eval").glob("eval/*/summary.json")

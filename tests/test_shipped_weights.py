@@ -5,10 +5,12 @@ import json
 import numpy as np
 import pytest
 
+from microtac_farm.common.recordings import load_frame
 from microtac_farm.learning.datasets import load_dataset
 from microtac_farm.learning.evaluate import evaluate
 from microtac_farm.node.model.onnx_runtime import OnnxPredictor
 from microtac_farm.node.model.predictor import TorchPredictor
+from microtac_farm.node.processing import process_frame
 from tests.helpers import REAL_DATA_SKIP_REASON, REPO, TACTIP_REAL
 
 WEIGHTS = REPO / "weights" / "tactip_real"
@@ -25,7 +27,12 @@ def test_shipped_model_loads_with_its_metadata_and_onnx_twin(sensor):
     path = WEIGHTS / sensor / "model.pt"
     torch_pred, onnx_pred = TorchPredictor(path), OnnxPredictor(path.with_suffix(".onnx"))
     assert torch_pred.output_keys == tuple(LAB_MAE[sensor])
-    images = np.random.default_rng(0).integers(0, 256, (4, *torch_pred.input_shape), dtype=np.uint8)
+    rng = np.random.default_rng(0)
+    images = rng.integers(0, 256, (4, *torch_pred.input_shape), dtype=np.uint8)
+    if torch_pred.needs_reference:  # the comparison holds against any reference frame
+        reference = rng.integers(0, 256, torch_pred.input_shape, dtype=np.uint8)
+        torch_pred.set_reference(reference)
+        onnx_pred.set_reference(reference)
     assert np.abs(torch_pred.predict_batch(images) - onnx_pred.predict_batch(images)).max() < 1e-4
     meta = json.loads((WEIGHTS / sensor / "model.pt.json").read_text())
     assert meta["metadata"]["sensor"] == sensor
@@ -38,6 +45,9 @@ def test_shipped_model_is_at_or_below_the_labs_mae_on_real_frames(sensor):
     # the whole validation set, as the lab scored its baseline: franka_tactip_1's frames differ by
     # half (shear errors about 3x larger below image 3000 than above it), so no subset will do
     ds = load_dataset(TACTIP_REAL / sensor / "val", "tactip_real", pred.metadata.processing())
+    if pred.needs_reference:  # the sensor's no-contact frame, from its collection
+        reference = load_frame(TACTIP_REAL / sensor / "train" / "processed_images" / "image_0.png")
+        pred.set_reference(process_frame(reference, pred.metadata.processing()))
     mae = evaluate(pred, ds).mae
     for key, lab in LAB_MAE[sensor].items():
         assert mae[key] <= lab, (key, mae[key], lab)

@@ -67,6 +67,8 @@ def _add_training_args(p, epochs: int) -> None:
                    help="transfer: epochs per sensor (None: --epochs)")
     p.add_argument("--filters", type=_ints, default=(32, 32, 32, 32), help="conv filters per layer")
     p.add_argument("--dense", type=_ints, default=(512, 512), help="units of the dense layers")
+    p.add_argument("--dropout", type=float, default=0.0,
+                   help="dropout after each dense layer while training (0: the paper's)")
     p.add_argument("--size", default="240,135", help="network input width,height")
     p.add_argument("--lr", type=float, default=1e-3, help="Adam's learning rate")
     p.add_argument("--shift", type=int, default=3, help="random-shift augmentation, pixels")
@@ -202,8 +204,11 @@ def run_compare(args) -> int:
                       device=args.device, threads=args.threads)
     finetune = dataclasses.replace(cfg, epochs=args.finetune_epochs) if args.finetune_epochs else None
     n_outputs = 6 if args.preset == "microtac" else 5
-    arch = CNNArchitecture(conv_filters=args.filters, dense_units=args.dense,
-                           input_shape=(params.size[1], params.size[0]), n_outputs=n_outputs)
+    try:
+        arch = CNNArchitecture(conv_filters=args.filters, dense_units=args.dense, dropout=args.dropout,
+                               input_shape=(params.size[1], params.size[0]), n_outputs=n_outputs)
+    except ValueError as exc:
+        raise FarmError(f"the network: {exc}") from exc
     (folder / "config.json").write_text(json.dumps({**vars(args), "func": None,
                                                     "architecture": arch.to_dict()}, indent=2, default=str))
 
@@ -353,9 +358,9 @@ def run_train(args) -> int:
         else:
             data[s] = (train_ds, val_ds)
     labels = data[sensors[0]][0].labels
-    arch = CNNArchitecture(conv_filters=args.filters, dense_units=args.dense,
-                           input_shape=(params.size[1], params.size[0]), n_outputs=len(labels))
     try:
+        arch = CNNArchitecture(conv_filters=args.filters, dense_units=args.dense, dropout=args.dropout,
+                               input_shape=(params.size[1], params.size[0]), n_outputs=len(labels))
         cfg = TrainConfig(epochs=args.epochs, lr=args.lr, augment_shift_px=args.shift, seed=args.seed,
                           device=args.device, threads=args.threads, channels_last=args.channels_last,
                           loss=args.loss, augment_gamma=args.gamma)
