@@ -119,7 +119,9 @@ def test_a_node_predicts_differences_once_it_has_captured_its_reference(tmp_path
     with VirtualSensor(cfg) as s:
         r = s.read_next(-1, timeout_s=5)
         assert r["predictions"] is None and r["has_predictions"] is False  # no reference yet
+        assert s.info()["model"]["ready"] is False
         ref = s.capture_reference(timeout_s=2)
+        assert s.info()["model"]["ready"] is True
         assert wait_until(lambda: s.read_next(-1, timeout_s=2)["has_predictions"], timeout_s=5)
         processed = s.process(s.capture(timeout_s=2))
         direct = s.predict(processed)

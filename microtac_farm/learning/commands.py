@@ -324,6 +324,10 @@ def run_train(args) -> int:
     root = Path(args.data)
     sensors = [s for s in args.sensors.split(",") if s]
     params = _image_params(args.size)
+    if args.reference and len(sensors) > 1:
+        raise FarmError(f"--reference names one sensor's no-contact frame, and --sensors names "
+                        f"{len(sensors)}; leave it out to use each sensor's "
+                        "train/processed_images/image_0.png")
     data, monitor, splits, references = {}, {}, {}, {}
     for s in sensors:
         folder = root / s

@@ -354,7 +354,8 @@ class VirtualSensor:
         model = None
         if self.predictor is not None:
             model = {"weights": self.config.model.weights, "outputs": list(self.predictor.output_keys),
-                     "metadata": self.predictor.metadata.to_dict()}
+                     "metadata": self.predictor.metadata.to_dict(),
+                     "ready": self.predictor.ready}  # False: it needs the reference frame first
         return {
             "finger": self.finger,
             "config_path": self.config.config_path,
