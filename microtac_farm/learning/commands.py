@@ -295,14 +295,17 @@ def run_export(args) -> int:
     return 0
 
 
-def _reference_image(path, folder: Path, params):
-    """The no-contact reference frame through the model's processing: ``path``, or the lab layout's
-    ``train/processed_images/image_0.png`` of ``folder``."""
+def _lab_reference(folder: Path) -> Path:
+    """Where the lab layout keeps a sensor's no-contact frame."""
+    return folder / "train" / "processed_images" / "image_0.png"
+
+
+def _reference_image(ref: Path, params):
+    """The no-contact reference frame ``ref`` through the model's processing."""
     from microtac_farm.common.errors import FrameError
     from microtac_farm.common.recordings import load_frame
     from microtac_farm.node.processing import process_frame
 
-    ref = Path(path) if path else folder / "train" / "processed_images" / "image_0.png"
     if not ref.is_file():
         raise FarmError(f"{ref}: no such reference frame; --input reference-difference needs the "
                         f"sensor's no-contact frame (--reference PATH)")
@@ -341,10 +344,11 @@ def run_train(args) -> int:
         val_ds = load_dataset(folder / "val", args.preset, params, limit=args.limit, progress=True,
                               collection_ranges=own)
         if args.input == "reference-difference":
-            reference = _reference_image(args.reference, folder, params)
+            ref_path = Path(args.reference) if args.reference else _lab_reference(folder)
+            reference = _reference_image(ref_path, params)
             for ds in (train_ds, val_ds):
                 ds.images = reference_difference(ds.images, reference)
-            references[s] = str(args.reference or folder / "train" / "processed_images" / "image_0.png")
+            references[s] = str(ref_path)
         if args.late_fraction > 0:
             try:
                 sp = (blocked_split if args.held_out == "blocked" else collection_split)(
@@ -451,11 +455,11 @@ def run_eval(args) -> int:
     pred = TorchPredictor(weights)
     if pred.needs_reference:  # the sensor's own no-contact frame, where the lab layout keeps it
         data_dir = Path(args.data)
-        found = [p for p in (data_dir / "train", data_dir, data_dir.parent / "train")
-                 if (p / "processed_images" / "image_0.png").is_file()]
-        reference = args.reference or (found[0] / "processed_images" / "image_0.png" if found
-                                       else data_dir / "train" / "processed_images" / "image_0.png")
-        pred.set_reference(_reference_image(reference, data_dir, pred.metadata.processing()))
+        candidates = [_lab_reference(data_dir), data_dir / "processed_images" / "image_0.png",
+                      _lab_reference(data_dir.parent)]
+        found = [p for p in candidates if p.is_file()]
+        reference = Path(args.reference) if args.reference else (found or candidates)[0]
+        pred.set_reference(_reference_image(reference, pred.metadata.processing()))
     preset = args.preset or ("microtac" if pred.output_keys[-1] == "fz_n" else "tactip_real")
     data = Path(args.data)
     sets: dict = {}
