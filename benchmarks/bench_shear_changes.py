@@ -2,16 +2,17 @@
 
 Each run trains one model on a sensor's training frames less the held-out ones (``--held-out``:
 ``late``, the last 20 % collected; ``blocked``, 20 % in stretches spread along the collection,
-``microtac_farm.learning.datasets.blocked_split``) and prints, as one JSON line, its MAE per
-target on the held-out set, on the random validation set and on the whole of ``val/`` (which no
-run trains on). ``--change`` is the one thing that differs from the baseline (the shipped recipe:
-MSE, 3 px random shifts):
+``microtac_farm.learning.datasets.blocked_split``; where the order follows a label, as
+franka_tactip_1's follows z, ``--label-order-ok`` holds out bands of that label) and prints, as
+one JSON line, its MAE per target on the held-out set, on the random validation set and on the
+whole of ``val/`` (which no run trains on). ``--change`` is the one thing that differs from the
+baseline (the shipped recipe: MSE, 3 px random shifts):
 
 - ``l1``: the L1 loss (the MAE the models are judged by);
 - ``gamma``: a random gamma on each draw (``--gamma`` of 0.4), against threshold and lighting drift;
 - ``diffref``: the input is the frame minus the sensor's no-contact reference frame
   (``train/processed_images/image_0.png``; cr_tactip has one), 128 + difference / 2;
-- ``diffmean``: the same against the mean training frame (for a sensor without a reference).
+- ``diffmean``: the same against the mean training frame, rounded (for a sensor without one).
 
 Run::
 
@@ -35,15 +36,9 @@ from microtac_farm.learning.datasets import blocked_split, collection_split, loa
 from microtac_farm.learning.training import TrainConfig, model_scores, train
 from microtac_farm.node.config import ProcessingConfig
 from microtac_farm.node.model.cnn import CNNArchitecture, PoseForceCNN
-from microtac_farm.node.processing import process_frame
+from microtac_farm.node.processing import process_frame, reference_difference
 
 CHANGES = ("base", "l1", "gamma", "diffref", "diffmean")
-
-
-def difference_images(images: np.ndarray, reference: np.ndarray) -> np.ndarray:
-    """``128 + (image - reference) / 2`` as uint8: the change from the reference, both signs kept."""
-    diff = 128.0 + (images.astype(np.float32) - reference.astype(np.float32)) / 2.0
-    return np.clip(diff, 0, 255).astype(np.uint8)
 
 
 def main() -> int:
@@ -52,6 +47,9 @@ def main() -> int:
     ap.add_argument("--sensor", required=True)
     ap.add_argument("--held-out", choices=["late", "blocked"], default="late")
     ap.add_argument("--change", choices=CHANGES, default="base")
+    ap.add_argument("--label-order-ok", action="store_true",
+                    help="split by the frames' order even where it follows a label (franka_tactip_1's"
+                         " follows z: the held set is then bands of depth, an extrapolation test)")
     ap.add_argument("--size", type=int, default=64, help="square input, pixels")
     ap.add_argument("--epochs", type=int, default=15)
     ap.add_argument("--seed", type=int, default=0)
@@ -69,10 +67,11 @@ def main() -> int:
         if args.change == "diffref" and not ref_path.exists():
             raise SystemExit(f"{ref_path}: no no-contact reference frame for --change diffref")
         ref = (process_frame(load_frame(ref_path), params) if args.change == "diffref"
-               else d["train"].images.astype(np.float32).mean(axis=0))
+               else np.rint(d["train"].images.astype(np.float32).mean(axis=0)).astype(np.uint8))
         for ds in d.values():
-            ds.images = difference_images(ds.images, ref)
-    sp = (collection_split if args.held_out == "late" else blocked_split)(d["train"], d["val"], 0.2)
+            ds.images = reference_difference(ds.images, ref)
+    sp = (collection_split if args.held_out == "late" else blocked_split)(
+        d["train"], d["val"], 0.2, label_order_ok=args.label_order_ok)
     cfg = TrainConfig(epochs=args.epochs, threads=args.threads, seed=args.seed,
                       loss="l1" if args.change == "l1" else "mse",
                       augment_gamma=0.4 if args.change == "gamma" else 0.0)

@@ -10,7 +10,7 @@ from microtac_farm.learning.torch_data import TorchTactileDataset, random_shift
 from microtac_farm.learning.training import TrainConfig, train
 from microtac_farm.node.config import ProcessingConfig
 from microtac_farm.node.model.cnn import CNNArchitecture, PoseForceCNN
-from tests.helpers import CR_TRAIN, needs_real_data
+from tests.helpers import CR_TRAIN, TACTIP_REAL, needs_real_data
 
 SMALL = ProcessingConfig(size=(64, 36))
 ARCH = CNNArchitecture(conv_filters=(4, 4, 4), dense_units=(16,), input_shape=(36, 64))
@@ -49,9 +49,15 @@ def test_seeded_splits_are_disjoint_and_reproducible(tiny):
     assert len(concat([a, b])) == 64
 
 
-def write_lab_folder(root, numbers, times_s=None):
+def z_of(n):
+    """The z (mm) of frame image_<n>.png in ``write_lab_folder``: a function of n that does not
+    follow n's order (a collection sorted by a label is refused for a split by order)."""
+    return (np.asarray(n, dtype=int) * 37 % 101) / 25
+
+
+def write_lab_folder(root, numbers, times_s=None, z_mm=z_of):
     """A lab-layout folder whose frames are image_<n>.png for ``numbers``, each frame's brightness
-    its number (so a frame can be told from its pixels), z = n / 25 mm."""
+    its number (so a frame can be told from its pixels), z = ``z_mm(n)``."""
     import csv
 
     import cv2
@@ -64,7 +70,7 @@ def write_lab_folder(root, numbers, times_s=None):
         for i, n in enumerate(numbers):
             cv2.imwrite(str(root / "processed_images" / f"image_{n}.png"), np.full((36, 64), n, np.uint8))
             w.writerow([f"image_{n}.png"] + ([times_s[i]] if times_s is not None else [])
-                       + [n / 25, 0, 0, 0, 0, 0])
+                       + [float(z_mm(n)), 0, 0, 0, 0, 0])
     return root
 
 
@@ -86,7 +92,7 @@ def test_collection_split_holds_out_the_last_frames_collected_and_is_disjoint(tm
     assert set(sp.late.names) == {f"image_{n}.png" for n in numbers if n >= sp.cut}
     for part in (sp.train, sp.random, sp.late):  # images and targets travel with their names
         assert np.array_equal(part.images[:, 0, 0], part.collected.astype(np.uint8))
-        assert np.allclose(part.targets[:, 0], part.collected / 25)
+        assert np.allclose(part.targets[:, 0], z_of(part.collected))
 
 
 def test_collection_split_orders_by_capture_time_and_keeps_separately_numbered_val(tmp_path):
@@ -120,6 +126,82 @@ def test_collection_split_names_what_is_wrong(tiny, tmp_path):
     val = load_dataset(write_lab_folder(tmp_path / "v", [9]), image_params=SMALL)
     with pytest.raises(ValueError, match="none is left for the random split"):
         collection_split(train, val, 0.2)
+
+
+def _by_depth(n):
+    """z that follows the image number, as franka_tactip_1's frames are numbered."""
+    return np.asarray(n, dtype=float) / 25
+
+
+def test_a_collection_sorted_by_a_label_is_refused_for_a_split_by_order(tmp_path):
+    from microtac_farm.learning.datasets import (
+        OrderFollowsLabel,
+        blocked_split,
+        collection_split,
+        order_follows_label,
+    )
+
+    numbers = np.random.default_rng(6).permutation(np.arange(1, 101))
+    train = load_dataset(write_lab_folder(tmp_path / "train", numbers[:80], z_mm=_by_depth),
+                         image_params=SMALL)
+    val = load_dataset(write_lab_folder(tmp_path / "val", numbers[80:], z_mm=_by_depth),
+                       image_params=SMALL)
+    name, rho = order_follows_label(train)
+    assert name == "z" and rho == pytest.approx(1.0)
+    for split_by_order in (collection_split, blocked_split):
+        with pytest.raises(OrderFollowsLabel, match=r"train: the training frames' order .* follows z "
+                                                     r"\(rank correlation \+1\.00 over 80 frames\).*"
+                                                     r"--late-fraction 0"):
+            split_by_order(train, val, 0.2)
+    # asked for, the split holds out the deepest band: an extrapolation test, not another run
+    sp = collection_split(train, val, 0.2, label_order_ok=True)
+    assert sp.late.targets[:, 0].min() > sp.train.targets[:, 0].max()
+    backwards = load_dataset(write_lab_folder(tmp_path / "back", numbers[:80],
+                                              z_mm=lambda n: (101 - np.asarray(n)) / 25), image_params=SMALL)
+    assert order_follows_label(backwards) == ("z", pytest.approx(-1.0))
+    with pytest.raises(OrderFollowsLabel, match="rank correlation -1.00"):
+        collection_split(backwards, val, 0.2)
+    scrambled = load_dataset(write_lab_folder(tmp_path / "mixed", numbers[:80]), image_params=SMALL)
+    assert order_follows_label(scrambled) is None
+    assert order_follows_label(train.subset(np.arange(10))) is None  # too few frames to tell
+
+
+def test_farm_eval_and_train_on_a_collection_sorted_by_depth(tmp_path, capsys, caplog):
+    import json
+    import logging
+
+    from control_pc.cli import main
+    from microtac_farm.node.model.weights import make_untrained_weights
+
+    numbers = np.random.default_rng(7).permutation(np.arange(1, 101))
+    sensor = tmp_path / "data" / "s"
+    write_lab_folder(sensor / "train", numbers[:80], z_mm=_by_depth)
+    write_lab_folder(sensor / "val", numbers[80:], z_mm=_by_depth)
+    weights = make_untrained_weights(tmp_path / "w.pt", architecture=ARCH, image=SMALL)
+    assert main(["eval", "--weights", str(weights), "--data", str(sensor), "--out", str(tmp_path / "o")]) == 0
+    said = capsys.readouterr().out
+    assert "no sets by collection order:" in said and "follows z" in said
+    summary = json.loads(next((tmp_path / "o").glob("eval/*/summary.json")).read_text())
+    assert set(summary["sets"]) == {"val"} and summary["n"] == 20  # val/ scored, nothing lost
+    assert "follows z" in summary["no_late_sets"]
+    with caplog.at_level(logging.ERROR):
+        assert main(["train", "--strategy", "individual", "--data", str(tmp_path / "data"), "--sensors", "s",
+                     "--epochs", "1", "--filters", "4,4,4", "--dense", "16", "--size", "64,36",
+                     "--out", str(tmp_path / "t")]) == 2
+    message = " ".join(r.getMessage() for r in caplog.records)
+    assert "--late-fraction 0.2:" in message and "follows z" in message
+    assert not (tmp_path / "t").exists()
+
+
+@needs_real_data()
+def test_franka_frames_are_numbered_by_depth_and_cr_tactips_by_collection():
+    from microtac_farm.learning.datasets import order_follows_label
+
+    params = ProcessingConfig(size=(32, 32), interpolation="area")
+    franka = load_dataset(TACTIP_REAL / "franka_tactip_1" / "train", "tactip_real", params)
+    name, rho = order_follows_label(franka)
+    assert name == "z" and rho > 0.99
+    assert order_follows_label(load_dataset(CR_TRAIN, "tactip_real", params)) is None
 
 
 def test_missing_target_column_is_named(tmp_path):

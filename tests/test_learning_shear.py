@@ -7,7 +7,7 @@ import torch
 from microtac_farm.learning.datasets import blocked_split, load_dataset
 from microtac_farm.learning.torch_data import TorchTactileDataset, random_gamma
 from microtac_farm.learning.training import TrainConfig, evaluate_loss, loss_fn
-from tests.test_learning import SMALL, make_tiny, write_lab_folder
+from tests.test_learning import SMALL, make_tiny, write_lab_folder, z_of
 
 
 def test_blocked_split_holds_out_stretches_spread_along_the_collection(tmp_path):
@@ -30,7 +30,7 @@ def test_blocked_split_holds_out_stretches_spread_along_the_collection(tmp_path)
     assert not (parts[0] & parts[1] or parts[0] & parts[2] or parts[1] & parts[2])
     assert set.union(*parts) == {f"image_{n}.png" for n in numbers}
     for part in (sp.train, sp.random, sp.late):
-        assert np.allclose(part.targets[:, 0], part.collected / 25)
+        assert np.allclose(part.targets[:, 0], z_of(part.collected))
     for lo, hi in stretches:  # no training frame lies inside a held stretch
         assert not ((sp.train.collected >= lo) & (sp.train.collected < hi)).any()
 

@@ -443,7 +443,12 @@ def run_eval(args) -> int:
     import numpy as np
 
     from microtac_farm import resources
-    from microtac_farm.learning.datasets import collection_split, load_dataset
+    from microtac_farm.learning.datasets import (
+        OrderFollowsLabel,
+        collection_split,
+        load_dataset,
+        order_follows_label,
+    )
     from microtac_farm.learning.evaluate import evaluate, plot_scatter
     from microtac_farm.node.model.predictor import TorchPredictor
 
@@ -463,6 +468,7 @@ def run_eval(args) -> int:
     preset = args.preset or ("microtac" if pred.output_keys[-1] == "fz_n" else "tactip_real")
     data = Path(args.data)
     sets: dict = {}
+    no_late = None  # why there are no sets by collection order, when the order follows a label
     if (data / "train").is_dir() and (data / "val").is_dir():  # a sensor folder: farm train's split
         train_ds = load_dataset(data / "train", preset, pred.metadata.processing(), progress=True)
         ds = load_dataset(data / "val", preset, pred.metadata.processing(), progress=True)
@@ -470,19 +476,28 @@ def run_eval(args) -> int:
         if args.late_fraction > 0:
             try:
                 sp = collection_split(train_ds, ds, args.late_fraction)
+            except OrderFollowsLabel as exc:
+                no_late, sp = str(exc), None
             except ValueError as exc:
                 raise FarmError(f"--late-fraction {args.late_fraction}: {exc}") from exc
-            sets["random"], sets["late"] = sp.random, sp.late
-            if sp.one_numbering:  # the late set's validation frames: unseen by a model trained on all
+            if sp is not None:
+                sets["random"], sets["late"] = sp.random, sp.late
+            if sp is not None and sp.one_numbering:  # its validation frames: unseen by a model on all
                 random_names = set(sp.random.names)
                 sets["late_val"] = ds.subset([i for i, n in enumerate(ds.names) if n not in random_names])
     else:
         ds = load_dataset(data, preset, pred.metadata.processing(), progress=True)
         sets["all"] = ds
         if args.late_fraction > 0 and ds.collected is not None and len(ds) >= 2:
-            rank = np.argsort(ds.collected, kind="stable")
-            n_late = max(1, int(round(args.late_fraction * len(ds))))
-            sets["early"], sets["late"] = ds.subset(rank[:-n_late]), ds.subset(rank[-n_late:])
+            follows = order_follows_label(ds)
+            if follows is not None:
+                no_late = (f"{ds.root}: the frames' order follows {follows[0]} (rank correlation "
+                           f"{follows[1]:+.2f}), so its last {args.late_fraction:.0%} is a band of "
+                           f"{follows[0]}, not a later stretch of collection")
+            else:
+                rank = np.argsort(ds.collected, kind="stable")
+                n_late = max(1, int(round(args.late_fraction * len(ds))))
+                sets["early"], sets["late"] = ds.subset(rank[:-n_late]), ds.subset(rank[-n_late:])
     scores = evaluate(pred, ds)
     maes = {name: (scores if part is ds else evaluate(pred, part)).mae for name, part in sets.items()}
     folder = run_folder(args.out, "eval")
@@ -491,6 +506,7 @@ def run_eval(args) -> int:
         "weights": args.weights, "data": args.data, "n": len(ds), "mae": scores.mae,
         "late_fraction": args.late_fraction,
         "sets": {k: {"n": len(v), "mae": maes[k]} for k, v in sets.items()},
+        **({"no_late_sets": no_late} if no_late else {}),
     }, indent=2))
     print(f"{len(ds)} frames of {ds.root}; MAE per target:")
     for key, value in scores.mae.items():
@@ -498,5 +514,7 @@ def run_eval(args) -> int:
     if len(sets) > 1:
         print(f"by collection order (late: the last {args.late_fraction:.0%} collected):")
         print(_mae_table(maes, {k: len(v) for k, v in sets.items()}))
+    if no_late:
+        print(f"no sets by collection order: {no_late}")
     print(f"wrote {png} and {folder / 'summary.json'}")
     return 0

@@ -132,24 +132,65 @@ class CollectionSplit:
                 "late_from": self.cut, "one_numbering": self.one_numbering}
 
 
-def _with_order(ds: TactileDataset, what: str) -> np.ndarray:
+# a collection order this close in rank to a label's values is that label's order: the frames
+# were numbered (or taken) sorted by it, so a stretch of the order is a band of the label
+ORDER_FOLLOWS_LABEL_RANK_CORRELATION = 0.9
+_ORDER_CHECK_MIN_FRAMES = 20  # fewer frames: a rank correlation this high can be chance
+
+
+class OrderFollowsLabel(ValueError):
+    """A dataset's collection order follows one of its labels, so a split by that order would hold
+    out a band of the label, not a later stretch of collection that stands in for another run."""
+
+
+def order_follows_label(ds: TactileDataset) -> Optional[tuple[str, float]]:
+    """The label whose values the frames' collection order follows (its name and Spearman rank
+    correlation with the order), or None. franka_tactip_1's image numbers follow its depth."""
+    from scipy.stats import spearmanr
+
+    if ds.collected is None or len(ds) < _ORDER_CHECK_MIN_FRAMES:
+        return None
+    order = np.asarray(ds.collected, dtype=float)
+    best = None
+    for j, spec in enumerate(ds.labels):
+        values = ds.targets[:, j]
+        if np.ptp(values) == 0 or np.ptp(order) == 0:
+            continue
+        rho = float(spearmanr(order, values).statistic)
+        if abs(rho) >= ORDER_FOLLOWS_LABEL_RANK_CORRELATION and (best is None or abs(rho) > abs(best[1])):
+            best = (spec.name, rho)
+    return best
+
+
+def _with_order(ds: TactileDataset, what: str, label_order_ok: bool = False) -> np.ndarray:
     if ds.collected is None or len(ds.collected) != len(ds):
         raise ValueError(f"{ds.root}: the {what} frames carry no collection order (no time_s column"
                          " and no image_N numbers), so no split by collection order can be made")
+    follows = None if label_order_ok else order_follows_label(ds)
+    if follows is not None:
+        name, rho = follows
+        raise OrderFollowsLabel(
+            f"{ds.root}: the {what} frames' order (time_s or image numbers) follows {name} (rank "
+            f"correlation {rho:+.2f} over {len(ds)} frames): they are sorted by {name}, not by when "
+            f"they were collected, so a split by that order holds out a band of {name} and does not "
+            "stand in for another run; validate on val/ alone (--late-fraction 0)")
     return np.asarray(ds.collected, dtype=float)
 
 
-def collection_split(train: TactileDataset, val: TactileDataset, late_fraction: float = 0.2
-                     ) -> CollectionSplit:
+def collection_split(train: TactileDataset, val: TactileDataset, late_fraction: float = 0.2,
+                     label_order_ok: bool = False) -> CollectionSplit:
     """Hold out the last ``late_fraction`` of the training frames in collection order as ``late``.
 
     When ``train`` and ``val`` share no frame names they are one collection split at random (the
     lab's layout): the validation frames collected at or after the cut join ``late`` and the rest
     form ``random``, so no validation frame shares a stretch of time with the other set. Folders
-    numbered separately (each from image_1) keep all of ``val`` as ``random``."""
+    numbered separately (each from image_1) keep all of ``val`` as ``random``.
+
+    Raises ``OrderFollowsLabel`` where the order follows a label (``order_follows_label``) unless
+    ``label_order_ok``: then ``late`` is a band of that label, an extrapolation test."""
     if not (math.isfinite(late_fraction) and 0 < late_fraction < 1):
         raise ValueError(f"late_fraction must be in (0, 1), got {late_fraction!r}")
-    order = _with_order(train, "training")
+    order = _with_order(train, "training", label_order_ok)
     n_late = int(round(late_fraction * len(train)))
     if not 1 <= n_late < len(train):
         raise ValueError(f"{train.root}: {len(train)} training frames leave no late split of "
@@ -164,7 +205,7 @@ def collection_split(train: TactileDataset, val: TactileDataset, late_fraction: 
     late_parts = [train.subset(late_idx)]
     random = val
     if one_numbering:
-        val_order = _with_order(val, "validation")
+        val_order = _with_order(val, "validation", label_order_ok)
         random = val.subset(np.flatnonzero(val_order < cut))
         late_parts.append(val.subset(np.flatnonzero(val_order >= cut)))
         if len(random) == 0:
@@ -239,8 +280,8 @@ def load_dataset(root, preset: str = "microtac", image_params: Optional[Processi
                           sensor=sensor or root.parent.name, collected=collected)
 
 
-def blocked_split(train: TactileDataset, val: TactileDataset, fraction: float = 0.2, n_blocks: int = 10
-                  ) -> CollectionSplit:
+def blocked_split(train: TactileDataset, val: TactileDataset, fraction: float = 0.2, n_blocks: int = 10,
+                  label_order_ok: bool = False) -> CollectionSplit:
     """Hold out whole stretches of collection spread along it: the training frames' collection
     order cut into ``n_blocks`` equal blocks, and every ``round(1 / fraction)``-th block from the
     middle of the first such group held out (``late`` in the result: frames of other stretches of
@@ -248,13 +289,14 @@ def blocked_split(train: TactileDataset, val: TactileDataset, fraction: float = 
     stretches sample the drift, where the last 20 % alone would sample one end of it.
 
     Validation frames (one numbering with ``train``) join the held set when they fall in a held
-    block's stretch of collection, else the random set; ``cut`` is the first held block's start."""
+    block's stretch of collection, else the random set; ``cut`` is the first held block's start.
+    An order that follows a label is refused as in ``collection_split``."""
     if not (math.isfinite(fraction) and 0 < fraction < 1):
         raise ValueError(f"fraction must be in (0, 1), got {fraction!r}")
     step = int(round(1 / fraction))
     if n_blocks < step:
         raise ValueError(f"n_blocks {n_blocks} must be at least 1 / fraction ({step})")
-    order = _with_order(train, "training")
+    order = _with_order(train, "training", label_order_ok)
     rank = np.argsort(order, kind="stable")
     bounds = [int(round(i * len(train) / n_blocks)) for i in range(n_blocks + 1)]
     held = [b for b in range(n_blocks) if b % step == step // 2]
@@ -269,7 +311,7 @@ def blocked_split(train: TactileDataset, val: TactileDataset, fraction: float = 
     parts = [train.subset(held_idx)]
     random = val
     if one_numbering:
-        v = _with_order(val, "validation")
+        v = _with_order(val, "validation", label_order_ok)
         in_held = np.zeros(len(val), dtype=bool)
         for lo, hi in edges:
             in_held |= (v >= lo) & (v < hi)
