@@ -184,6 +184,9 @@ def test_farm_eval_and_train_on_a_collection_sorted_by_depth(tmp_path, capsys, c
     summary = json.loads(next((tmp_path / "o").glob("eval/*/summary.json")).read_text())
     assert set(summary["sets"]) == {"val"} and summary["n"] == 20  # val/ scored, nothing lost
     assert "follows z" in summary["no_late_sets"]
+    bands = summary["by_depth"]  # five bands of the 20 validation frames' z, shallowest first
+    assert [b["n"] for b in bands] == [4] * 5 and "by depth" in said
+    assert all(a["high"] < b["low"] for a, b in zip(bands, bands[1:]))
     with caplog.at_level(logging.ERROR):
         assert main(["train", "--strategy", "individual", "--data", str(tmp_path / "data"), "--sensors", "s",
                      "--epochs", "1", "--filters", "4,4,4", "--dense", "16", "--size", "64,36",
@@ -202,6 +205,28 @@ def test_franka_frames_are_numbered_by_depth_and_cr_tactips_by_collection():
     name, rho = order_follows_label(franka)
     assert name == "z" and rho > 0.99
     assert order_follows_label(load_dataset(CR_TRAIN, "tactip_real", params)) is None
+
+
+def test_mae_by_band_scores_each_depth_band_on_its_own_frames():
+    import doctest
+
+    from microtac_farm.learning import evaluate as evaluate_module
+    from microtac_farm.learning.evaluate import Scores, mae_by_band
+
+    z = np.random.default_rng(8).uniform(0.5, 6.0, 100)
+    targets = np.stack([z, np.zeros(100)], axis=1)
+    predictions = np.stack([z, np.where(z < np.sort(z)[20], 1.0, 0.1)], axis=1)  # shallow: worse
+    bands = mae_by_band(Scores(("z_mm", "shear_x_mm"), predictions, targets, ()), "z_mm", 5)
+    assert [b["n"] for b in bands] == [20] * 5
+    assert bands[0]["mae"]["shear_x_mm"] == pytest.approx(1.0)
+    assert all(b["mae"]["shear_x_mm"] == pytest.approx(0.1) for b in bands[1:])
+    assert bands[0]["low"] == z.min() and bands[-1]["high"] == z.max()
+    with pytest.raises(ValueError, match="no target 'fz_n'"):
+        mae_by_band(Scores(("z_mm",), targets[:, :1], targets[:, :1], ()), "fz_n")
+    with pytest.raises(ValueError, match="200 bands of 100 frames"):
+        mae_by_band(Scores(("z_mm",), targets[:, :1], targets[:, :1], ()), "z_mm", 200)
+    result = doctest.testmod(evaluate_module)
+    assert result.attempted > 0 and result.failed == 0
 
 
 def test_missing_target_column_is_named(tmp_path):

@@ -46,9 +46,10 @@ def _fraction(text: str) -> float:
 
 def _mae_table(rows: dict[str, dict[str, float]], sizes: dict[str, int]) -> str:
     keys = list(next(iter(rows.values())))
-    lines = [f"  {'set':<10} {'frames':>6} " + " ".join(f"{k:>11}" for k in keys)]
+    w = max(10, *(len(n) for n in rows))
+    lines = [f"  {'set':<{w}} {'frames':>6} " + " ".join(f"{k:>11}" for k in keys)]
     for name, mae in rows.items():
-        lines.append(f"  {name:<10} {sizes[name]:>6} " + " ".join(f"{mae[k]:>11.4f}" for k in keys))
+        lines.append(f"  {name:<{w}} {sizes[name]:>6} " + " ".join(f"{mae[k]:>11.4f}" for k in keys))
     return "\n".join(lines)
 
 
@@ -449,7 +450,7 @@ def run_eval(args) -> int:
         load_dataset,
         order_follows_label,
     )
-    from microtac_farm.learning.evaluate import evaluate, plot_scatter
+    from microtac_farm.learning.evaluate import evaluate, mae_by_band, plot_scatter
     from microtac_farm.node.model.predictor import TorchPredictor
 
     weights = resources.user_path(args.weights)  # weights/index/model.pt: the shipped one
@@ -500,6 +501,8 @@ def run_eval(args) -> int:
                 sets["early"], sets["late"] = ds.subset(rank[:-n_late]), ds.subset(rank[-n_late:])
     scores = evaluate(pred, ds)
     maes = {name: (scores if part is ds else evaluate(pred, part)).mae for name, part in sets.items()}
+    # the errors by contact depth: shear in particular is far harder in shallow contact
+    by_depth = mae_by_band(scores, "z_mm", 5) if "z_mm" in scores.keys and len(ds) >= 10 else []
     folder = run_folder(args.out, "eval")
     png = plot_scatter(scores, folder / "scatter.png", title=f"{args.weights} on {ds.root}")
     (folder / "summary.json").write_text(json.dumps({
@@ -507,6 +510,7 @@ def run_eval(args) -> int:
         "late_fraction": args.late_fraction,
         "sets": {k: {"n": len(v), "mae": maes[k]} for k, v in sets.items()},
         **({"no_late_sets": no_late} if no_late else {}),
+        **({"by_depth": by_depth} if by_depth else {}),
     }, indent=2))
     print(f"{len(ds)} frames of {ds.root}; MAE per target:")
     for key, value in scores.mae.items():
@@ -516,5 +520,10 @@ def run_eval(args) -> int:
         print(_mae_table(maes, {k: len(v) for k, v in sets.items()}))
     if no_late:
         print(f"no sets by collection order: {no_late}")
+    if by_depth:
+        names = [f"{i + 1}: {b['low']:.2f}-{b['high']:.2f}" for i, b in enumerate(by_depth)]
+        print(f"by depth (z_mm of {ds.root}'s frames in five equal-count bands, shallowest first):")
+        print(_mae_table({n: b["mae"] for n, b in zip(names, by_depth)},
+                         {n: b["n"] for n, b in zip(names, by_depth)}))
     print(f"wrote {png} and {folder / 'summary.json'}")
     return 0

@@ -5,6 +5,7 @@ Example::
     pred = TorchPredictor("weights/index/model.pt")
     scores = evaluate(pred, load_dataset("datasets/index/test"))
     scores.mae            # {'z_mm': 0.02, 'alpha_deg': 0.3, ...}
+    mae_by_band(scores, "z_mm")   # the same in five bands of depth, shallowest first
     plot_scatter(scores, "outputs/eval/index.png", title="index, standard transfer")
 """
 
@@ -30,6 +31,31 @@ class Scores:
     def mae(self) -> dict[str, float]:
         err = np.abs(self.predictions - self.targets).mean(axis=0)
         return {k: float(e) for k, e in zip(self.keys, err)}
+
+
+def mae_by_band(scores: Scores, key: str, n_bands: int = 5) -> list[dict]:
+    """MAE per target within each of ``n_bands`` equal-count bands of one target's values (e.g.
+    ``z_mm``: how the errors change with contact depth), shallowest band first. Each band:
+    ``{"low", "high", "n", "mae": {key: MAE}}``.
+
+    >>> s = Scores(("z_mm", "fz_n"), np.array([[1.0, 0.0], [2.0, 0.0], [3.0, 0.0], [4.0, 2.0]]),
+    ...            np.array([[1.0, 0.0], [2.0, 1.0], [3.0, 0.0], [4.0, 0.0]]), labels=())
+    >>> [(b["low"], b["high"], b["mae"]["fz_n"]) for b in mae_by_band(s, "z_mm", 2)]
+    [(1.0, 2.0, 0.5), (3.0, 4.0, 1.0)]
+    """
+    if key not in scores.keys:
+        raise ValueError(f"no target {key!r} to band by; the targets are {list(scores.keys)}")
+    n = len(scores.targets)
+    if not 1 <= n_bands <= n:
+        raise ValueError(f"{n_bands} bands of {n} frames: need 1 to {n}")
+    values = scores.targets[:, scores.keys.index(key)]
+    order = np.argsort(values, kind="stable")
+    bands = []
+    for part in np.array_split(order, n_bands):
+        err = np.abs(scores.predictions[part] - scores.targets[part]).mean(axis=0)
+        bands.append({"low": float(values[part].min()), "high": float(values[part].max()),
+                      "n": int(len(part)), "mae": {k: float(e) for k, e in zip(scores.keys, err)}})
+    return bands
 
 
 def evaluate(predictor, ds: TactileDataset, batch_size: int = 64) -> Scores:
