@@ -151,12 +151,13 @@ def test_farm_train_ensemble_and_eval_on_reference_differences(tmp_path):
                    "--epochs", "1", "--filters", "4,4,4", "--dense", "16", "--size", "64,36",
                    "--late-fraction", "0", "--input", "reference-difference"]
     for seed in (0, 1):
-        out = subprocess.run(base + ["--seed", str(seed), "--dropout", "0.2",
+        out = subprocess.run(base + ["--seed", str(seed), "--dropout", "0.2", "--kernel", "5",
                                      "--out", str(tmp_path / f"w{seed}")],
                              capture_output=True, text=True, timeout=120, cwd=REPO)
         assert out.returncode == 0, out.stderr
     side = json.loads((tmp_path / "w0" / "individual" / "s" / "model.pt.json").read_text())["metadata"]
     assert side["input"] == "reference_difference" and side["architecture"]["dropout"] == 0.2
+    assert side["architecture"]["kernel_size"] == 5
     assert side["training"]["reference"].endswith("train/processed_images/image_0.png")
     members = [str(tmp_path / f"w{s}" / "individual" / "s" / "model.pt") for s in (0, 1)]
     out = subprocess.run(farm + ["ensemble", "--members", *members, "--out",

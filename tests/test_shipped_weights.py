@@ -42,8 +42,8 @@ def test_shipped_model_loads_with_its_metadata_and_onnx_twin(sensor):
 @pytest.mark.parametrize("sensor", sorted(LAB_MAE))
 def test_shipped_model_is_at_or_below_the_labs_mae_on_real_frames(sensor):
     pred = TorchPredictor(WEIGHTS / sensor / "model.pt")
-    # the whole validation set, as the lab scored its baseline: franka_tactip_1's frames differ by
-    # half (shear errors about 3x larger below image 3000 than above it), so no subset will do
+    # the whole validation set, as the lab scored its baseline: franka_tactip_1's frames are
+    # numbered by depth and its shear error falls fivefold with depth, so no subset will do
     ds = load_dataset(TACTIP_REAL / sensor / "val", "tactip_real", pred.metadata.processing())
     if pred.needs_reference:  # the sensor's no-contact frame, from its collection
         reference = load_frame(TACTIP_REAL / sensor / "train" / "processed_images" / "image_0.png")

@@ -68,6 +68,7 @@ def _add_training_args(p, epochs: int) -> None:
                    help="transfer: epochs per sensor (None: --epochs)")
     p.add_argument("--filters", type=_ints, default=(32, 32, 32, 32), help="conv filters per layer")
     p.add_argument("--dense", type=_ints, default=(512, 512), help="units of the dense layers")
+    p.add_argument("--kernel", type=int, default=3, help="convolution kernel size, pixels (odd)")
     p.add_argument("--dropout", type=float, default=0.0,
                    help="dropout after each dense layer while training (0: the paper's)")
     p.add_argument("--size", default="240,135", help="network input width,height")
@@ -207,6 +208,7 @@ def run_compare(args) -> int:
     n_outputs = 6 if args.preset == "microtac" else 5
     try:
         arch = CNNArchitecture(conv_filters=args.filters, dense_units=args.dense, dropout=args.dropout,
+                               kernel_size=args.kernel,
                                input_shape=(params.size[1], params.size[0]), n_outputs=n_outputs)
     except ValueError as exc:
         raise FarmError(f"the network: {exc}") from exc
@@ -369,6 +371,7 @@ def run_train(args) -> int:
     labels = data[sensors[0]][0].labels
     try:
         arch = CNNArchitecture(conv_filters=args.filters, dense_units=args.dense, dropout=args.dropout,
+                               kernel_size=args.kernel,
                                input_shape=(params.size[1], params.size[0]), n_outputs=len(labels))
         cfg = TrainConfig(epochs=args.epochs, lr=args.lr, augment_shift_px=args.shift, seed=args.seed,
                           device=args.device, threads=args.threads, channels_last=args.channels_last,
