@@ -187,6 +187,11 @@ def test_farm_eval_and_train_on_a_collection_sorted_by_depth(tmp_path, capsys, c
     bands = summary["by_depth"]  # five bands of the 20 validation frames' z, shallowest first
     assert [b["n"] for b in bands] == [4] * 5 and "by depth" in said
     assert all(a["high"] < b["low"] for a, b in zip(bands, bands[1:]))
+    # one folder (no train/ beside it): all its frames, and no early/late split along z either
+    assert main(["eval", "--weights", str(weights), "--data", str(sensor / "val"),
+                 "--out", str(tmp_path / "v")]) == 0
+    summary = json.loads(next((tmp_path / "v").glob("eval/*/summary.json")).read_text())
+    assert set(summary["sets"]) == {"all"} and "evaluated frames' order" in summary["no_late_sets"]
     with caplog.at_level(logging.ERROR):
         assert main(["train", "--strategy", "individual", "--data", str(tmp_path / "data"), "--sensors", "s",
                      "--epochs", "1", "--filters", "4,4,4", "--dense", "16", "--size", "64,36",

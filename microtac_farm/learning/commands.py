@@ -449,9 +449,9 @@ def run_eval(args) -> int:
     from microtac_farm import resources
     from microtac_farm.learning.datasets import (
         OrderFollowsLabel,
+        collection_order,
         collection_split,
         load_dataset,
-        order_follows_label,
     )
     from microtac_farm.learning.evaluate import evaluate, mae_by_band, plot_scatter
     from microtac_farm.node.model.predictor import TorchPredictor
@@ -493,13 +493,12 @@ def run_eval(args) -> int:
         ds = load_dataset(data, preset, pred.metadata.processing(), progress=True)
         sets["all"] = ds
         if args.late_fraction > 0 and ds.collected is not None and len(ds) >= 2:
-            follows = order_follows_label(ds)
-            if follows is not None:
-                no_late = (f"{ds.root}: the frames' order follows {follows[0]} (rank correlation "
-                           f"{follows[1]:+.2f}), so its last {args.late_fraction:.0%} is a band of "
-                           f"{follows[0]}, not a later stretch of collection")
+            try:
+                order = collection_order(ds, "evaluated")
+            except OrderFollowsLabel as exc:
+                no_late = str(exc)
             else:
-                rank = np.argsort(ds.collected, kind="stable")
+                rank = np.argsort(order, kind="stable")
                 n_late = max(1, int(round(args.late_fraction * len(ds))))
                 sets["early"], sets["late"] = ds.subset(rank[:-n_late]), ds.subset(rank[-n_late:])
     scores = evaluate(pred, ds)

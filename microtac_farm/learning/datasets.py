@@ -162,7 +162,9 @@ def order_follows_label(ds: TactileDataset) -> Optional[tuple[str, float]]:
     return best
 
 
-def _with_order(ds: TactileDataset, what: str, label_order_ok: bool = False) -> np.ndarray:
+def collection_order(ds: TactileDataset, what: str, label_order_ok: bool = False) -> np.ndarray:
+    """Each frame's place in its collection, for a split by collection order; a ValueError that
+    names ``what`` frames where there is none, ``OrderFollowsLabel`` where it follows a label."""
     if ds.collected is None or len(ds.collected) != len(ds):
         raise ValueError(f"{ds.root}: the {what} frames carry no collection order (no time_s column"
                          " and no image_N numbers), so no split by collection order can be made")
@@ -190,7 +192,7 @@ def collection_split(train: TactileDataset, val: TactileDataset, late_fraction: 
     ``label_order_ok``: then ``late`` is a band of that label, an extrapolation test."""
     if not (math.isfinite(late_fraction) and 0 < late_fraction < 1):
         raise ValueError(f"late_fraction must be in (0, 1), got {late_fraction!r}")
-    order = _with_order(train, "training", label_order_ok)
+    order = collection_order(train, "training", label_order_ok)
     n_late = int(round(late_fraction * len(train)))
     if not 1 <= n_late < len(train):
         raise ValueError(f"{train.root}: {len(train)} training frames leave no late split of "
@@ -205,7 +207,7 @@ def collection_split(train: TactileDataset, val: TactileDataset, late_fraction: 
     late_parts = [train.subset(late_idx)]
     random = val
     if one_numbering:
-        val_order = _with_order(val, "validation", label_order_ok)
+        val_order = collection_order(val, "validation", label_order_ok)
         random = val.subset(np.flatnonzero(val_order < cut))
         late_parts.append(val.subset(np.flatnonzero(val_order >= cut)))
         if len(random) == 0:
@@ -296,7 +298,7 @@ def blocked_split(train: TactileDataset, val: TactileDataset, fraction: float = 
     step = int(round(1 / fraction))
     if n_blocks < step:
         raise ValueError(f"n_blocks {n_blocks} must be at least 1 / fraction ({step})")
-    order = _with_order(train, "training", label_order_ok)
+    order = collection_order(train, "training", label_order_ok)
     rank = np.argsort(order, kind="stable")
     bounds = [int(round(i * len(train) / n_blocks)) for i in range(n_blocks + 1)]
     held = [b for b in range(n_blocks) if b % step == step // 2]
@@ -311,7 +313,7 @@ def blocked_split(train: TactileDataset, val: TactileDataset, fraction: float = 
     parts = [train.subset(held_idx)]
     random = val
     if one_numbering:
-        v = _with_order(val, "validation", label_order_ok)
+        v = collection_order(val, "validation", label_order_ok)
         in_held = np.zeros(len(val), dtype=bool)
         for lo, hi in edges:
             in_held |= (v >= lo) & (v < hi)
