@@ -100,8 +100,9 @@ def register(subparsers) -> None:
                         "collected over different ranges, e.g. the two real TacTips)")
     t.add_argument("--late-fraction", type=_fraction, default=0.2,
                    help="hold out this last fraction of the training frames in collection order as "
-                        "the 'late' validation set, which stands in for another collection run "
-                        "(0: train on all of train/, validate on val/ alone)")
+                        "the 'late' validation set, which stands in for another collection run; "
+                        "refused where that order follows a label (0: train on all of train/, "
+                        "validate on val/ alone)")
     t.add_argument("--select-on", choices=["late", "random"], default="late",
                    help="the validation set that picks the best epoch and stops training")
     t.add_argument("--held-out", choices=["late", "blocked"], default="late",
