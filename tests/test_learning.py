@@ -186,6 +186,7 @@ def test_farm_eval_and_train_on_a_collection_sorted_by_depth(tmp_path, capsys, c
     assert "follows z" in summary["no_late_sets"]
     bands = summary["by_depth"]  # five bands of the 20 validation frames' z, shallowest first
     assert [b["n"] for b in bands] == [4] * 5 and "by depth" in said
+    assert next((tmp_path / "o").glob("eval/*/by_depth.png")).stat().st_size > 0
     assert all(a["high"] < b["low"] for a, b in zip(bands, bands[1:]))
     # one folder (no train/ beside it): all its frames, and no early/late split along z either
     assert main(["eval", "--weights", str(weights), "--data", str(sensor / "val"),

@@ -454,7 +454,7 @@ def run_eval(args) -> int:
         collection_split,
         load_dataset,
     )
-    from microtac_farm.learning.evaluate import evaluate, mae_by_band, plot_scatter
+    from microtac_farm.learning.evaluate import evaluate, mae_by_band, plot_by_band, plot_scatter
     from microtac_farm.node.model.predictor import TorchPredictor
 
     weights = resources.user_path(args.weights)  # weights/index/model.pt: the shipped one
@@ -508,6 +508,8 @@ def run_eval(args) -> int:
     by_depth = mae_by_band(scores, "z_mm", 5) if "z_mm" in scores.keys and len(ds) >= 10 else []
     folder = run_folder(args.out, "eval")
     png = plot_scatter(scores, folder / "scatter.png", title=f"{args.weights} on {ds.root}")
+    if by_depth:
+        plot_by_band(by_depth, scores.labels, folder / "by_depth.png", title=f"MAE by depth: {ds.root}")
     (folder / "summary.json").write_text(json.dumps({
         "weights": args.weights, "data": args.data, "n": len(ds), "mae": scores.mae,
         "late_fraction": args.late_fraction,
@@ -528,5 +530,6 @@ def run_eval(args) -> int:
         print(f"by depth (z_mm of {ds.root}'s frames in five equal-count bands, shallowest first):")
         print(_mae_table({n: b["mae"] for n, b in zip(names, by_depth)},
                          {n: b["n"] for n, b in zip(names, by_depth)}))
-    print(f"wrote {png} and {folder / 'summary.json'}")
+    figures = f"{png}, {folder / 'by_depth.png'}" if by_depth else f"{png}"
+    print(f"wrote {figures} and {folder / 'summary.json'}")
     return 0

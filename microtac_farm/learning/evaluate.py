@@ -102,3 +102,38 @@ def plot_scatter(scores: Scores, path, title: str = "") -> Path:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def plot_by_band(bands: list[dict], labels: tuple, path, key: str = "z_mm", title: str = "") -> Path:
+    """Each target's MAE against the band of ``key`` it was scored in (``mae_by_band``'s bands):
+    a point at the band's middle, a bar across its range."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    keys = list(bands[0]["mae"])
+    mid = np.array([(b["low"] + b["high"]) / 2 for b in bands])
+    half = np.array([(b["high"] - b["low"]) / 2 for b in bands])
+    cols = 3
+    rows = int(np.ceil(len(keys) / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(3.4 * cols, 2.8 * rows), squeeze=False)
+    units = {k: {"n": "N"}.get(spec.unit, spec.unit) for k, spec in zip(keys, labels)}
+    for i, k in enumerate(keys):
+        ax = axes[i // cols][i % cols]
+        ax.errorbar(mid, [b["mae"][k] for b in bands], xerr=half, fmt="o-", ms=4, capsize=2)
+        ax.set_xlabel(key.replace("_", " (") + ")" if "_" in key else key)
+        ax.set_ylabel(f"MAE {k.rsplit('_', 1)[0]} ({units.get(k, '')})")
+        ax.set_ylim(bottom=0)
+        ax.grid(alpha=0.3)
+    for j in range(len(keys), rows * cols):
+        axes[j // cols][j % cols].axis("off")
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
