@@ -68,72 +68,68 @@ def evaluate(predictor, ds: TactileDataset, batch_size: int = 64) -> Scores:
     return Scores(keys=output_keys(ds.labels), predictions=preds, targets=ds.targets, labels=ds.labels)
 
 
-def plot_scatter(scores: Scores, path, title: str = "") -> Path:
-    """Predicted against target for each output, with its MAE, as the paper's prediction figure."""
+def _panels(n: int, panel_height_in: float):
+    """A figure of ``n`` panels, three to a row, and its axes in order (the spare ones hidden)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    n = len(scores.keys)
     cols = 3
     rows = int(np.ceil(n / cols))
-    fig, axes = plt.subplots(rows, cols, figsize=(3.4 * cols, 3.2 * rows), squeeze=False)
-    for i, (key, spec) in enumerate(zip(scores.keys, scores.labels)):
-        ax = axes[i // cols][i % cols]
+    fig, axes = plt.subplots(rows, cols, figsize=(3.4 * cols, panel_height_in * rows), squeeze=False)
+    flat = [ax for row in axes for ax in row]
+    for ax in flat[n:]:
+        ax.axis("off")
+    return fig, flat[:n]
+
+
+def _save(fig, path, title: str) -> Path:
+    import matplotlib.pyplot as plt
+
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _unit(spec) -> str:
+    return {"n": "N"}.get(spec.unit, spec.unit)
+
+
+def plot_scatter(scores: Scores, path, title: str = "") -> Path:
+    """Predicted against target for each output, with its MAE, as the paper's prediction figure."""
+    fig, axes = _panels(len(scores.keys), 3.2)
+    for i, (ax, key, spec) in enumerate(zip(axes, scores.keys, scores.labels)):
         t, p = scores.targets[:, i], scores.predictions[:, i]
         ax.scatter(t, p, s=4, alpha=0.5, c=np.abs(p - t), cmap="viridis")
         lo, hi = spec.low, spec.high
         ax.plot([lo, hi], [lo, hi], "k--", lw=0.8)
         ax.set_xlim(lo, hi)
         ax.set_ylim(lo, hi)
-        unit = {"n": "N"}.get(spec.unit, spec.unit)
-        ax.set_xlabel(f"target {spec.name} ({unit})")
-        ax.set_ylabel(f"predicted {spec.name} ({unit})")
-        ax.set_title(f"MAE {scores.mae[key]:.3f} {unit}", fontsize=10)
+        ax.set_xlabel(f"target {spec.name} ({_unit(spec)})")
+        ax.set_ylabel(f"predicted {spec.name} ({_unit(spec)})")
+        ax.set_title(f"MAE {scores.mae[key]:.3f} {_unit(spec)}", fontsize=10)
         ax.grid(alpha=0.3)
-    for j in range(n, rows * cols):
-        axes[j // cols][j % cols].axis("off")
-    if title:
-        fig.suptitle(title)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, path, title)
 
 
 def plot_by_band(bands: list[dict], labels: tuple, path, key: str = "z_mm", title: str = "") -> Path:
-    """Each target's MAE against the band of ``key`` it was scored in (``mae_by_band``'s bands):
-    a point at the band's middle, a bar across its range."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    """Each target's MAE against the band of ``key`` it was scored in (``mae_by_band``'s bands, with
+    ``labels`` the targets' specs in order): a point at the band's middle, a bar across its range."""
     keys = list(bands[0]["mae"])
+    band_spec = labels[keys.index(key)]
     mid = np.array([(b["low"] + b["high"]) / 2 for b in bands])
     half = np.array([(b["high"] - b["low"]) / 2 for b in bands])
-    cols = 3
-    rows = int(np.ceil(len(keys) / cols))
-    fig, axes = plt.subplots(rows, cols, figsize=(3.4 * cols, 2.8 * rows), squeeze=False)
-    units = {k: {"n": "N"}.get(spec.unit, spec.unit) for k, spec in zip(keys, labels)}
-    for i, k in enumerate(keys):
-        ax = axes[i // cols][i % cols]
+    fig, axes = _panels(len(keys), 2.8)
+    for ax, k, spec in zip(axes, keys, labels):
         ax.errorbar(mid, [b["mae"][k] for b in bands], xerr=half, fmt="o-", ms=4, capsize=2)
-        ax.set_xlabel(key.replace("_", " (") + ")" if "_" in key else key)
-        ax.set_ylabel(f"MAE {k.rsplit('_', 1)[0]} ({units.get(k, '')})")
+        ax.set_xlabel(f"{band_spec.name} ({_unit(band_spec)})")
+        ax.set_ylabel(f"MAE {spec.name} ({_unit(spec)})")
         ax.set_ylim(bottom=0)
         ax.grid(alpha=0.3)
-    for j in range(len(keys), rows * cols):
-        axes[j // cols][j % cols].axis("off")
-    if title:
-        fig.suptitle(title)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
-
+    return _save(fig, path, title)
