@@ -22,7 +22,8 @@ from microtac_farm.node.model.labels import LabelSpec, output_keys
 from microtac_farm.node.processing.reference import INPUTS
 
 
-def _now() -> str:
+def utc_timestamp() -> str:
+    """Now, in UTC, to the second (ISO 8601): when a weights file was made."""
     return datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
 
 
@@ -72,7 +73,7 @@ class WeightsMetadata:
     labels: tuple[LabelSpec, ...]
     finger: str | None = None
     sensor: str = ""
-    created: str = field(default_factory=_now)
+    created: str = field(default_factory=utc_timestamp)
     training: dict[str, Any] = field(default_factory=dict)
     input: str = "frame"
 

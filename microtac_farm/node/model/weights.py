@@ -38,7 +38,7 @@ from microtac_farm.common.errors import WeightsError
 from microtac_farm.node.config import ProcessingConfig
 from microtac_farm.node.model.cnn import CNNArchitecture, build_network, parameter_count
 from microtac_farm.node.model.labels import MICROTAC_LABELS, LabelSpec
-from microtac_farm.node.model.metadata import WeightsMetadata, _now  # noqa: F401  (re-exported)
+from microtac_farm.node.model.metadata import WeightsMetadata, utc_timestamp  # noqa: F401 (re-exports WeightsMetadata)
 
 FORMAT = "microtac-farm/weights"
 FORMAT_VERSION = 1
@@ -284,5 +284,5 @@ def ensemble_weights(members: Sequence[PathLike], out: PathLike) -> Path:
     arch = dataclasses.replace(first.architecture, members=len(members))
     training = {"strategy": "ensemble",
                 "members": [{"weights": str(p), **meta.training} for p, (meta, _) in zip(members, loaded)]}
-    meta = dataclasses.replace(first, architecture=arch, training=training, created=_now())
+    meta = dataclasses.replace(first, architecture=arch, training=training, created=utc_timestamp())
     return save_weights(out, state, meta)
