@@ -38,7 +38,10 @@ from microtac_farm.common.errors import WeightsError
 from microtac_farm.node.config import ProcessingConfig
 from microtac_farm.node.model.cnn import CNNArchitecture, build_network, parameter_count
 from microtac_farm.node.model.labels import MICROTAC_LABELS, LabelSpec
-from microtac_farm.node.model.metadata import WeightsMetadata, utc_timestamp  # noqa: F401 (re-exports WeightsMetadata)
+from microtac_farm.node.model.metadata import (
+    WeightsMetadata,  # noqa: F401  (re-exported)
+    utc_timestamp,
+)
 
 FORMAT = "microtac-farm/weights"
 FORMAT_VERSION = 1
