@@ -40,6 +40,7 @@ from tqdm import tqdm
 
 from microtac_farm.common.recordings import load_frame
 from microtac_farm.learning.datasets import TactileDataset, collection_split, load_dataset
+from microtac_farm.learning.torch_data import random_shift
 from microtac_farm.learning.training import TrainConfig, train
 from microtac_farm.node.config import ProcessingConfig
 from microtac_farm.node.model.cnn import CNNArchitecture, PoseForceCNN
@@ -73,11 +74,7 @@ class _Channels(Dataset):
         return len(self.images)
 
     def __getitem__(self, i: int):
-        im, s = self.images[i], self.shift
-        if s:
-            dx, dy = self.rng.integers(-s, s + 1, size=2)
-            padded = np.pad(im, ((0, 0), (s, s), (s, s)), mode="edge")
-            im = padded[:, s + dy: s + dy + im.shape[1], s + dx: s + dx + im.shape[2]]
+        im = random_shift(self.images[i], self.shift, self.rng)
         return torch.from_numpy(np.ascontiguousarray(im, dtype=np.float32) / 255.0), self.targets[i]
 
 

@@ -250,6 +250,17 @@ def test_random_shift_moves_the_image_within_bounds():
     assert len(offsets) > 1 and all(max(map(abs, o)) <= 2 for o in offsets)
 
 
+def test_random_shift_moves_every_channel_of_an_image_as_one():
+    img = np.zeros((3, 10, 10), np.uint8)
+    img[:, 5, 5] = (50, 100, 255)
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        shifted = random_shift(img, 2, rng)
+        assert shifted.shape == img.shape
+        spots = [np.argwhere(shifted[c] == v) for c, v in enumerate((50, 100, 255))]
+        assert all(len(s) == 1 for s in spots) and all((s == spots[0]).all() for s in spots)
+
+
 def test_noise_augmentation_draws_fresh_noise_of_the_given_sd_on_every_draw():
     images = np.full((2, 36, 64), 100, np.uint8)
     images[1] = 254  # near white: the noise is clipped at 255 as a camera's is

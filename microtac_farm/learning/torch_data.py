@@ -10,13 +10,14 @@ from torch.utils.data import Dataset
 
 def random_shift(image: np.ndarray, max_px: int, rng: np.random.Generator) -> np.ndarray:
     """Shift by up to ``max_px`` in x and y, filling the uncovered border with the edge values
-    (a camera that sat a little differently; the edges of these frames are dark skin)."""
+    (a camera that sat a little differently; the edges of these frames are dark skin). An image of
+    several channels (``C x H x W``) shifts as one."""
     if max_px <= 0:
         return image
     dx, dy = rng.integers(-max_px, max_px + 1, size=2)
-    padded = np.pad(image, max_px, mode="edge")
-    h, w = image.shape
-    return padded[max_px + dy: max_px + dy + h, max_px + dx: max_px + dx + w]
+    padded = np.pad(image, [(0, 0)] * (image.ndim - 2) + [(max_px, max_px)] * 2, mode="edge")
+    h, w = image.shape[-2:]
+    return padded[..., max_px + dy: max_px + dy + h, max_px + dx: max_px + dx + w]
 
 
 def add_camera_noise(image: np.ndarray, std_grey: float, rng: np.random.Generator) -> np.ndarray:
