@@ -41,10 +41,9 @@ from tqdm import tqdm
 from microtac_farm.common.recordings import load_frame
 from microtac_farm.learning.datasets import TactileDataset, collection_split, load_dataset
 from microtac_farm.learning.torch_data import random_shift
-from microtac_farm.learning.training import TrainConfig, train
+from microtac_farm.learning.training import TrainConfig, model_scores, train
 from microtac_farm.node.config import ProcessingConfig
 from microtac_farm.node.model.cnn import CNNArchitecture, PoseForceCNN
-from microtac_farm.node.model.labels import from_unit_range, output_keys
 from microtac_farm.node.processing import process_frame, reference_difference
 
 INPUTS = ("difference+flow", "flow")
@@ -93,13 +92,6 @@ class _ChannelNet(PoseForceCNN):
 
     def forward(self, x):
         return self.head(self.features(x))
-
-
-def _predict(net, ds) -> np.ndarray:
-    with torch.inference_mode():
-        x = torch.from_numpy(ds.images.astype(np.float32) / 255.0)
-        out = np.concatenate([net(x[i: i + 64]).numpy() for i in range(0, len(x), 64)])
-    return from_unit_range(out, ds.labels)
 
 
 def _mean_of(paths: list[str]) -> dict:
@@ -168,13 +160,12 @@ def _run(args) -> dict:
     t0 = time.perf_counter()
     r = train(net, sp.train, sp.random, cfg, progress=True, monitor={"late": sp.late})
     net.load_state_dict(r.best_state)
-    net.eval()
-    keys = output_keys(sp.train.labels)
-    preds = {name: _predict(net, getattr(sp, name)) for name in ("random", "late")}
+    scores = {name: model_scores(net, getattr(sp, name)) for name in ("random", "late")}
     if args.save_predictions:
-        np.savez(args.save_predictions, keys=np.array(keys), **preds,
-                 **{f"{n}_targets": getattr(sp, n).targets for n in preds})
-    mae = {n: dict(zip(keys, np.abs(p - getattr(sp, n).targets).mean(0).tolist())) for n, p in preds.items()}
+        np.savez(args.save_predictions, keys=np.array(scores["late"].keys),
+                 **{n: s.predictions for n, s in scores.items()},
+                 **{f"{n}_targets": s.targets for n, s in scores.items()})
+    mae = {n: s.mae for n, s in scores.items()}
     return {"sensor": args.sensor, "input": args.input, "size": args.size, "flow_size": args.flow_size,
             "seed": args.seed, "best_epoch": r.best_epoch, "seconds": time.perf_counter() - t0,
             "split": sp.describe(), "mae": mae,

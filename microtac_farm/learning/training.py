@@ -159,7 +159,8 @@ def model_scores(model: nn.Module, ds: TactileDataset, device: str = "cpu", batc
     with torch.inference_mode():
         for i in range(0, len(ds), batch_size):
             x = torch.from_numpy(np.ascontiguousarray(ds.images[i: i + batch_size])).to(dev)
-            outs.append(model(x.unsqueeze(1).float().div_(255.0)).to("cpu", torch.float64).numpy())
+            x = x.unsqueeze(1) if x.dim() == 3 else x  # frames (N, H, W), or images of channels
+            outs.append(model(x.float().div_(255.0)).to("cpu", torch.float64).numpy())
     preds = from_unit_range(np.concatenate(outs), ds.labels)
     return Scores(keys=output_keys(ds.labels), predictions=preds, targets=ds.targets, labels=ds.labels)
 
